@@ -1,0 +1,116 @@
+"""Behavioural embedding maps (BEMs, Sec. 3.1 of the paper): trajectory → fixed-length vector.
+
+A trajectory of ``T ≤ H`` steps (``H`` = horizon) is given as raw arrays:
+
+- ``observations``: ``(T + 1, obs_dim)`` — s_0 … s_T, the last one after the final action;
+- ``actions``: ``(T, act_dim)``;
+- ``rewards``: ``(T,)``;
+- ``positions``: ``(T + 1, 2)`` — the body's (x, y) in the plane, read from the simulator
+  (``data.qpos[:2]`` for MuJoCo envs); used by ``x_displacement``.
+
+Every map returns a float32 vector whose length depends only on the env's spaces and H.
+
+Padding rule for episodes that end early (termination before H): the agent is treated as
+frozen in an absorbing state. States and positions repeat the last one, actions and
+rewards after the end are zero, so the reward-to-go of a padded step is 0.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    observations: np.ndarray  # (T + 1, obs_dim)
+    actions: np.ndarray  # (T, act_dim)
+    rewards: np.ndarray  # (T,)
+    positions: np.ndarray  # (T + 1, 2)
+
+    @property
+    def length(self) -> int:
+        return int(self.rewards.shape[0])
+
+
+EmbeddingFn = Callable[[Trajectory, int], np.ndarray]
+
+
+def _pad_repeat(x: np.ndarray, rows: int) -> np.ndarray:
+    """First ``rows`` rows of ``x``, padded by repeating its last row."""
+    if x.shape[0] >= rows:
+        return x[:rows]
+    return np.concatenate([x, np.repeat(x[-1:], rows - x.shape[0], axis=0)])
+
+
+def _pad_zero(x: np.ndarray, rows: int) -> np.ndarray:
+    if x.shape[0] >= rows:
+        return x[:rows]
+    pad = np.zeros((rows - x.shape[0], *x.shape[1:]), dtype=x.dtype)
+    return np.concatenate([x, pad])
+
+
+def final_state(traj: Trajectory, horizon: int) -> np.ndarray:
+    """The last observation s_T, shape ``(obs_dim,)`` (the state an early end froze in)."""
+    return np.asarray(traj.observations[-1], dtype=np.float32)
+
+
+def reward_to_go(traj: Trajectory, horizon: int) -> np.ndarray:
+    """Σ_{t' ≥ t} r_t' for t = 0 … H−1, shape ``(H,)``; zero after an early end."""
+    r = _pad_zero(np.asarray(traj.rewards, dtype=np.float64), horizon)
+    return np.cumsum(r[::-1])[::-1].astype(np.float32)
+
+
+def states(traj: Trajectory, horizon: int) -> np.ndarray:
+    """s_1 … s_H concatenated, shape ``(H · obs_dim,)``; the last state repeats after an end."""
+    return _pad_repeat(np.asarray(traj.observations[1:]), horizon).astype(np.float32).ravel()
+
+
+def actions(traj: Trajectory, horizon: int) -> np.ndarray:
+    """a_0 … a_{H−1} concatenated, shape ``(H · act_dim,)``; zero actions after an end."""
+    return _pad_zero(np.asarray(traj.actions), horizon).astype(np.float32).ravel()
+
+
+def x_displacement(traj: Trajectory, horizon: int) -> np.ndarray:
+    """Mean over t = 1 … H of x_t − x_0 (Sec. B.4), shape ``(1,)``."""
+    x = _pad_repeat(np.asarray(traj.positions[:, 0], dtype=np.float64), horizon + 1)
+    return np.array([np.mean(x[1:] - x[0])], dtype=np.float32)
+
+
+EMBEDDINGS: dict[str, EmbeddingFn] = {
+    "final_state": final_state,
+    "reward_to_go": reward_to_go,
+    "states": states,
+    "actions": actions,
+    "x_displacement": x_displacement,
+}
+
+
+def get_embedding(spec: str | EmbeddingFn) -> EmbeddingFn:
+    """A BEM by name, by ``"module:function"`` path, or a callable ``(traj, horizon) → vector``."""
+    if callable(spec):
+        return spec
+    if spec in EMBEDDINGS:
+        return EMBEDDINGS[spec]
+    if isinstance(spec, str) and ":" in spec:
+        module, _, name = spec.partition(":")
+        try:
+            fn = getattr(importlib.import_module(module), name)
+        except (ImportError, AttributeError) as err:
+            raise ValueError(f"cannot load embedding {spec!r}: {err}") from None
+        if not callable(fn):
+            raise ValueError(f"embedding {spec!r} is not callable")
+        return fn
+    names = ", ".join(sorted(EMBEDDINGS))
+    raise ValueError(f"unknown embedding {spec!r}; expected one of {names} or 'module:function'")
+
+
+def embed(fn: EmbeddingFn, traj: Trajectory, horizon: int) -> np.ndarray:
+    """Apply a BEM and check its output: a finite-or-NaN 1-d float32 vector."""
+    out = np.asarray(fn(traj, horizon), dtype=np.float32)
+    if out.ndim != 1:
+        raise ValueError(f"embedding must return a 1-d vector, got shape {out.shape}")
+    return out

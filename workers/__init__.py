@@ -1,0 +1,1 @@
+"""Ray actors for the bges service: rollout workers, the worker pool and the master."""
