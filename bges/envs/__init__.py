@@ -1,0 +1,60 @@
+"""The paper's deceptive environments, registered with gymnasium on ``import bges.envs``.
+
+* ``bges/Point-v0`` (:class:`bges.envs.point.PointEnv`): a point mass must reach (25, 0)
+  past a U-shaped wall trap; horizon 50.
+* ``bges/Quadruped-v0`` (:class:`bges.envs.quadruped.QuadrupedEnv`): a MuJoCo ant must
+  reach (15, 0) past a similar trap; horizon 400.
+
+Both reward ``-||goal - xy||`` every step, so pushing straight at the goal ends in the
+trap's back wall: a local maximum that plain ES stays in (Pacchiano et al. 2020, App. B).
+The MuJoCo XML files ship as package data in ``bges/envs/assets``.
+
+Registration is idempotent: importing (or calling :func:`register_envs`) again never
+re-registers an id, so gymnasium prints no "overriding" warning.
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+
+import gymnasium
+
+POINT_ID = "bges/Point-v0"
+QUADRUPED_ID = "bges/Quadruped-v0"
+POINT_HORIZON = 50
+QUADRUPED_HORIZON = 400
+
+_SPECS = (
+    (POINT_ID, "bges.envs.point:PointEnv", POINT_HORIZON),
+    (QUADRUPED_ID, "bges.envs.quadruped:QuadrupedEnv", QUADRUPED_HORIZON),
+)
+
+
+def asset_path(name: str) -> str:
+    """Absolute file path of a shipped asset, e.g. ``asset_path("point.xml")``."""
+    ref = resources.files(__package__).joinpath("assets", name)
+    path = Path(str(ref))
+    if not path.is_file():
+        raise FileNotFoundError(f"bges env asset not found: {name} (looked at {path})")
+    return str(path)
+
+
+def register_envs() -> None:
+    """Register both environments with gymnasium unless they already are."""
+    for env_id, entry_point, horizon in _SPECS:
+        if env_id in gymnasium.registry:
+            continue
+        gymnasium.register(id=env_id, entry_point=entry_point, max_episode_steps=horizon)
+
+
+register_envs()
+
+__all__ = [
+    "POINT_HORIZON",
+    "POINT_ID",
+    "QUADRUPED_HORIZON",
+    "QUADRUPED_ID",
+    "asset_path",
+    "register_envs",
+]
