@@ -12,7 +12,7 @@ import dataclasses
 import json
 import math
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -58,6 +58,7 @@ class Config:
     fitness_shaping: str = "centered_rank"
     policy: str = "linear"
     hidden_sizes: tuple[int, ...] = (64, 64)
+    policy_bias: bool = False  # linear policy: add a bias term
     obs_norm: bool = True
     num_workers: int = 2
     cpus_per_worker: float = 1.0
@@ -234,4 +235,3 @@ def to_toml(cfg: Config) -> str:
         else:
             lines.append(f"{key} = {value!r}")
     return "\n".join(lines) + "\n"
-

@@ -74,25 +74,37 @@ class RunningStat:
 
 
 class LinearPolicy:
-    """a = clip(W · normalise(s)), W of shape ``(act_dim, obs_dim)``, no bias (as in ARS)."""
+    """a = clip(W · normalise(s) [+ b]), W of shape ``(act_dim, obs_dim)``.
 
-    def __init__(self, obs_dim: int, act_dim: int, low: np.ndarray, high: np.ndarray):
+    No bias by default (as in ARS); with ``bias=True`` θ ends with b of shape ``(act_dim,)``
+    so the policy can output a constant action (needed in the Point maze).
+    """
+
+    def __init__(
+        self, obs_dim: int, act_dim: int, low: np.ndarray, high: np.ndarray, bias: bool = False
+    ):
         self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
         self.low = np.asarray(low, dtype=np.float64)
         self.high = np.asarray(high, dtype=np.float64)
-        self.num_params = self.act_dim * self.obs_dim
+        self.bias = bool(bias)
+        self.num_params = self.act_dim * self.obs_dim + (self.act_dim if bias else 0)
         self._w = np.zeros((self.act_dim, self.obs_dim))
+        self._b = np.zeros(self.act_dim)
 
     def initial_params(self, rng: np.random.Generator) -> np.ndarray:
         """θ_0 = 0, the usual start for linear ES policies."""
         return np.zeros(self.num_params)
 
     def set_params(self, theta: np.ndarray) -> None:
-        self._w = np.asarray(theta, dtype=np.float64).reshape(self.act_dim, self.obs_dim)
+        theta = np.asarray(theta, dtype=np.float64)
+        n = self.act_dim * self.obs_dim
+        self._w = theta[:n].reshape(self.act_dim, self.obs_dim)
+        if self.bias:
+            self._b = theta[n:]
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """``obs`` normalised, shape ``(obs_dim,)`` → action ``(act_dim,)`` within bounds."""
-        return np.clip(self._w @ obs, self.low, self.high)
+        return np.clip(self._w @ obs + self._b, self.low, self.high)
 
 
 class MLPPolicy:
@@ -150,10 +162,11 @@ def make_policy(
     low: np.ndarray,
     high: np.ndarray,
     hidden_sizes: Sequence[int] = (64, 64),
+    bias: bool = False,
 ) -> LinearPolicy | MLPPolicy:
-    """``"linear"`` or ``"mlp"``."""
+    """``"linear"`` (optionally with a bias) or ``"mlp"`` (always with biases)."""
     if kind == "linear":
-        return LinearPolicy(obs_dim, act_dim, low, high)
+        return LinearPolicy(obs_dim, act_dim, low, high, bias)
     if kind == "mlp":
         return MLPPolicy(obs_dim, act_dim, low, high, hidden_sizes)
     raise ValueError(f"unknown policy {kind!r}; expected 'linear' or 'mlp'")

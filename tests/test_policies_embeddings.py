@@ -33,6 +33,13 @@ def test_linear_policy_clips_to_action_bounds():
     assert pol.num_params == 6
 
 
+def test_linear_policy_bias_gives_a_constant_action():
+    pol = LinearPolicy(2, 2, low=-np.ones(2), high=np.ones(2), bias=True)
+    assert pol.num_params == 6
+    pol.set_params(np.array([0, 0, 0, 0, 0.5, -0.25]))
+    np.testing.assert_array_equal(pol.act(np.array([3.0, -7.0])), [0.5, -0.25])
+
+
 def test_mlp_policy_shapes_and_parameter_packing():
     pol = MLPPolicy(4, 2, -np.ones(2), np.ones(2), hidden_sizes=(5, 3))
     assert pol.num_params == 5 * 4 + 5 + 3 * 5 + 3 + 2 * 3 + 2

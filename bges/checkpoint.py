@@ -1,0 +1,112 @@
+"""Checkpoints without pickle: arrays in ``state.npz``, everything else in ``meta.json``.
+
+A checkpoint is a directory ``checkpoints/ckpt-<iteration>/``. It is written into a
+temporary sibling directory and renamed into place, so a reader never sees a half-written
+checkpoint. Nested state (the strategy's ``state_dict``) is flattened: each array becomes
+an npz entry named by its path (``optimizer/m``) and is referenced from the JSON tree as
+``{"__array__": "optimizer/m"}``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+FORMAT = "bges-checkpoint/1"
+
+
+class CheckpointError(ValueError):
+    """A missing, corrupt or foreign checkpoint."""
+
+
+def _flatten(value: Any, path: str, arrays: dict[str, np.ndarray]) -> Any:
+    if isinstance(value, np.ndarray):
+        arrays[path] = value
+        return {"__array__": path}
+    if isinstance(value, dict):
+        return {str(k): _flatten(v, f"{path}/{k}", arrays) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_flatten(v, f"{path}/{i}", arrays) for i, v in enumerate(value)]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _unflatten(value: Any, arrays: Any) -> Any:
+    if isinstance(value, dict):
+        if set(value) == {"__array__"}:
+            return arrays[value["__array__"]]
+        return {k: _unflatten(v, arrays) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_unflatten(v, arrays) for v in value]
+    return value
+
+
+def checkpoint_dir(run_dir: Path, iteration: int) -> Path:
+    return Path(run_dir) / "checkpoints" / f"ckpt-{iteration:06d}"
+
+
+def save_checkpoint(run_dir: Path, iteration: int, state: dict, meta: dict) -> Path:
+    """Atomically write ``state`` (nested arrays/values) and ``meta`` (JSON) for an iteration."""
+    final = checkpoint_dir(run_dir, iteration)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=".tmp-", dir=final.parent))
+    try:
+        arrays: dict[str, np.ndarray] = {}
+        tree = _flatten(state, "state", arrays)
+        with open(tmp / "state.npz", "wb") as f:
+            np.savez(f, **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+        doc = {"format": FORMAT, "iteration": iteration, "meta": meta, "state": tree}
+        with open(tmp / "meta.json", "w") as f:
+            json.dump(doc, f, indent=1)
+            f.flush()
+            os.fsync(f.fileno())
+        if final.exists():  # same iteration written again (e.g. final == periodic)
+            shutil.rmtree(final)
+        os.replace(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return final
+
+
+def latest_checkpoint(run_dir: Path) -> Path:
+    """The newest complete checkpoint of a run; ``CheckpointError`` when there is none."""
+    folder = Path(run_dir) / "checkpoints"
+    found = sorted(p for p in folder.glob("ckpt-*") if (p / "meta.json").is_file())
+    if not found:
+        raise CheckpointError(f"no checkpoint in {folder}")
+    return found[-1]
+
+
+def load_checkpoint(path: Path) -> tuple[int, dict, dict]:
+    """(iteration, state, meta) of a checkpoint directory; clear errors for bad ones."""
+    path = Path(path)
+    try:
+        with open(path / "meta.json") as f:
+            doc = json.load(f)
+    except FileNotFoundError:
+        raise CheckpointError(f"{path} is not a checkpoint (no meta.json)") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise CheckpointError(f"corrupt checkpoint {path}: meta.json: {err}") from None
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+        raise CheckpointError(f"{path} is not a {FORMAT} checkpoint")
+    try:
+        with np.load(path / "state.npz", allow_pickle=False) as npz:
+            arrays = {k: npz[k] for k in npz.files}
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
+        raise CheckpointError(f"corrupt checkpoint {path}: state.npz: {err}") from None
+    try:
+        state = _unflatten(doc["state"], arrays)
+        return int(doc["iteration"]), state, doc["meta"]
+    except (KeyError, TypeError, ValueError) as err:
+        raise CheckpointError(f"corrupt checkpoint {path}: {err}") from None

@@ -1,0 +1,104 @@
+import json
+
+import numpy as np
+import pytest
+
+from bges.checkpoint import (
+    CheckpointError,
+    latest_checkpoint,
+    load_checkpoint,
+    save_checkpoint,
+)
+from bges.config import Config, ConfigError, build_config, from_mapping, to_toml, validate
+
+
+def _state():
+    return {
+        "theta": np.arange(4.0),
+        "rng": np.random.default_rng(0).bit_generator.state,
+        "optimizer": {"m": np.ones(4), "t": 3},
+        "reference": [np.zeros((2, 3), np.float32), np.ones((1, 3), np.float32)],
+        "regularizer": None,
+    }
+
+
+def test_checkpoint_round_trip_without_pickle(tmp_path):
+    path = save_checkpoint(tmp_path, 7, _state(), {"config": {"seed": 1}})
+    assert path.name == "ckpt-000007"
+    assert sorted(p.name for p in path.iterdir()) == ["meta.json", "state.npz"]
+    it, state, meta = load_checkpoint(latest_checkpoint(tmp_path))
+    assert it == 7 and meta == {"config": {"seed": 1}}
+    np.testing.assert_array_equal(state["theta"], np.arange(4.0))
+    assert state["optimizer"]["t"] == 3 and state["regularizer"] is None
+    assert state["reference"][1].dtype == np.float32
+    rng = np.random.default_rng(5)
+    rng.bit_generator.state = state["rng"]
+    assert rng.random() == np.random.default_rng(0).random()
+
+
+def test_latest_checkpoint_ignores_unfinished_writes(tmp_path):
+    save_checkpoint(tmp_path, 2, _state(), {})
+    (tmp_path / "checkpoints" / ".tmp-abc").mkdir()
+    (tmp_path / "checkpoints" / "ckpt-000009").mkdir()  # no meta.json: incomplete
+    assert latest_checkpoint(tmp_path).name == "ckpt-000002"
+    assert not list((tmp_path / "checkpoints").glob(".tmp-*/*"))
+
+
+def test_corrupt_and_foreign_checkpoints_give_clear_errors(tmp_path):
+    with pytest.raises(CheckpointError, match="no checkpoint"):
+        latest_checkpoint(tmp_path)
+    path = save_checkpoint(tmp_path, 1, _state(), {})
+    (path / "state.npz").write_bytes(b"not a zip")
+    with pytest.raises(CheckpointError, match="corrupt checkpoint"):
+        load_checkpoint(path)
+    (path / "meta.json").write_text(json.dumps({"format": "other/9"}))
+    with pytest.raises(CheckpointError, match="is not a bges-checkpoint/1"):
+        load_checkpoint(path)
+    (path / "meta.json").write_text("{truncated")
+    with pytest.raises(CheckpointError, match="meta.json"):
+        load_checkpoint(path)
+
+
+def test_config_toml_round_trip_and_overrides(tmp_path):
+    cfg = build_config(None, ["beta=-0.25", "env=bges/Point-v0", "hidden_sizes=[8, 8]"])
+    assert cfg.beta == -0.25 and cfg.env == "bges/Point-v0" and cfg.hidden_sizes == (8, 8)
+    f = tmp_path / "c.toml"
+    f.write_text(to_toml(cfg))
+    assert build_config(str(f)) == cfg
+    assert build_config(str(f), ["seed=4"]).seed == 4
+
+
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        (["sigma=0"], "sigma must be > 0"),
+        (["beta=1.5"], r"beta must be in \[-1, 1\]"),
+        (["num_workers=0"], "num_workers must be >= 1"),
+        (["embedding=velocity"], "unknown embedding"),
+        (["regularizer=mmd"], "unknown regularizer"),
+        (["learning_rate=0.1"], "unknown config key 'learning_rate'"),
+        (["iterations=ten"], "expects int"),
+        (["num_perturbations=7"], "even number"),
+        (["beta"], "key=value"),
+    ],
+)
+def test_bad_config_values_are_named(overrides, message):
+    with pytest.raises(ConfigError, match=message):
+        build_config(None, overrides)
+
+
+def test_malformed_toml_and_missing_config(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("beta = [")
+    with pytest.raises(ConfigError, match="malformed TOML"):
+        build_config(str(bad))
+    with pytest.raises(ConfigError, match="not a file nor a shipped config"):
+        build_config("no-such-config")
+
+
+def test_config_is_frozen_and_es_zeroes_beta():
+    cfg = validate(from_mapping({"algo": "es", "beta": 0.7}))
+    assert cfg.effective_beta == 0.0
+    with pytest.raises(AttributeError):
+        cfg.beta = 0.1  # type: ignore[misc]
+    assert Config().effective_beta == 0.5
