@@ -104,7 +104,7 @@ class LinearPolicy:
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """``obs`` normalised, shape ``(obs_dim,)`` → action ``(act_dim,)`` within bounds."""
-        return np.clip(self._w @ obs + self._b, self.low, self.high)
+        return np.minimum(np.maximum(self._w @ obs + self._b, self.low), self.high)
 
 
 class MLPPolicy:
@@ -152,7 +152,7 @@ class MLPPolicy:
         for w, b in self._layers[:-1]:
             h = np.tanh(w @ h + b)
         w, b = self._layers[-1]
-        return np.clip(w @ h + b, self.low, self.high)
+        return np.minimum(np.maximum(w @ h + b, self.low), self.high)
 
 
 def make_policy(

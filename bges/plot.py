@@ -1,0 +1,127 @@
+"""``bges-plot``: learning curves across seeds and, for Point runs, policy paths in the plane.
+
+Runs are grouped by their resolved config with the seed (and settings that do not change
+results, such as the worker count) left out; each group is one curve: the median eval
+return over seeds against timesteps, with the min–max range shaded. Curves of different
+seeds are put on a common timestep grid by linear interpolation.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pyarrow.parquet as pq  # noqa: E402
+from matplotlib.patches import Rectangle  # noqa: E402
+
+from bges.checkpoint import latest_checkpoint, load_checkpoint  # noqa: E402
+from bges.config import ConfigError, from_mapping, load_toml  # noqa: E402
+
+NOT_GROUPED = {"seed", "num_workers", "cpus_per_worker", "chunk_pairs", "checkpoint_every"}
+
+
+def load_run(run_dir: Path) -> tuple[dict, dict[str, np.ndarray]]:
+    """(resolved config dict, metrics columns) of a run directory."""
+    cfg_path, metrics_path = run_dir / "config.toml", run_dir / "metrics.parquet"
+    if not cfg_path.is_file() or not metrics_path.is_file():
+        raise ConfigError(f"{run_dir} is not a run directory (no config.toml/metrics.parquet)")
+    cfg = load_toml(cfg_path)
+    table = pq.read_table(metrics_path)
+    return cfg, {name: table.column(name).to_numpy() for name in table.column_names}
+
+
+def group_runs(runs: list[tuple[Path, dict, dict]]) -> dict[str, list[tuple[Path, dict, dict]]]:
+    """Group runs by config minus seed; labels name only the keys that differ."""
+    keys = [
+        tuple(sorted((k, str(v)) for k, v in cfg.items() if k not in NOT_GROUPED))
+        for _, cfg, _ in runs
+    ]
+    varying = sorted({k for key in keys for k, v in key if len({dict(o)[k] for o in keys}) > 1})
+    groups: dict[str, list] = {}
+    for key, run in zip(keys, runs, strict=True):
+        d = dict(key)
+        label = " ".join(f"{k}={d[k]}" for k in varying) or d.get("algo", "run")
+        groups.setdefault(label, []).append(run)
+    return groups
+
+
+def _band(curves: list[tuple[np.ndarray, np.ndarray]], points: int = 100):
+    end = min(x[-1] for x, _ in curves)
+    start = max(x[0] for x, _ in curves)
+    grid = np.linspace(start, end, points) if end > start else np.array([start])
+    ys = np.array([np.interp(grid, x, y) for x, y in curves])
+    return grid, np.median(ys, axis=0), ys.min(axis=0), ys.max(axis=0)
+
+
+def _path(traj, horizon: int) -> np.ndarray:
+    """A BEM-shaped helper: the (x, y) path padded to H + 1 points, flattened."""
+    pos = traj.positions
+    if pos.shape[0] < horizon + 1:
+        pos = np.concatenate([pos, np.repeat(pos[-1:], horizon + 1 - pos.shape[0], axis=0)])
+    return pos.ravel()
+
+
+def _draw_walls(ax, env) -> None:
+    """Draw every colliding box geom of the MuJoCo model, projected on the plane."""
+    model = env.unwrapped.model
+    for g in range(model.ngeom):
+        if model.geom_type[g] == 6 and model.geom_contype[g] | model.geom_conaffinity[g]:
+            (x, y), (hx, hy) = model.geom_pos[g][:2], model.geom_size[g][:2]
+            ax.add_patch(Rectangle((x - hx, y - hy), 2 * hx, 2 * hy, color="0.3"))
+
+
+def plot_trajectories(ax, runs: list[tuple[Path, dict, dict]], episodes: int = 3) -> None:
+    from bges.evaluate import policy_from_state
+    from bges.rollout import build_policy, make_env, rollout
+
+    env = None
+    for i, (run_dir, cfg_dict, _) in enumerate(runs):
+        cfg = from_mapping(cfg_dict)
+        env = env or make_env(cfg.env, cfg.horizon)
+        _, state, _ = load_checkpoint(latest_checkpoint(run_dir))
+        policy = build_policy(cfg)
+        theta, mean, std = policy_from_state(state, cfg)
+        for e in range(episodes):
+            r = rollout(env, policy, theta, mean, std, cfg.horizon, 10_000 + e, _path)
+            xy = r.embedding.reshape(-1, 2)
+            ax.plot(xy[:, 0], xy[:, 1], color=f"C{i}", alpha=0.7,
+                    label=f"{run_dir.name} ({r.reward:.0f})" if e == 0 else None)  # fmt: skip
+    if env is not None:
+        _draw_walls(ax, env)
+        goal = getattr(env.unwrapped, "goal", None)
+        if goal is not None:
+            ax.plot(*np.asarray(goal)[:2], marker="*", ms=15, color="gold", mec="k")
+        env.close()
+    ax.set_aspect("equal")
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+    ax.legend(fontsize=6)
+
+
+def plot_runs(run_dirs: list[Path], output: Path, trajectories: bool = False) -> None:
+    """Write a PNG with the learning curves of ``run_dirs`` (and Point paths if asked)."""
+    runs = [(d, *load_run(d)) for d in run_dirs]
+    groups = group_runs(runs)
+    ncols = 2 if trajectories else 1
+    fig, axes = plt.subplots(1, ncols, figsize=(6.5 * ncols, 4.2), squeeze=False)
+    ax = axes[0, 0]
+    for i, (label, members) in enumerate(sorted(groups.items())):
+        curves = [(m["timesteps_total"], m["eval_return"]) for _, _, m in members]
+        grid, med, lo, hi = _band(curves)
+        ax.plot(grid, med, color=f"C{i}", label=f"{label} (n={len(members)})")
+        ax.fill_between(grid, lo, hi, color=f"C{i}", alpha=0.2)
+    ax.set_xlabel("timesteps")
+    ax.set_ylabel("eval return (median, min–max over seeds)")
+    ax.set_title(runs[0][1].get("env", ""))
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    if trajectories:
+        plot_trajectories(axes[0, 1], runs)
+    fig.tight_layout()
+    output.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(output, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,94 @@
+"""The command line: bad input is one line on stderr and exit code 2; good input runs."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+
+import pyarrow.parquet as pq
+import pytest
+
+from bges.cli import eval_main, train_main
+
+TINY = [
+    "--set", "horizon=30", "--set", "num_perturbations=4", "--set", "iterations=2",
+    "--set", "noise_size=50000", "--set", "num_features=50", "--set", "dual_steps=5",
+    "--set", "checkpoint_every=1", "--no-progress",
+]  # fmt: skip
+
+
+def _one_line_error(capsys, code, needle):
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert needle in err, err
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--set", "env=NoSuchEnv-v0"], "unknown env id 'NoSuchEnv-v0'"),
+        (["--set", "sigma=-1"], "sigma must be > 0"),
+        (["--set", "beta=2"], "beta must be in [-1, 1]"),
+        (["--set", "num_workers=0"], "num_workers must be >= 1"),
+        (["--set", "embedding=nope"], "unknown embedding 'nope'"),
+        (["--set", "regularizer=nope"], "unknown regularizer 'nope'"),
+        (["--set", "colour=red"], "unknown config key 'colour'"),
+        (["--frobnicate"], "unrecognized arguments"),
+        (["--set", "expert=missing.npz", "--set", "beta=-0.5"], "expert 'missing.npz'"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(capsys, tmp_path, args, needle):
+    out = tmp_path / "run"
+    _one_line_error(capsys, train_main([*args, "--out", str(out)]), needle)
+    assert not out.exists()  # nothing created
+
+
+def test_malformed_toml(capsys, tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("sigma = = 1")
+    _one_line_error(capsys, train_main(["--config", str(bad)]), "malformed TOML")
+
+
+def test_existing_run_dir_is_not_overwritten(capsys, tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "notes.txt").write_text("precious")
+    _one_line_error(capsys, train_main(["--out", str(run)]), "exists and is not empty")
+    assert (run / "notes.txt").read_text() == "precious"
+    assert sorted(p.name for p in run.iterdir()) == ["notes.txt"]
+
+
+def test_resume_without_checkpoint_and_eval_without_run(capsys, tmp_path):
+    (tmp_path / "empty").mkdir()
+    _one_line_error(capsys, train_main(["--resume", str(tmp_path / "empty")]), "no checkpoint")
+    _one_line_error(capsys, eval_main([str(tmp_path / "nothing")]), "no checkpoint")
+
+
+def test_installed_script_exit_code():
+    exe = shutil.which("bges-train")
+    assert exe, "bges-train is not installed"
+    proc = subprocess.run(
+        [exe, "--set", "beta=9"], capture_output=True, text=True, timeout=120
+    )  # fmt: skip
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == "bges-train: error: beta must be in [-1, 1], got 9.0"
+
+
+def test_train_resume_extend_and_eval(ray_session, capsys, tmp_path):
+    run = tmp_path / "run"
+    assert train_main([*TINY, "--out", str(run)]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["iteration"] == 2
+    # finished: resuming needs more iterations; other keys cannot change
+    _one_line_error(capsys, train_main(["--resume", str(run)]), "already has 2 iterations")
+    _one_line_error(
+        capsys, train_main(["--resume", str(run), "--set", "beta=0.1"]), "cannot change beta"
+    )
+    assert train_main(["--resume", str(run), "--set", "iterations=3", "--no-progress"]) == 0
+    capsys.readouterr()
+    assert pq.read_table(run / "metrics.parquet").num_rows == 3
+    assert eval_main([str(run), "--episodes", "2"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["checkpoint"].endswith("ckpt-000003") and len(result["returns"]) == 2

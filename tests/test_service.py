@@ -1,0 +1,142 @@
+"""The Ray service: master actor, rollout workers, driver outputs, faults and resume."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from bges.checkpoint import latest_checkpoint, load_checkpoint
+from bges.config import Config
+from bges.metrics import METRIC_COLUMNS
+
+SWIMMER = dict(
+    env="Swimmer-v5",
+    horizon=40,
+    num_perturbations=8,
+    iterations=3,
+    num_features=100,
+    dual_steps=20,
+    noise_size=100_000,
+    checkpoint_every=2,
+    seed=1,
+    num_workers=2,
+)
+
+
+def _columns(path) -> dict[str, np.ndarray]:
+    table = pq.read_table(path)
+    return {name: table.column(name).to_numpy(zero_copy_only=False) for name in table.column_names}
+
+
+def _train(ray_session, run_dir, **kw):
+    from workers.driver import train
+
+    return train(Config(**{**SWIMMER, **kw}), run_dir, progress=False)
+
+
+def test_train_writes_metrics_embeddings_tensorboard_and_checkpoints(ray_session, tmp_path):
+    run = tmp_path / "run"
+    summary = _train(ray_session, run)
+    assert summary["iteration"] == 3
+    metrics = _columns(run / "metrics.parquet")
+    assert list(metrics) == list(METRIC_COLUMNS)
+    assert metrics["iteration"].tolist() == [0, 1, 2]
+    assert (np.diff(metrics["timesteps_total"]) > 0).all()
+    assert (metrics["steps_per_s"] > 0).all() and np.isfinite(metrics["eval_return"]).all()
+    assert np.abs(metrics["wd_mean"]).sum() > 0  # BGES computed WD scores
+    emb = _columns(run / "embeddings.parquet")
+    assert len(emb["iteration"]) == 3 * (8 + 1)  # 8 perturbed + 1 centre rollout per iteration
+    assert len(emb["embedding"][0]) == 40  # reward-to-go, horizon 40
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(run / "tb"))
+    acc.Reload()
+    assert "eval_return" in acc.Tags()["scalars"]
+    assert len(acc.Scalars("wd_mean")) == 3
+    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == [
+        "ckpt-000002",
+        "ckpt-000003",
+    ]
+    assert (run / "config.toml").is_file()
+    # the two workers are separate processes
+    pids = {loc["pid"] for loc in summary["worker_locations"]}
+    assert len(pids) == 2
+
+
+def test_resumed_run_reproduces_an_uninterrupted_run_bit_for_bit(ray_session, tmp_path):
+    full, part = tmp_path / "full", tmp_path / "part"
+    _train(ray_session, full, iterations=4)
+    _train(ray_session, part, iterations=2)
+    iteration, state, meta = load_checkpoint(latest_checkpoint(part))
+    assert iteration == 2
+    from workers.driver import train
+
+    cfg = Config(**{**SWIMMER, "iterations": 4})
+    train(cfg, part, state=state, start_iteration=iteration, progress=False)
+    a = _columns(full / "metrics.parquet")
+    b = _columns(part / "metrics.parquet")
+    assert b["iteration"].tolist() == [0, 1, 2, 3]
+    np.testing.assert_array_equal(a["eval_return"], b["eval_return"])
+    np.testing.assert_array_equal(a["reward_mean"], b["reward_mean"])
+    np.testing.assert_array_equal(a["wd_mean"], b["wd_mean"])
+    _, sa, _ = load_checkpoint(latest_checkpoint(full))
+    _, sb, _ = load_checkpoint(latest_checkpoint(part))
+    np.testing.assert_array_equal(sa["theta"], sb["theta"])
+    np.testing.assert_array_equal(sa["optimizer"]["m"], sb["optimizer"]["m"])
+
+
+def test_killed_worker_is_restarted_and_its_work_redispatched(ray_session):
+    import ray
+
+    from workers.master import Master
+
+    cfg = Config(**{**SWIMMER, "horizon": 1000, "num_perturbations": 40, "chunk_pairs": 1})
+    reference = Master.remote(cfg)
+    expected = ray.get(reference.run_iteration.remote())["info"]
+    expected_theta = ray.get(reference.theta.remote())
+    ray.kill(reference)
+
+    master = Master.remote(cfg)
+    victim = ray.get(master.worker_locations.remote())[0]["pid"]
+    ref = master.run_iteration.remote()
+    time.sleep(0.8)  # mid-iteration: 40 rollouts of 1000 steps take a few seconds
+    os.kill(victim, signal.SIGKILL)
+    out = ray.get(ref, timeout=120)
+    assert out["worker_failures"] >= 1
+    assert ray.get(master.failures_total.remote()) == out["worker_failures"]
+    new_pids = {loc["pid"] for loc in ray.get(master.worker_locations.remote())}
+    assert victim not in new_pids and len(new_pids) == 2  # Ray restarted the process
+    # re-dispatched rollouts are the same rollouts: the iteration is unchanged
+    assert out["info"].eval_return == expected.eval_return
+    assert out["info"].reward_mean == expected.reward_mean
+    np.testing.assert_array_equal(ray.get(master.theta.remote()), expected_theta)
+    # the next iteration runs on the restarted worker
+    assert ray.get(master.run_iteration.remote(), timeout=60)["info"].iteration == 1
+    ray.kill(master)
+
+
+def test_nan_returns_drop_pairs_and_training_goes_on(ray_session, tmp_path):
+    summary = _train(
+        ray_session,
+        tmp_path / "nan",
+        env="nan_env:nan_env/NaNPoint-v0",
+        horizon=10,
+        embedding="final_state",
+        num_perturbations=16,
+    )
+    metrics = _columns(tmp_path / "nan" / "metrics.parquet")
+    assert summary["dropped_pairs"] == metrics["dropped_pairs"].sum() > 0
+    assert (metrics["dropped_pairs"] < 8).all()  # only odd-seeded pairs are dropped
+    assert metrics["iteration"].tolist() == [0, 1, 2]
+    assert "dropped" in (tmp_path / "nan" / "train.log").read_text()
+
+
+@pytest.mark.parametrize("embedding", ["final_state", "states", "actions", "x_displacement"])
+def test_every_embedding_runs_through_the_service(ray_session, tmp_path, embedding):
+    summary = _train(ray_session, tmp_path / embedding, embedding=embedding, iterations=1)
+    assert summary["iteration"] == 1

@@ -1,0 +1,124 @@
+"""The ask/tell strategy (Alg. 7) in one process, on toy problems without environments."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from toy import evaluate_toy
+
+from bges.config import Config
+from bges.noise import NoiseTable
+from bges.strategy import BGES
+
+
+def _cfg(**kw) -> Config:
+    base = dict(
+        sigma=0.1,
+        lr=0.05,
+        l2=0.0,
+        num_perturbations=40,
+        num_features=200,
+        dual_steps=50,
+        noise_size=200_000,
+        seed=3,
+        embedding="final_state",
+        obs_norm=False,
+    )
+    base.update(kw)
+    return Config(**base)
+
+
+def _run(strategy, noise, reward_fn, embed_fn, iterations):
+    infos = []
+    for _ in range(iterations):
+        ask = strategy.ask()
+        infos.append(strategy.tell(ask, evaluate_toy(ask, noise, reward_fn, embed_fn)))
+    return infos
+
+
+def test_es_solves_a_20d_quadratic():
+    target = np.linspace(-1.0, 1.0, 20)
+    noise = NoiseTable.from_seed(20, size=200_000, seed=0)
+    s = BGES(_cfg(algo="es"), 20, obs_dim=1, noise=noise)
+
+    def reward(t):
+        return -float(np.sum((t - target) ** 2))
+
+    start = reward(s.theta)
+    _run(s, noise, reward, lambda t: t[:2], 300)
+    assert reward(s.theta) > 0.01 * start  # 99 % of the initial gap closed
+    np.testing.assert_allclose(s.theta, target, atol=0.15)
+
+
+def test_ask_tell_is_deterministic_for_a_seed():
+    noise = NoiseTable.from_seed(5, size=100_000, seed=0)
+    thetas = []
+    for _ in range(2):
+        s = BGES(_cfg(beta=0.5), 5, obs_dim=1, noise=noise)
+        _run(s, noise, lambda t: -float(np.sum(t**2 - t)), lambda t: t[:2], 5)
+        thetas.append(s.theta)
+    np.testing.assert_array_equal(thetas[0], thetas[1])
+    s = BGES(_cfg(beta=0.5, seed=4), 5, obs_dim=1, noise=noise)
+    _run(s, noise, lambda t: -float(np.sum(t**2 - t)), lambda t: t[:2], 5)
+    assert not np.array_equal(s.theta, thetas[0])
+
+
+def test_repulsion_pushes_the_embedding_away_from_the_reference():
+    """β > 0 with a flat reward: the policy's embedding moves away from where it was."""
+    noise = NoiseTable.from_seed(4, size=100_000, seed=0)
+    s = BGES(_cfg(beta=1.0, lr=0.05), 4, obs_dim=1, noise=noise)
+    _run(s, noise, lambda t: 0.0, lambda t: t[:2], 30)
+    assert np.linalg.norm(s.theta[:2]) > 0.5
+    # with β = 0 and a flat reward nothing systematic happens
+    s0 = BGES(_cfg(beta=0.0, lr=0.05), 4, obs_dim=1, noise=noise)
+    _run(s0, noise, lambda t: 0.0, lambda t: t[:2], 30)
+    assert np.linalg.norm(s0.theta[:2]) < 0.05
+
+
+def test_attraction_pulls_the_embedding_toward_a_target_set():
+    """β < 0 against expert embeddings (imitation): the embedding moves to the targets."""
+    rng = np.random.default_rng(0)
+    target = np.array([1.5, -1.0])
+    expert = (target + 0.05 * rng.standard_normal((30, 2))).astype(np.float32)
+    noise = NoiseTable.from_seed(4, size=100_000, seed=0)
+    s = BGES(_cfg(beta=-1.0, lr=0.05), 4, obs_dim=1, noise=noise, expert_embeddings=expert)
+    start = np.linalg.norm(s.theta[:2] - target)
+    _run(s, noise, lambda t: 0.0, lambda t: t[:2], 80)
+    assert np.linalg.norm(s.theta[:2] - target) < 0.25 * start
+
+
+def test_non_finite_pairs_are_dropped_and_counted():
+    noise = NoiseTable.from_seed(3, size=10_000, seed=0)
+    s = BGES(_cfg(algo="es", num_perturbations=10), 3, obs_dim=1, noise=noise)
+    ask = s.ask()
+    res = evaluate_toy(ask, noise, lambda t: float(np.sum(t)), lambda t: t[:2])
+    res.rewards[1, 0] = np.nan
+    res.rewards[3, 1] = np.inf
+    info = s.tell(ask, res)
+    assert info.dropped_pairs == 2 and s.dropped_pairs_total == 2
+    assert np.isfinite(s.theta).all() and info.grad_norm > 0
+
+
+def test_state_dict_round_trip_continues_bit_for_bit():
+    noise = NoiseTable.from_seed(4, size=100_000, seed=0)
+    cfg = _cfg(beta=0.5)
+
+    def reward(t):
+        return -float(np.sum((t - 1) ** 2))
+
+    a = BGES(cfg, 4, obs_dim=1, noise=noise)
+    _run(a, noise, reward, lambda t: t[:2], 3)
+    b = BGES(cfg, 4, obs_dim=1, noise=noise)
+    b.load_state_dict(a.state_dict())
+    _run(a, noise, reward, lambda t: t[:2], 3)
+    _run(b, noise, reward, lambda t: t[:2], 3)
+    np.testing.assert_array_equal(a.theta, b.theta)
+
+
+def test_tell_rejects_results_of_another_iteration():
+    noise = NoiseTable.from_seed(3, size=10_000, seed=0)
+    s = BGES(dataclasses.replace(_cfg(), algo="es"), 3, obs_dim=1, noise=noise)
+    ask = s.ask()
+    s.tell(ask, evaluate_toy(ask, noise, lambda t: 0.0, lambda t: t[:2]))
+    with pytest.raises(ValueError, match="iteration 0"):
+        s.tell(ask, evaluate_toy(ask, noise, lambda t: 0.0, lambda t: t[:2]))

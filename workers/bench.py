@@ -1,0 +1,92 @@
+"""``bges-bench service``: parallel efficiency, master overhead and bytes per rollout.
+
+- ``parallel_efficiency``: env steps/s of whole BGES iterations with W workers divided by
+  W × the steps/s of a bare single-process loop of the same policy and env (plain
+  ``env.step(policy.act(obs))``, no recording), both measured in this run.
+- ``master_overhead_frac``: share of iteration wall time in which the workers were not
+  rolling out: 1 − (mean worker busy time) / (iteration wall time). It includes the
+  master's test-function update and gradient step, dispatch latency and the tail of the
+  last chunks; ``update_frac`` and ``dispatch_frac`` split it.
+- ``bytes_per_rollout``: pickled bytes of the workers' results per rollout, next to the
+  embedding's own bytes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+import ray
+
+from bges.config import Config
+from bges.rollout import build_policy, make_env
+from workers.driver import connect
+from workers.master import Master
+
+
+def bare_steps_per_s(cfg: Config, seconds: float = 2.0) -> float:
+    """Steps/s of a plain gymnasium loop with the run's policy (random small θ)."""
+    env = make_env(cfg.env, cfg.horizon)
+    policy = build_policy(cfg)
+    policy.set_params(0.1 * np.random.default_rng(0).standard_normal(policy.num_params))
+    mean, std = np.zeros(policy.obs_dim), np.ones(policy.obs_dim)
+    steps, episode = 0, 0
+    start = time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        obs, _ = env.reset(seed=episode)
+        for _ in range(cfg.horizon):
+            obs, _, terminated, truncated, _ = env.step(policy.act((obs - mean) / std))
+            steps += 1
+            if terminated or truncated:
+                break
+        episode += 1
+    elapsed = time.perf_counter() - start
+    env.close()
+    return steps / elapsed
+
+
+def bench_service(cfg: Config, iterations: int = 4) -> dict:
+    """Run ``iterations`` timed BGES iterations (after one warm-up) on ``cfg``'s env."""
+    cfg = dataclasses.replace(cfg, iterations=iterations + 1)
+    bare = [bare_steps_per_s(cfg)]
+    started = connect(None, cfg)
+    master = Master.remote(cfg)
+    try:
+        ray.get(master.run_iteration.remote())  # warm-up: imports, first WD fit
+        outs, t0 = [], time.perf_counter()
+        for _ in range(iterations):
+            outs.append(ray.get(master.run_iteration.remote()))
+        wall = time.perf_counter() - t0
+    finally:
+        ray.kill(master)
+        if started:
+            ray.shutdown()
+    bare.append(bare_steps_per_s(cfg))
+    steps = sum(o["info"].timesteps for o in outs)
+    it_s = np.array([o["iteration_s"] for o in outs])
+    busy = np.array([np.mean(o["busy_s"]) for o in outs])
+    update = np.array([o["update_s"] for o in outs])
+    rollouts = sum(o["rollouts"] for o in outs)
+    embed_bytes = int(outs[0]["embeddings"]["embeddings"].shape[-1]) * 4
+    bare_sps = float(np.mean(bare))
+    sps = steps / wall
+    return {
+        "env": cfg.env,
+        "num_workers": cfg.num_workers,
+        "num_perturbations": cfg.num_perturbations,
+        "horizon": cfg.horizon,
+        "embedding": cfg.embedding,
+        "iterations_timed": iterations,
+        "bare_steps_per_s": bare_sps,
+        "bare_steps_per_s_before_after": [float(b) for b in bare],
+        "bges_steps_per_s": sps,
+        "parallel_efficiency": sps / (cfg.num_workers * bare_sps),
+        "iteration_s_mean": float(it_s.mean()),
+        "master_overhead_frac": float(np.mean(1.0 - busy / it_s)),
+        "update_frac": float(np.mean(update / it_s)),
+        "dispatch_frac": float(np.mean(1.0 - busy / it_s - update / it_s)),
+        "bytes_per_rollout": sum(o["bytes_returned"] for o in outs) / rollouts,
+        "embedding_bytes": embed_bytes,
+        "bytes_target": 2 * embed_bytes + 256,
+    }
