@@ -11,13 +11,20 @@ import importlib
 import json
 import sys
 import time
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
 from bges.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint
-from bges.config import Config, ConfigError, build_config, from_mapping, parse_set, validate
+from bges.config import (
+    PACKAGE_DIR,
+    Config,
+    ConfigError,
+    build_config,
+    from_mapping,
+    parse_set,
+    validate,
+)
 
 # keys that may change when a run is resumed without changing its results
 RESUMABLE_KEYS = {"iterations", "checkpoint_every", "num_workers", "cpus_per_worker", "chunk_pairs"}
@@ -59,10 +66,10 @@ def load_expert(spec: str) -> np.ndarray | None:
         return None
     path = Path(spec)
     if not path.is_file():
-        shipped = resources.files("bges") / "experts" / f"{spec.removesuffix('.npz')}.npz"
+        shipped = PACKAGE_DIR / "experts" / f"{spec.removesuffix('.npz')}.npz"
         if not shipped.is_file():
             raise ConfigError(f"expert {spec!r} is not a file nor a shipped expert")
-        path = Path(str(shipped))
+        path = shipped
     try:
         with np.load(path, allow_pickle=False) as npz:
             emb = np.asarray(npz["embeddings"], dtype=np.float32)

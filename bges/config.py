@@ -13,7 +13,6 @@ import json
 import math
 import sys
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +21,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
+PACKAGE_DIR = Path(__file__).resolve().parent  # shipped configs and experts live here
 ALGOS = ("bges", "es")
 REGULARIZERS = ("wd", "hellinger", "js", "kl", "tv")
 OPTIMIZERS = ("adam", "sgd")
@@ -172,7 +172,7 @@ def from_mapping(values: dict[str, Any], base: Config | None = None) -> Config:
 
 def shipped_configs() -> list[str]:
     """Names of the TOML configs shipped in ``bges/configs``."""
-    folder = resources.files("bges") / "configs"
+    folder = PACKAGE_DIR / "configs"
     return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
 
 
@@ -181,9 +181,9 @@ def resolve_config_path(spec: str) -> Path:
     path = Path(spec)
     if path.is_file():
         return path
-    shipped = resources.files("bges") / "configs" / f"{spec.removesuffix('.toml')}.toml"
+    shipped = PACKAGE_DIR / "configs" / f"{spec.removesuffix('.toml')}.toml"
     if shipped.is_file():
-        return Path(str(shipped))
+        return shipped
     names = ", ".join(shipped_configs())
     raise ConfigError(f"config {spec!r} is not a file nor a shipped config ({names})")
 

@@ -1,0 +1,47 @@
+"""Every shipped experiment config validates and runs a tiny iteration (not to convergence)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from bges.config import build_config, shipped_configs
+from bges.embeddings import get_embedding
+from bges.noise import NoiseTable, make_noise
+from bges.rollout import build_policy, evaluate_ask, make_env
+from bges.strategy import BGES
+
+TINY = ["num_perturbations=4", "horizon=20", "num_features=50", "dual_steps=5"]
+
+
+def test_the_paper_experiments_are_shipped():
+    assert {"swimmer", "point", "quadruped"} <= set(shipped_configs())
+
+
+@pytest.mark.parametrize("name", shipped_configs())
+@pytest.mark.parametrize("algo", ["bges", "es"])
+def test_shipped_config_runs_two_iterations(name, algo):
+    cfg = build_config(name, [*TINY, f"algo={algo}"])
+    policy = build_policy(cfg)
+    env = make_env(cfg.env, cfg.horizon)
+    noise = NoiseTable(make_noise(100_000, seed=0), policy.num_params)
+    strategy = BGES(cfg, policy.num_params, policy.obs_dim, noise)
+    embedding = get_embedding(cfg.embedding)
+    for it in range(2):
+        ask = strategy.ask()
+        info = strategy.tell(ask, evaluate_ask(env, policy, noise, ask, cfg.horizon, embedding))
+        assert info.iteration == it and np.isfinite(info.eval_return)
+        assert (info.wd_mean != 0.0) == (algo == "bges" and cfg.beta != 0.0)
+    assert not np.array_equal(strategy.theta, np.zeros(policy.num_params))
+    env.close()
+
+
+def test_point_config_uses_the_paper_hyper_parameters():
+    cfg = build_config("point")
+    assert (cfg.env, cfg.embedding, cfg.num_prev, cfg.horizon) == (
+        "bges/Point-v0",
+        "final_state",
+        2,
+        50,
+    )
+    assert dataclasses.replace(cfg, algo="es").effective_beta == 0.0
