@@ -49,7 +49,8 @@ class Config:
     iterations: int = 50  # T
     embedding: str = "reward_to_go"  # a BEM name or "module:function"
     regularizer: str = "wd"
-    gamma: float = 1.0  # γ of WD_γ, in standardised cost units (see bges.wasserstein)
+    gamma: float = 1.0  # γ of WD_γ in cost units (paper: 1); see relative_gamma
+    relative_gamma: bool = False  # True: γ is a fraction of the mean pairwise cost
     cost: str = "sqeuclidean"
     num_features: int = 1000  # D random features of λ1, λ2
     dual_steps: int = 100  # warm-started Alg. 1 steps per iteration

@@ -55,6 +55,7 @@ random subset of that size; per-point scores are still computed for every x.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -82,7 +83,15 @@ DIVERGENCES = ("hellinger", "js", "kl", "tv")
 REGULARIZERS = ("wd", *DIVERGENCES)
 # keywords of the WD regularizer that have no meaning for a density-ratio divergence;
 # make_regularizer drops them so that one configuration can build every regulariser.
-_WD_ONLY_KEYWORDS = ("gamma", "cost", "num_features", "steps", "lr", "warm_start")
+_WD_ONLY_KEYWORDS = (
+    "gamma",
+    "cost",
+    "num_features",
+    "steps",
+    "lr",
+    "warm_start",
+    "relative_gamma",
+)
 _CHUNK_ELEMENTS = 1 << 22
 _LOG2 = math.log(2.0)
 
@@ -305,28 +314,28 @@ class KDEDivergenceRegularizer:
 class HellingerRegularizer(KDEDivergenceRegularizer):
     """Squared Hellinger distance H²(P, Q) (see :class:`KDEDivergenceRegularizer`)."""
 
-    def __init__(self, input_dim: int, seed: int = 0, **kwargs) -> None:
+    def __init__(self, input_dim: int, seed: int = 0, **kwargs: Any) -> None:
         super().__init__(input_dim, "hellinger", seed, **kwargs)
 
 
 class JensenShannonRegularizer(KDEDivergenceRegularizer):
     """Jensen–Shannon divergence JS(P, Q) in nats (see :class:`KDEDivergenceRegularizer`)."""
 
-    def __init__(self, input_dim: int, seed: int = 0, **kwargs) -> None:
+    def __init__(self, input_dim: int, seed: int = 0, **kwargs: Any) -> None:
         super().__init__(input_dim, "js", seed, **kwargs)
 
 
 class KLRegularizer(KDEDivergenceRegularizer):
     """KL(P ‖ Q), P = perturbed, Q = reference (see :class:`KDEDivergenceRegularizer`)."""
 
-    def __init__(self, input_dim: int, seed: int = 0, **kwargs) -> None:
+    def __init__(self, input_dim: int, seed: int = 0, **kwargs: Any) -> None:
         super().__init__(input_dim, "kl", seed, **kwargs)
 
 
 class TVRegularizer(KDEDivergenceRegularizer):
     """Total variation TV(P, Q) (see :class:`KDEDivergenceRegularizer`)."""
 
-    def __init__(self, input_dim: int, seed: int = 0, **kwargs) -> None:
+    def __init__(self, input_dim: int, seed: int = 0, **kwargs: Any) -> None:
         super().__init__(input_dim, "tv", seed, **kwargs)
 
 
@@ -339,7 +348,7 @@ _CLASSES = {
 
 
 def make_regularizer(
-    name: str, input_dim: int, **kwargs
+    name: str, input_dim: int, **kwargs: Any
 ) -> WassersteinRegularizer | KDEDivergenceRegularizer:
     """Build a behavioural regulariser by name.
 
@@ -348,7 +357,7 @@ def make_regularizer(
             ``"hellinger"``, ``"js"``, ``"kl"``, ``"tv"`` (:class:`KDEDivergenceRegularizer`).
         input_dim: embedding dimension d.
         **kwargs: constructor keywords. For the divergences the WD-only keywords
-            (gamma, cost, num_features, steps, lr, warm_start) are dropped, so one
+            (gamma, cost, num_features, steps, lr, warm_start, relative_gamma) are dropped, so one
             configuration can build every regulariser; any other unknown keyword raises.
 
     Raises:

@@ -154,6 +154,7 @@ class BGES:
                 cfg.regularizer,
                 embed_dim,
                 gamma=cfg.gamma,
+                relative_gamma=cfg.relative_gamma,
                 cost=cfg.cost,
                 num_features=cfg.num_features,
                 steps=cfg.dual_steps,

@@ -48,21 +48,32 @@ Final value. After the ascent, λ2 is replaced on ν's support by its exact maxi
 λ1, the soft c-transform ``λ2ᶜ(y) = γ log E_μ exp((λ1(x) − C(x, y))/γ)`` (one half Sinkhorn
 step), for which the log-partition term is 0: ``WD ≈ E_μ λ1 − E_ν λ2ᶜ``. This can only raise
 the value above L(p), keeps it a lower bound on WD_γ, and λ1 (which scores new points) stays
-the random-feature test function. Measured (n = m = 100, d = 2 and 10; 80 × 160 reward-to-go
-vectors, d = 1000; γ from 0.01 to 1 × mean cost): 300 cold steps within 0.05% of the exact
-WD_γ, 100 cold steps within 3.5%.
+the random-feature test function. The update keeps the best of the ascent's end point, its
+start and p = 0 (all lower bounds; p = 0 gives ``−E_ν γ log E_μ exp(−C/γ) ≥ 0``), so the
+estimate is never negative and never worse than where the update began.
+
+Measured against POT's exact value (n = m = 100, d = 2 and 10; 150 × 120 in d = 5; 80 × 160
+reward-to-go vectors, d = 1000; γ from 0.01 to 1 × mean cost): 300 cold steps (the
+:func:`estimate_wd` default) within 0.04%, 100 cold steps within 3.2%. For γ = 1e-3 × mean
+cost the 300-step estimate lies between OT and OT + γ log n, as WD_γ must. With far smaller
+γ in standardised units (e.g. γ = 1 on reward-to-go vectors in the hundreds, γ_std ≈ 1e-6)
+100 steps reach ~80% of the unregularised OT and 1000 steps ~98%.
 
 Standardisation (inputs of any scale and dimension)
 ---------------------------------------------------
 All work happens in standardised units. With the pooled mean ``c`` of x ∪ y and the pooled
 RMS distance to it, ``s = sqrt(mean_i ‖z_i − c‖²)`` (one scalar; a floor guards identical
-sets and single points), the test functions see ``u = (x − c) / (s h)``, where the RBF length
-scale ``h = bandwidth · N^(−1/(d+4))`` (Scott's rule, N = n + m) is relative to the
-RMS radius. Because the radius is measured in the full norm, squared distances of
-standardised points are O(1) whatever d is (d = 1000 reward-to-go vectors included), so the
-bandwidth needs no extra √d factor. Costs are divided by their mean ``a`` over μ⊗ν (computed
-on centred inputs; ``a`` = 1 if every cost is 0), so standardised costs average 1 for every
-cost function and dimension. Since WD is homogeneous,
+sets and single points), the test functions see ``u = (x − c) / (s h)``, where the RBF
+length scale ``h = bandwidth · N^(−1/(d+4))`` (Scott's factor, N = n + m; ``bandwidth`` =
+0.5 by default) is relative to the RMS radius. Because that radius is measured in the full
+norm, squared distances of standardised points are O(1) whatever d is (d = 1000
+reward-to-go vectors included), so the bandwidth needs no extra √d factor. A narrower
+kernel gives a richer test-function class on a finite sample (measured: 0.5 is within
+0.04% where 1.0 loses up to 1.5% and 2.0 up to 4%); Scott's factor narrows it further where
+points are dense (low d, large N). Costs are divided by their mean ``a`` over μ⊗ν (computed
+on centred inputs, so large offsets cost no precision), so standardised costs average 1 for
+every cost function and dimension (if every cost is 0, WD_γ = 0 and any ``a`` is exact).
+Since WD is homogeneous,
 
     WD_γ(μ, ν; C) = a · WD_{γ/a}(μ, ν; C / a)        (exact, any a > 0),
 
@@ -71,15 +82,16 @@ most a·1e-12·log(nm)) and every value and score is mapped back to cost units b
 
 Minibatches. When n·m ≤ ``max_pairs`` (default 10⁶) every step uses the full product μ⊗ν;
 otherwise each step uses a random block of ``batch_size`` × ``batch_size`` pairs. The final
-value is evaluated on the full product (in row chunks) when n·m·d ≤ 2·10⁹, otherwise on a
-random block of that many pairs.
+value is evaluated on the full product (in row chunks) when n·m ≤ 10⁸ and n·m·d ≤ 2·10⁹,
+otherwise on a random block of that many pairs.
 
 Warm start. :class:`WassersteinRegularizer` starts each update from the previous (p_μ, p_ν)
-(rescaled by a_old / a_new so that λ keeps its value in cost units), as in Alg. 7. Measured
-on fresh samples each iteration (both low-d and d = 1000) a cold start reaches the same or a
-better value in 100 steps, because finite-sample potentials are sample-specific; pass
-``warm_start=False`` to start every update from 0. On the same (or slowly moving) data the
-warm start begins closer to the optimum.
+(rescaled by a_old / a_new so that λ keeps its value in cost units), as in Alg. 7. On the
+same data it begins closer to the optimum and keeps improving. With fresh samples every
+iteration (a drifting policy, 15 iterations of 100 steps, γ = 0.05 × mean cost) it was not
+better than a cold start: mean error −1.0% warm vs −0.01% cold in d = 2, −1.1% vs −0.8%
+for d = 1000 reward-to-go vectors, because finite-sample potentials are sample-specific;
+``warm_start=False`` starts every update from 0.
 """
 
 from __future__ import annotations
@@ -112,7 +124,8 @@ _GAMMA_STD_MIN = 1e-12
 _GAMMA_OPT_MIN = 1e-3  # smallest γ_std the ascent itself uses (see _ascend)
 _GAMMA_REF = 0.05  # γ_std below which the Adam step shrinks like sqrt(γ_std / γ_REF)
 _CHUNK_ELEMENTS = 1 << 22  # bound on temporaries of chunked computations (elements)
-_EVAL_BUDGET = 2e9  # the final value uses the full product when n·m·d is at most this
+_EVAL_PAIRS = 10**8  # the final value uses the full product when n·m ≤ this ...
+_EVAL_BUDGET = 2e9  # ... and n·m·d ≤ this; otherwise a random block of pairs
 _FEATURE_DTYPE = np.float32  # hot loop precision; values are re-evaluated in float64
 _FEATURE_CACHE_ELEMENTS = 1 << 24  # keep all features when (n + m)·D is at most this
 
@@ -396,6 +409,7 @@ class _Problem:
         bandwidth: float,
         max_pairs: int,
         rng: np.random.Generator,
+        relative_gamma: bool = False,
     ) -> None:
         n, m, d = x.shape[0], y.shape[0], x.shape[1]
         self.n, self.m, self.cost, self.features = n, m, cost, features
@@ -420,7 +434,7 @@ class _Problem:
         self.kappa = kappa
         with np.errstate(over="ignore", under="ignore", divide="ignore"):
             self.cost_scale = float(np.float64(scale) ** _COST_DEGREE[cost] * kappa)  # a
-            gamma_std = np.float64(gamma) / np.float64(self.cost_scale)
+            gamma_std = np.float64(gamma) / (1.0 if relative_gamma else np.float64(self.cost_scale))
         self.gamma_std = float(np.clip(gamma_std, _GAMMA_STD_MIN, 1.0 / _GAMMA_STD_MIN))
         self.costs = None if c_std is None else c_std / kappa
         self.phi_x = self.phi(self.ux) if keep_features else None
@@ -615,7 +629,7 @@ class WassersteinRegularizer:
 
     Args:
         input_dim: d, embedding dimension.
-        gamma: γ > 0 of WD_γ, in cost units (the paper uses γ = 1).
+        gamma: γ > 0 of WD_γ, in cost units (the paper uses γ = 1); see ``relative_gamma``.
         cost: ground cost, one of :data:`COSTS`.
         num_features: D random features (paper: 1000).
         steps: ascent steps per :meth:`update` (paper: 100 warm-start steps).
@@ -626,8 +640,10 @@ class WassersteinRegularizer:
         beta1, beta2, eps: Adam constants.
         max_pairs: largest n·m optimised on the full product; beyond it, minibatches.
         batch_size: rows and columns of a minibatch block.
-
         warm_start: start each update from the previous (p_μ, p_ν) (default, Alg. 7) or from 0.
+        relative_gamma: if True, ``gamma`` is in standardised units, i.e. a fraction of each
+            update's mean pairwise cost a (WD_{γ·a} is estimated); scale-free, e.g. for
+            reward-to-go embeddings in the hundreds, where γ = 1 in cost units is ≈ 1e-6 a.
 
     State (see :meth:`state_dict`): p_mu (D,), p_nu (D,) (coefficients of λ/a, i.e. in
     standardised units), the update count (it seeds the minibatch sampler), the
@@ -652,6 +668,7 @@ class WassersteinRegularizer:
         max_pairs: int = 1_000_000,
         batch_size: int = 256,
         warm_start: bool = True,
+        relative_gamma: bool = False,
     ) -> None:
         if int(input_dim) != input_dim or input_dim < 1:
             raise ValueError(f"input_dim must be a positive integer, got {input_dim!r}")
@@ -677,6 +694,7 @@ class WassersteinRegularizer:
         self.max_pairs = int(max_pairs)
         self.batch_size = int(batch_size)
         self.warm_start = bool(warm_start)
+        self.relative_gamma = bool(relative_gamma)
         self._features = _unit_features(self.input_dim, self.num_features, self.seed)
         self._params = np.zeros(2 * self.num_features)  # (p_μ, p_ν)
         self._adam = _Adam(2 * self.num_features, float(beta1), float(beta2), float(eps))
@@ -725,6 +743,7 @@ class WassersteinRegularizer:
             bandwidth=self.bandwidth,
             max_pairs=self.max_pairs,
             rng=rng,
+            relative_gamma=self.relative_gamma,
         )
         if self.num_updates > 0 and prob.cost_scale > 0 and self.cost_scale > 0:
             # keep λ in cost units when the standardisation moves: λ_std = λ_cost / a
@@ -734,7 +753,7 @@ class WassersteinRegularizer:
         self._adam.reset()  # the data changed: old moments would mis-scale the first steps
         start = self._params.copy()
         _ascend(prob, self._params, self._adam, self.steps, self.lr, self.batch_size, rng)
-        max_eval_pairs = max(self.max_pairs, int(_EVAL_BUDGET // self.input_dim))
+        max_eval_pairs = max(self.max_pairs, min(_EVAL_PAIRS, int(_EVAL_BUDGET // self.input_dim)))
         rows, cols = _evaluation_pairs(prob, max_eval_pairs, rng)
         # keep the best of the ascent's end point, its start and p = 0: every candidate is a
         # lower bound, so the update never reports (or keeps) a worse one than it began with
@@ -787,7 +806,6 @@ class WassersteinRegularizer:
         return self.cost_scale * (lambda1 - self.offset)
 
     # -- checkpoints -----------------------------------------------------------------------
-    _CONFIG_KEYS = ("gamma", "cost", "steps", "lr", "max_pairs", "batch_size", "bandwidth")
     _FEATURE_KEYS = ("input_dim", "num_features", "seed")
 
     def state_dict(self) -> dict[str, np.ndarray | float | int | str]:
@@ -811,6 +829,7 @@ class WassersteinRegularizer:
             "max_pairs": self.max_pairs,
             "batch_size": self.batch_size,
             "warm_start": int(self.warm_start),
+            "relative_gamma": int(self.relative_gamma),
             "p_mu": self.p_mu.copy(),
             "p_nu": self.p_nu.copy(),
             "num_updates": self.num_updates,
@@ -857,6 +876,7 @@ class WassersteinRegularizer:
             2 * size, float(state["beta1"]), float(state["beta2"]), float(state["eps"])
         )
         self.warm_start = bool(state["warm_start"])
+        self.relative_gamma = bool(state["relative_gamma"])
         self._params[:size] = arrays["p_mu"]
         self._params[size:] = arrays["p_nu"]
         self.center = arrays["center"].copy()
@@ -891,9 +911,9 @@ def estimate_wd(
         gamma: γ > 0, entropic regularisation in cost units.
         cost: ``"sqeuclidean"`` (default), ``"l1"`` or ``"l2"``.
         num_features: D random features.
-        steps: ascent steps; the default 300 is within 0.5% of the exact value on the
-            benchmark clouds of the tests (γ ≥ 0.01 × mean cost, ≤ 200 points, d ≤ 10, and
-            d = 1000 reward-to-go vectors).
+        steps: ascent steps; with the default 300 the estimate was within 0.1% of the exact
+            value on every cloud we measured with γ ≥ 0.01 × mean cost (≤ 200 points,
+            d ≤ 10, and 80 × 160 reward-to-go vectors of length 1000).
         seed: feature / minibatch seed.
 
     Returns:
