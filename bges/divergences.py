@@ -63,6 +63,7 @@ from numpy.typing import ArrayLike
 from bges.wasserstein import (
     WassersteinRegularizer,
     pooled_standardization,
+    squared_distances,
     validate_point_sets,
     validate_points,
 )
@@ -123,13 +124,6 @@ def divergence_integrand(log_ratio: ArrayLike, divergence: str) -> np.ndarray:
     raise ValueError(f"unknown divergence {divergence!r}; expected one of {DIVERGENCES}")
 
 
-def _sq_dists(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    sq = np.einsum("ij,ij->i", u, u)[:, None] + np.einsum("ij,ij->i", v, v)[None, :]
-    sq -= 2.0 * (u @ v.T)
-    np.maximum(sq, 0.0, out=sq)
-    return sq
-
-
 def _log_kde(points: np.ndarray, centres: np.ndarray, bandwidth: float) -> np.ndarray:
     """(len(points),) log of the mean Gaussian kernel exp(−‖z − c‖²/(2h²)) over the centres.
 
@@ -139,7 +133,7 @@ def _log_kde(points: np.ndarray, centres: np.ndarray, bandwidth: float) -> np.nd
     rows = max(1, _CHUNK_ELEMENTS // max(1, centres.shape[0]))
     scale = -0.5 / bandwidth**2
     for s in range(0, points.shape[0], rows):
-        logits = _sq_dists(points[s : s + rows], centres) * scale
+        logits = squared_distances(points[s : s + rows], centres) * scale
         top = logits.max(1)
         out[s : s + rows] = top + np.log(np.exp(logits - top[:, None]).mean(1))
     return out
@@ -150,7 +144,7 @@ def _median_distance(points: np.ndarray) -> float:
     if points.shape[0] < 2:
         return 0.0
     iu = np.triu_indices(points.shape[0], k=1)
-    return float(np.sqrt(np.median(_sq_dists(points, points)[iu])))
+    return float(np.sqrt(np.median(squared_distances(points, points)[iu])))
 
 
 class KDEDivergenceRegularizer:

@@ -195,7 +195,7 @@ def pooled_standardization(x: ArrayLike, y: ArrayLike) -> tuple[np.ndarray, floa
     return center, max(scale, floor)
 
 
-def _sq_dists(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+def squared_distances(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """(n, m) squared Euclidean distances via ‖u‖² + ‖v‖² − 2 u vᵀ, clipped at 0."""
     sq = np.einsum("ij,ij->i", u, u)[:, None] + np.einsum("ij,ij->i", v, v)[None, :]
     sq -= 2.0 * (u @ v.T)
@@ -206,9 +206,9 @@ def _sq_dists(u: np.ndarray, v: np.ndarray) -> np.ndarray:
 def _raw_cost(u: np.ndarray, v: np.ndarray, cost: str) -> np.ndarray:
     """(n, m) cost matrix of already-validated (and ideally centred) points."""
     if cost == "sqeuclidean":
-        return _sq_dists(u, v)
+        return squared_distances(u, v)
     if cost == "l2":
-        return np.sqrt(_sq_dists(u, v))
+        return np.sqrt(squared_distances(u, v))
     out = np.empty((u.shape[0], v.shape[0]))
     rows = max(1, _CHUNK_ELEMENTS // max(1, v.shape[0] * u.shape[1]))
     for start in range(0, u.shape[0], rows):  # chunks bound the (rows, m, d) temporary
