@@ -66,6 +66,8 @@ def test_train_writes_metrics_embeddings_tensorboard_and_checkpoints(ray_session
     # the two workers are separate processes
     pids = {loc["pid"] for loc in summary["worker_locations"]}
     assert len(pids) == 2
+    # each reads the noise table from the object store, not from a copy of its own
+    assert all(loc["noise_shared"] for loc in summary["worker_locations"])
 
 
 def test_resumed_run_reproduces_an_uninterrupted_run_bit_for_bit(ray_session, tmp_path):

@@ -34,8 +34,16 @@ class RolloutWorker:
         self.embedding = get_embedding(cfg.embedding)
 
     def where(self) -> dict:
-        """Node id and pid of this worker process (for placement checks and fault tests)."""
-        return {"node_id": ray.get_runtime_context().get_node_id(), "pid": os.getpid()}
+        """Node id and pid of this worker process (for placement checks and fault tests).
+
+        ``noise_shared`` is True when the noise table is the object store's read-only
+        buffer (zero-copy, one copy per node) rather than a private copy.
+        """
+        return {
+            "node_id": ray.get_runtime_context().get_node_id(),
+            "pid": os.getpid(),
+            "noise_shared": not self.noise.noise.flags.writeable,
+        }
 
     def run_pairs(self, ask: Ask, pair_ids: np.ndarray) -> dict:
         """Antithetic rollouts for ``pair_ids``; arrays in that order plus the busy time."""
