@@ -25,6 +25,7 @@ from bges.config import (
     parse_set,
     validate,
 )
+from bges.embeddings import get_embedding
 
 # keys that may change when a run is resumed without changing its results
 RESUMABLE_KEYS = {"iterations", "checkpoint_every", "num_workers", "cpus_per_worker", "chunk_pairs"}
@@ -78,6 +79,16 @@ def load_expert(spec: str) -> np.ndarray | None:
     if emb.ndim != 2 or emb.shape[0] < 1 or not np.isfinite(emb).all():
         raise ConfigError(f"expert embeddings in {path} must be a finite (m, k) array")
     return emb
+
+
+def embedding_dim(cfg: Config) -> int:
+    """Length of the run's embedding vector, from a one-step dummy trajectory."""
+    from bges.embeddings import Trajectory, embed
+    from bges.rollout import env_spaces
+
+    obs_dim, act_dim, _, _ = env_spaces(cfg.env)
+    traj = Trajectory(np.zeros((2, obs_dim)), np.zeros((1, act_dim)), np.zeros(1), np.zeros((2, 2)))
+    return int(embed(get_embedding(cfg.embedding), traj, cfg.horizon).shape[0])
 
 
 def default_run_dir(cfg: Config) -> Path:
@@ -136,6 +147,11 @@ def train_main(argv: list[str] | None = None) -> int:
         cfg, run_dir, state, start = _prepare_train(args)
         check_env_id(cfg.env)
         expert = load_expert(cfg.expert)
+        if expert is not None and expert.shape[1] != embedding_dim(cfg):
+            raise ConfigError(
+                f"expert embeddings have dimension {expert.shape[1]}, but {cfg.embedding!r} "
+                f"on {cfg.env} with horizon {cfg.horizon} gives {embedding_dim(cfg)}"
+            )
     except (UsageError, ConfigError) as err:
         return _fail("bges-train", str(err))
     from workers.driver import train  # Ray is imported only once the input is good
@@ -158,6 +174,12 @@ def eval_main(argv: list[str] | None = None) -> int:
     parser.add_argument("run_dir")
     parser.add_argument("--episodes", type=int, default=5)
     parser.add_argument("--seed", type=int, default=10_000)
+    parser.add_argument(
+        "--save-expert",
+        metavar="FILE.npz",
+        help="also write the rollouts' embeddings (an expert file for imitation, β < 0)",
+    )
+    parser.add_argument("--embedding", help="embedding for --save-expert (default: the run's)")
     try:
         args = parser.parse_args(argv)
         if args.episodes < 1:
@@ -165,11 +187,21 @@ def eval_main(argv: list[str] | None = None) -> int:
         ckpt = latest_checkpoint(Path(args.run_dir))
         _, state, meta = load_checkpoint(ckpt)
         cfg = validate(from_mapping(meta["config"]))
+        if args.embedding:
+            try:
+                get_embedding(args.embedding)
+            except ValueError as err:
+                raise UsageError(str(err)) from None
+        if args.save_expert and Path(args.save_expert).exists():
+            raise UsageError(f"{args.save_expert} exists; not overwriting it")
     except (UsageError, ConfigError, CheckpointError) as err:
         return _fail("bges-eval", str(err))
-    from bges.evaluate import evaluate_state
+    from bges.evaluate import evaluate_state, save_expert
 
-    returns = evaluate_state(cfg, state, args.episodes, args.seed)
+    returns, embeddings = evaluate_state(cfg, state, args.episodes, args.seed, args.embedding)
+    if args.save_expert:
+        embedding = args.embedding or cfg.embedding
+        save_expert(args.save_expert, cfg, state, returns, embeddings, embedding)
     print(
         json.dumps(
             {

@@ -19,16 +19,43 @@ def policy_from_state(state: dict, cfg: Config) -> tuple[np.ndarray, np.ndarray,
     return theta, np.zeros_like(stat.mean), np.ones_like(stat.mean)
 
 
-def evaluate_state(cfg: Config, state: dict, episodes: int, seed: int) -> list[float]:
-    """Returns of ``episodes`` rollouts of the state's θ with env seeds seed, seed+1, …"""
+def evaluate_state(
+    cfg: Config, state: dict, episodes: int, seed: int, embedding: str | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rollouts of the state's θ with env seeds seed, seed+1, …
+
+    Returns (returns ``(episodes,)``, embeddings ``(episodes, k)`` float32) where the
+    embedding is ``embedding`` or the run's own.
+    """
     env = make_env(cfg.env, cfg.horizon)
     policy = build_policy(cfg)
     theta, mean, std = policy_from_state(state, cfg)
-    emb = get_embedding(cfg.embedding)
+    emb = get_embedding(embedding or cfg.embedding)
     try:
-        return [
-            rollout(env, policy, theta, mean, std, cfg.horizon, seed + i, emb).reward
+        runs = [
+            rollout(env, policy, theta, mean, std, cfg.horizon, seed + i, emb)
             for i in range(episodes)
         ]
     finally:
         env.close()
+    return np.array([r.reward for r in runs]), np.array([r.embedding for r in runs])
+
+
+def save_expert(path, cfg: Config, state: dict, returns, embeddings, embedding: str) -> None:
+    """An expert file for imitation: its embedded trajectories plus the policy that made them.
+
+    Only ``embeddings`` is read by training (``expert = PATH``); θ and the normalisation
+    are kept so the expert can be rolled out again.
+    """
+    theta, mean, std = policy_from_state(state, cfg)
+    np.savez_compressed(
+        path,
+        embeddings=np.asarray(embeddings, dtype=np.float32),
+        returns=np.asarray(returns),
+        theta=theta,
+        obs_mean=mean,
+        obs_std=std,
+        env=np.array(cfg.env),
+        embedding=np.array(embedding),
+        horizon=np.array(cfg.horizon),
+    )

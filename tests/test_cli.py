@@ -92,3 +92,20 @@ def test_train_resume_extend_and_eval(ray_session, capsys, tmp_path):
     assert eval_main([str(run), "--episodes", "2"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert result["checkpoint"].endswith("ckpt-000003") and len(result["returns"]) == 2
+
+
+def test_eval_saves_an_expert_file_that_training_accepts(ray_session, capsys, tmp_path):
+    run, expert = tmp_path / "run", tmp_path / "expert.npz"
+    assert train_main([*TINY, "--set", "iterations=1", "--out", str(run)]) == 0
+    assert eval_main([str(run), "--episodes", "3", "--save-expert", str(expert)]) == 0
+    import numpy as np
+
+    with np.load(expert) as npz:
+        assert npz["embeddings"].shape == (3, 30) and npz["returns"].shape == (3,)
+    _one_line_error(capsys, eval_main([str(run), "--save-expert", str(expert)]), "not overwriting")
+    capsys.readouterr()
+    # a wrong horizon gives embeddings of another length: refused before training
+    bad = ["--set", f"expert={expert}", "--set", "beta=-0.5", "--set", "horizon=31"]
+    _one_line_error(capsys, train_main([*bad, "--out", str(tmp_path / "x")]), "dimension 30")
+    imitation = [*TINY, "--set", f"expert={expert}", "--set", "beta=-0.5"]
+    assert train_main([*imitation, "--out", str(tmp_path / "imitation")]) == 0
