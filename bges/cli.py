@@ -241,7 +241,8 @@ def bench_main(argv: list[str] | None = None) -> int:
 def plot_main(argv: list[str] | None = None) -> int:
     parser = _Parser(prog="bges-plot", description="Learning curves and Point trajectories.")
     parser.add_argument("run_dirs", nargs="+")
-    parser.add_argument("-o", "--output", required=True)
+    parser.add_argument("-o", "--output", required=True, help="PNG file")
+    parser.add_argument("--table", metavar="FILE.md", help="also write a markdown results table")
     parser.add_argument(
         "--trajectories",
         action="store_true",
@@ -249,9 +250,12 @@ def plot_main(argv: list[str] | None = None) -> int:
     )
     try:
         args = parser.parse_args(argv)
-        from bges.plot import plot_runs
+        from bges.plot import plot_runs, results_table
 
-        plot_runs([Path(d) for d in args.run_dirs], Path(args.output), args.trajectories)
+        run_dirs = [Path(d) for d in args.run_dirs]
+        plot_runs(run_dirs, Path(args.output), args.trajectories)
+        if args.table:
+            Path(args.table).write_text(results_table(run_dirs))
     except (UsageError, ConfigError, CheckpointError) as err:
         return _fail("bges-plot", str(err))
     return 0

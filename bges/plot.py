@@ -102,6 +102,31 @@ def plot_trajectories(ax, runs: list[tuple[Path, dict, dict]], episodes: int = 3
     ax.legend(fontsize=6)
 
 
+def results_table(run_dirs: list[Path]) -> str:
+    """A markdown table, one row per config group: final eval return over seeds and cost.
+
+    Final eval return = the eval return of each run's last iteration; timesteps and wall
+    time are the medians over the group's runs.
+    """
+    runs = [(d, *load_run(d)) for d in run_dirs]
+    lines = [
+        "| group | seeds | median final eval return | range (min – max) | iterations "
+        "| timesteps | wall time |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for label, members in sorted(group_runs(runs).items()):
+        finals = np.array([m["eval_return"][-1] for _, _, m in members])
+        seeds = sorted(int(cfg.get("seed", 0)) for _, cfg, _ in members)
+        its = int(np.median([m["iteration"][-1] + 1 for _, _, m in members]))
+        steps = float(np.median([m["timesteps_total"][-1] for _, _, m in members]))
+        wall = float(np.median([m["wall_s"][-1] for _, _, m in members]))
+        lines.append(
+            f"| {label} | {', '.join(map(str, seeds))} | {np.median(finals):.1f} "
+            f"| {finals.min():.1f} – {finals.max():.1f} | {its} | {steps:.3g} | {wall:.0f} s |"
+        )
+    return "\n".join(lines) + "\n"
+
+
 def plot_runs(run_dirs: list[Path], output: Path, trajectories: bool = False) -> None:
     """Write a PNG with the learning curves of ``run_dirs`` (and Point paths if asked)."""
     runs = [(d, *load_run(d)) for d in run_dirs]

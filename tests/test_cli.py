@@ -109,3 +109,20 @@ def test_eval_saves_an_expert_file_that_training_accepts(ray_session, capsys, tm
     _one_line_error(capsys, train_main([*bad, "--out", str(tmp_path / "x")]), "dimension 30")
     imitation = [*TINY, "--set", f"expert={expert}", "--set", "beta=-0.5"]
     assert train_main([*imitation, "--out", str(tmp_path / "imitation")]) == 0
+
+
+def test_plot_curves_trajectories_and_table(ray_session, capsys, tmp_path):
+    from bges.cli import plot_main
+
+    runs = []
+    for seed in (0, 1):
+        run = tmp_path / f"point-s{seed}"
+        args = ["--config", "point", *TINY, "--set", f"seed={seed}", "--out", str(run)]
+        assert train_main(args) == 0
+        runs.append(str(run))
+    png, table = tmp_path / "p.png", tmp_path / "t.md"
+    assert plot_main([*runs, "-o", str(png), "--trajectories", "--table", str(table)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+    rows = table.read_text().splitlines()
+    assert len(rows) == 3 and "| 0, 1 |" in rows[2]  # one group, both seeds
+    _one_line_error(capsys, plot_main([str(tmp_path), "-o", str(png)]), "not a run directory")
