@@ -40,6 +40,9 @@ class Config:
     env: str = "Swimmer-v5"
     algo: str = "bges"  # "es" = vanilla ES (β = 0) at the same budget
     beta: float = 0.5  # β of Alg. 7: > 0 repels from previous policies, < 0 attracts
+    beta_schedule: str = "constant"  # "adaptive": β in [0, beta], raised only when stuck
+    beta_patience: int = 10  # adaptive: iterations without a new best eval return
+    beta_step: float = 0.05  # adaptive: change of β per adjustment
     sigma: float = 0.02  # σ, noise standard deviation
     lr: float = 0.02  # η, step size of the optimizer
     optimizer: str = "adam"
@@ -97,6 +100,16 @@ def validate(cfg: Config) -> Config:
     _check(math.isfinite(cfg.sigma) and cfg.sigma > 0, f"sigma must be > 0, got {cfg.sigma}")
     _check(math.isfinite(cfg.lr) and cfg.lr > 0, f"lr must be > 0, got {cfg.lr}")
     _check(-1.0 <= cfg.beta <= 1.0, f"beta must be in [-1, 1], got {cfg.beta}")
+    _check(
+        cfg.beta_schedule in ("constant", "adaptive"),
+        f"beta_schedule must be 'constant' or 'adaptive', got {cfg.beta_schedule!r}",
+    )
+    _check(
+        cfg.beta_schedule != "adaptive" or cfg.beta > 0,
+        "beta_schedule = 'adaptive' needs beta > 0 (its upper bound)",
+    )
+    _check(cfg.beta_patience >= 1, f"beta_patience must be >= 1, got {cfg.beta_patience}")
+    _check(cfg.beta_step > 0, f"beta_step must be > 0, got {cfg.beta_step}")
     _check(cfg.l2 >= 0, f"l2 must be >= 0, got {cfg.l2}")
     _check(
         cfg.num_perturbations >= 2 and cfg.num_perturbations % 2 == 0,

@@ -33,6 +33,7 @@ METRIC_COLUMNS = (
     "wd_mean",
     "wd_estimate",
     "grad_norm",
+    "beta",
     "steps_per_s",
     "wall_s",
     "iteration_s",

@@ -16,6 +16,12 @@ The reference set ν is made of the embeddings of the previous ``num_prev`` poli
 of its unperturbed θ. Before any history exists (t = 0) it is the embedding of θ_0 itself
 (Alg. 7, "Initialize"). For imitation (β < 0) a fixed set of expert embeddings replaces it.
 
+With ``beta_schedule = "adaptive"`` β moves within [0, cfg.beta] in the spirit of NSRA-ES
+(Conti et al. 2018): it starts at 0 (plain ES), rises by ``beta_step`` each time the eval
+return R_t has not set a new best for ``beta_patience`` iterations (stuck: explore), and
+falls by ``beta_step`` at every new best (progress: exploit). The test functions are
+updated every iteration either way, so they are warm when β turns positive.
+
 Rewards and WD scores are shaped separately (centered ranks by default, see
 :func:`bges.es.bges_fitness`) so that β trades two terms of the same scale. A perturbation
 pair whose return or embedding is not finite is dropped from the update and counted.
@@ -83,6 +89,7 @@ class TellInfo:
     wd_mean: float  # mean WD score of the perturbed policies against ν (0 for ES)
     wd_estimate: float  # set-level estimate after the test-function update
     grad_norm: float
+    beta: float  # β used for this update (changes only with beta_schedule = "adaptive")
     timesteps: int
     dropped_pairs: int
     extra: dict = field(default_factory=dict)
@@ -102,7 +109,11 @@ class BGES:
     ):
         self.cfg = cfg
         self.noise = noise
-        self.beta = cfg.effective_beta
+        self.beta_max = cfg.effective_beta
+        self.adaptive = cfg.beta_schedule == "adaptive" and self.beta_max > 0
+        self.beta = 0.0 if self.adaptive else self.beta_max
+        self.best_return = -np.inf
+        self.stagnation = 0
         self.rng = np.random.default_rng(cfg.seed)
         self.theta = np.zeros(num_params) if theta0 is None else np.array(theta0, np.float64)
         self.optimizer = make_optimizer(cfg.optimizer, num_params, cfg.lr, cfg.l2)
@@ -173,8 +184,10 @@ class BGES:
         embeddings = res.embeddings[finite]
         eval_return = float(np.mean(res.eval_rewards))
 
+        if self.adaptive:
+            self._adapt_beta(eval_return)
         wd_scores, wd_estimate = None, 0.0
-        if self.beta != 0.0 and rewards.shape[0] > 0:
+        if self.beta_max != 0.0 and rewards.shape[0] > 0:
             self._ensure_regularizer(embed_dim)
             x = embeddings.reshape(-1, embed_dim)  # μ: the n perturbed policies' Φ(τ_k)
             nu = self._reference_set(res.eval_embeddings)
@@ -207,9 +220,22 @@ class BGES:
             wd_mean=float(wd_scores.mean()) if wd_scores is not None else 0.0,
             wd_estimate=wd_estimate,
             grad_norm=float(np.linalg.norm(grad)),
+            beta=self.beta,
             timesteps=steps,
             dropped_pairs=dropped,
         )
+
+    def _adapt_beta(self, eval_return: float) -> None:
+        """Adaptive β: down at a new best R_t, up after ``beta_patience`` iterations without."""
+        cfg = self.cfg
+        if eval_return > self.best_return:
+            self.best_return, self.stagnation = eval_return, 0
+            self.beta = max(0.0, self.beta - cfg.beta_step)
+        else:
+            self.stagnation += 1
+            if self.stagnation >= cfg.beta_patience:
+                self.beta = min(self.beta_max, self.beta + cfg.beta_step)
+                self.stagnation = 0
 
     # --- checkpoint state ------------------------------------------------------------
     def state_dict(self) -> dict:
@@ -225,6 +251,9 @@ class BGES:
             "reference": [r.copy() for r in self.reference],
             "regularizer": None if self.regularizer is None else self.regularizer.state_dict(),
             "embed_dim": None,
+            "beta": self.beta,
+            "best_return": float(self.best_return),
+            "stagnation": self.stagnation,
         }
         if self.regularizer is not None:
             state["embed_dim"] = int(self.regularizer.input_dim)
@@ -235,6 +264,9 @@ class BGES:
         self.iteration = int(state["iteration"])
         self.timesteps_total = int(state["timesteps_total"])
         self.dropped_pairs_total = int(state["dropped_pairs_total"])
+        self.beta = float(state["beta"])
+        self.best_return = float(state["best_return"])
+        self.stagnation = int(state["stagnation"])
         self.rng.bit_generator.state = state["rng"]
         self.optimizer.load_state_dict(state["optimizer"])
         self.obs_stat = RunningStat.from_array(np.asarray(state["obs_stat"]))

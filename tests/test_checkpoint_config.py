@@ -102,3 +102,10 @@ def test_config_is_frozen_and_es_zeroes_beta():
     with pytest.raises(AttributeError):
         cfg.beta = 0.1  # type: ignore[misc]
     assert Config().effective_beta == 0.5
+
+
+def test_adaptive_beta_needs_a_positive_bound():
+    with pytest.raises(ConfigError, match="needs beta > 0"):
+        build_config(None, ["beta_schedule=adaptive", "beta=-0.5"])
+    with pytest.raises(ConfigError, match="beta_schedule must be"):
+        build_config(None, ["beta_schedule=sometimes"])

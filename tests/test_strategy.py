@@ -122,3 +122,32 @@ def test_tell_rejects_results_of_another_iteration():
     s.tell(ask, evaluate_toy(ask, noise, lambda t: 0.0, lambda t: t[:2]))
     with pytest.raises(ValueError, match="iteration 0"):
         s.tell(ask, evaluate_toy(ask, noise, lambda t: 0.0, lambda t: t[:2]))
+
+
+def test_adaptive_beta_rises_when_stuck_and_falls_on_progress():
+    noise = NoiseTable.from_seed(4, size=100_000, seed=0)
+    cfg = _cfg(beta=0.3, beta_schedule="adaptive", beta_patience=2, beta_step=0.1)
+    s = BGES(cfg, 4, obs_dim=1, noise=noise)
+    infos = _run(s, noise, lambda t: 0.0, lambda t: t[:2], 9)  # flat: never a new best
+    betas = [round(i.beta, 9) for i in infos]
+    assert betas[0] == 0.0  # starts as plain ES
+    assert betas == sorted(betas) and betas[-1] == 0.3  # rises to its bound, no further
+    assert all(i.wd_mean != 0.0 for i in infos)  # test functions kept warm at β = 0
+    # progress (a new best return every iteration) brings β back down
+    s.best_return = -np.inf
+    down = _run(s, noise, lambda t: float(np.sum(t)) + 100.0 * s.iteration, lambda t: t[:2], 4)
+    assert [round(i.beta, 9) for i in down] == [0.2, 0.1, 0.0, 0.0]
+
+
+def test_adaptive_beta_state_survives_a_checkpoint():
+    noise = NoiseTable.from_seed(4, size=100_000, seed=0)
+    cfg = _cfg(beta=0.5, beta_schedule="adaptive", beta_patience=1, beta_step=0.2)
+    a = BGES(cfg, 4, obs_dim=1, noise=noise)
+    _run(a, noise, lambda t: 0.0, lambda t: t[:2], 3)
+    b = BGES(cfg, 4, obs_dim=1, noise=noise)
+    b.load_state_dict(a.state_dict())
+    assert (b.beta, b.best_return, b.stagnation) == (a.beta, a.best_return, a.stagnation)
+    ia = _run(a, noise, lambda t: 0.0, lambda t: t[:2], 2)
+    ib = _run(b, noise, lambda t: 0.0, lambda t: t[:2], 2)
+    assert [i.beta for i in ia] == [i.beta for i in ib]
+    np.testing.assert_array_equal(a.theta, b.theta)

@@ -130,6 +130,7 @@ def train(
                     "wd_mean": info.wd_mean,
                     "wd_estimate": info.wd_estimate,
                     "grad_norm": info.grad_norm,
+                    "beta": info.beta,
                     "steps_per_s": info.timesteps / out["iteration_s"],
                     "wall_s": prev_wall + time.perf_counter() - wall0,
                     "iteration_s": out["iteration_s"],
