@@ -14,13 +14,16 @@ SHAPINGS = ("centered_rank", "zscore", "none")
 def centered_ranks(x: np.ndarray) -> np.ndarray:
     """Ranks of all entries of ``x`` mapped linearly onto [−0.5, 0.5]; same shape as ``x``.
 
-    Ties get distinct ranks in index order, as in the ES starter; a single entry maps to 0.
+    Tied entries share their average rank, so a term with no information (e.g. equal
+    scores for every perturbation) contributes exactly zero; a single entry maps to 0.
     """
     flat = np.asarray(x, dtype=np.float64).ravel()
     if flat.size == 1:
         return np.zeros_like(x, dtype=np.float64)
     ranks = np.empty(flat.size)
     ranks[np.argsort(flat, kind="stable")] = np.arange(flat.size)
+    _, group, counts = np.unique(flat, return_inverse=True, return_counts=True)
+    ranks = (np.bincount(group, weights=ranks) / counts)[group]
     return (ranks / (flat.size - 1) - 0.5).reshape(np.shape(x))
 
 

@@ -42,6 +42,14 @@ def test_centered_ranks():
     np.testing.assert_allclose(centered_ranks(np.exp(x / 100)), r)
 
 
+def test_tied_ranks_are_averaged_so_constant_scores_carry_no_signal():
+    np.testing.assert_array_equal(centered_ranks(np.full((4, 2), 3.0)), np.zeros((4, 2)))
+    np.testing.assert_allclose(centered_ranks(np.array([1.0, 5.0, 5.0, 9.0])), [-0.5, 0, 0, 0.5])
+    eps = np.random.default_rng(0).normal(size=(4, 3))
+    grad = antithetic_gradient(bges_fitness(np.zeros((4, 2)), np.ones((4, 2)), 1.0), eps, 0.1)
+    np.testing.assert_array_equal(grad, np.zeros(3))
+
+
 def test_zscore_constant_is_zero():
     np.testing.assert_array_equal(zscore(np.full((3, 2), 4.0)), np.zeros((3, 2)))
 
