@@ -19,7 +19,7 @@ import pyarrow.parquet as pq  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
 from bges.checkpoint import latest_checkpoint, load_checkpoint  # noqa: E402
-from bges.config import ConfigError, from_mapping, load_toml  # noqa: E402
+from bges.config import Config, ConfigError, from_mapping, load_toml  # noqa: E402
 
 NOT_GROUPED = {"seed", "num_workers", "cpus_per_worker", "chunk_pairs", "checkpoint_every"}
 
@@ -29,7 +29,7 @@ def load_run(run_dir: Path) -> tuple[dict, dict[str, np.ndarray]]:
     cfg_path, metrics_path = run_dir / "config.toml", run_dir / "metrics.parquet"
     if not cfg_path.is_file() or not metrics_path.is_file():
         raise ConfigError(f"{run_dir} is not a run directory (no config.toml/metrics.parquet)")
-    cfg = load_toml(cfg_path)
+    cfg = {**Config().to_dict(), **load_toml(cfg_path)}  # keys added later: their defaults
     table = pq.read_table(metrics_path)
     return cfg, {name: table.column(name).to_numpy() for name in table.column_names}
 

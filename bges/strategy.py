@@ -264,9 +264,9 @@ class BGES:
         self.iteration = int(state["iteration"])
         self.timesteps_total = int(state["timesteps_total"])
         self.dropped_pairs_total = int(state["dropped_pairs_total"])
-        self.beta = float(state["beta"])
-        self.best_return = float(state["best_return"])
-        self.stagnation = int(state["stagnation"])
+        self.beta = float(state.get("beta", self.beta))  # absent before adaptive β
+        self.best_return = float(state.get("best_return", -np.inf))
+        self.stagnation = int(state.get("stagnation", 0))
         self.rng.bit_generator.state = state["rng"]
         self.optimizer.load_state_dict(state["optimizer"])
         self.obs_stat = RunningStat.from_array(np.asarray(state["obs_stat"]))
