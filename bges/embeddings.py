@@ -10,6 +10,9 @@ A trajectory of ``T ≤ H`` steps (``H`` = horizon) is given as raw arrays:
 
 Every map returns a float32 vector whose length depends only on the env's spaces and H.
 
+Fields a map does not read (see ``uses``) are left as zeros by the rollout, which then
+need not record them every step.
+
 Padding rule for episodes that end early (termination before H): the agent is treated as
 frozen in an absorbing state. States and positions repeat the last one, actions and
 rewards after the end are zero, so the reward-to-go of a padded step is 0.
@@ -78,6 +81,21 @@ def x_displacement(traj: Trajectory, horizon: int) -> np.ndarray:
     """Mean over t = 1 … H of x_t − x_0 (Sec. B.4), shape ``(1,)``."""
     x = _pad_repeat(np.asarray(traj.positions[:, 0], dtype=np.float64), horizon + 1)
     return np.array([np.mean(x[1:] - x[0])], dtype=np.float32)
+
+
+# What each built-in map reads, so rollouts record only that (a user callable without a
+# ``uses`` attribute gets every field).
+final_state.uses = frozenset({"observations"})
+reward_to_go.uses = frozenset({"rewards"})
+states.uses = frozenset({"observations"})
+actions.uses = frozenset({"actions"})
+x_displacement.uses = frozenset({"positions"})
+ALL_FIELDS = frozenset({"observations", "actions", "rewards", "positions"})
+
+
+def fields_used(fn: EmbeddingFn) -> frozenset[str]:
+    """Trajectory fields a BEM reads (all of them unless it declares ``uses``)."""
+    return getattr(fn, "uses", ALL_FIELDS)
 
 
 EMBEDDINGS: dict[str, EmbeddingFn] = {

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 
-from bges.embeddings import EmbeddingFn, Trajectory, embed
+from bges.embeddings import EmbeddingFn, Trajectory, embed, fields_used
 from bges.noise import NoiseTable
 from bges.policies import LinearPolicy, MLPPolicy, RunningStat, make_policy
 from bges.strategy import Ask, Results
@@ -67,8 +67,10 @@ def rollout(
     """One episode of at most ``horizon`` steps of the deterministic policy θ."""
     policy.set_params(theta)
     obs, _ = env.reset(seed=int(seed))
-    observations = np.empty((horizon + 1, policy.obs_dim))
-    actions = np.empty((horizon, policy.act_dim))
+    uses = fields_used(embedding)
+    record_actions, record_positions = "actions" in uses, "positions" in uses
+    observations = np.empty((horizon + 1, policy.obs_dim))  # always: observation statistics
+    actions = np.zeros((horizon, policy.act_dim))
     rewards = np.empty(horizon)
     positions = np.zeros((horizon + 1, 2))
     data = getattr(env.unwrapped, "data", None)  # MuJoCo: (x, y) = qpos[:2]
@@ -80,10 +82,13 @@ def rollout(
     while t < horizon:
         action = policy.act((obs - obs_mean) * inv_std)
         obs, reward, terminated, truncated, _ = env.step(action)
-        actions[t], rewards[t] = action, reward
+        rewards[t] = reward
+        if record_actions:
+            actions[t] = action
         t += 1
         observations[t] = obs
-        positions[t] = qpos[:2]
+        if record_positions:
+            positions[t] = qpos[:2]
         if not math.isfinite(reward):
             finite = False
             break
