@@ -5,6 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from bges.cli import embedding_dim, load_expert
 from bges.config import build_config, shipped_configs
 from bges.embeddings import get_embedding
 from bges.noise import NoiseTable, make_noise
@@ -15,17 +16,22 @@ TINY = ["num_perturbations=4", "horizon=20", "num_features=50", "dual_steps=5"]
 
 
 def test_the_paper_experiments_are_shipped():
-    assert {"swimmer", "point", "quadruped"} <= set(shipped_configs())
+    assert {"swimmer", "point", "quadruped", "imitation"} <= set(shipped_configs())
 
 
 @pytest.mark.parametrize("name", shipped_configs())
 @pytest.mark.parametrize("algo", ["bges", "es"])
 def test_shipped_config_runs_two_iterations(name, algo):
-    cfg = build_config(name, [*TINY, f"algo={algo}"])
+    cfg = build_config(name, [f"algo={algo}"])
+    expert = load_expert(cfg.expert)  # its embeddings fix the horizon (reward-to-go length)
+    tiny = TINY if expert is None else [t for t in TINY if not t.startswith("horizon")]
+    cfg = build_config(name, [*tiny, f"algo={algo}"])
+    if expert is not None:
+        assert expert.shape[1] == embedding_dim(cfg)
     policy = build_policy(cfg)
     env = make_env(cfg.env, cfg.horizon)
     noise = NoiseTable(make_noise(100_000, seed=0), policy.num_params)
-    strategy = BGES(cfg, policy.num_params, policy.obs_dim, noise)
+    strategy = BGES(cfg, policy.num_params, policy.obs_dim, noise, expert_embeddings=expert)
     embedding = get_embedding(cfg.embedding)
     for it in range(2):
         ask = strategy.ask()
