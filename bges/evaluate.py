@@ -13,10 +13,7 @@ from bges.rollout import build_policy, make_env, rollout
 def policy_from_state(state: dict, cfg: Config) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(θ, obs mean, obs std) from a strategy state dict, as the master would use them."""
     stat = RunningStat.from_array(np.asarray(state["obs_stat"]))
-    theta = np.asarray(state["theta"], dtype=np.float64)
-    if cfg.obs_norm and stat.count > 1:
-        return theta, stat.mean, stat.std
-    return theta, np.zeros_like(stat.mean), np.ones_like(stat.mean)
+    return np.asarray(state["theta"], dtype=np.float64), *stat.normalization(cfg.obs_norm)
 
 
 def evaluate_state(

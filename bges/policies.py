@@ -63,6 +63,12 @@ class RunningStat:
         """Standard deviation floored at ``STD_FLOOR``; ones before any data."""
         return np.maximum(np.sqrt(self.var), STD_FLOOR)
 
+    def normalization(self, enabled: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """(mean, std) to normalise observations with; the identity if disabled or no data."""
+        if enabled and self.count > 1:
+            return self.mean.copy(), self.std
+        return np.zeros_like(self.mean), np.ones_like(self.mean)
+
     def to_array(self) -> np.ndarray:
         """Pack as ``(2d + 1,)`` float64: [count, mean..., m2...] for cheap transport."""
         return np.concatenate([[self.count], self.mean, self.m2])

@@ -145,9 +145,7 @@ class BGES:
 
     def normalization(self) -> tuple[np.ndarray, np.ndarray]:
         """(mean, std) applied to observations, ``(obs_dim,)`` each; identity without data."""
-        if self.cfg.obs_norm and self.obs_stat.count > 1:
-            return self.obs_stat.mean.copy(), self.obs_stat.std
-        return np.zeros_like(self.obs_stat.mean), np.ones_like(self.obs_stat.mean)
+        return self.obs_stat.normalization(self.cfg.obs_norm)
 
     # --- tell ------------------------------------------------------------------------
     def _reference_set(self, eval_embeddings: np.ndarray) -> np.ndarray:
