@@ -25,6 +25,7 @@ PACKAGE_DIR = Path(__file__).resolve().parent  # shipped configs and experts liv
 ALGOS = ("bges", "es")
 REGULARIZERS = ("wd", "hellinger", "js", "kl", "tv")
 OPTIMIZERS = ("adam", "sgd")
+BETA_SCHEDULES = ("constant", "linear", "adaptive")
 POLICIES = ("linear", "mlp")
 COSTS = ("sqeuclidean", "l1", "l2")
 
@@ -40,7 +41,8 @@ class Config:
     env: str = "Swimmer-v5"
     algo: str = "bges"  # "es" = vanilla ES (β = 0) at the same budget
     beta: float = 0.5  # β of Alg. 7: > 0 repels from previous policies, < 0 attracts
-    beta_schedule: str = "constant"  # "adaptive": β in [0, beta], raised only when stuck
+    beta_schedule: str = "constant"  # "linear": β → 0 over beta_decay_iters; "adaptive"
+    beta_decay_iters: int = 100  # linear: β_t = β·max(0, 1 − t / beta_decay_iters)
     beta_patience: int = 10  # adaptive: iterations without a new best eval return
     beta_step: float = 0.05  # adaptive: change of β per adjustment
     sigma: float = 0.02  # σ, noise standard deviation
@@ -101,13 +103,14 @@ def validate(cfg: Config) -> Config:
     _check(math.isfinite(cfg.lr) and cfg.lr > 0, f"lr must be > 0, got {cfg.lr}")
     _check(-1.0 <= cfg.beta <= 1.0, f"beta must be in [-1, 1], got {cfg.beta}")
     _check(
-        cfg.beta_schedule in ("constant", "adaptive"),
-        f"beta_schedule must be 'constant' or 'adaptive', got {cfg.beta_schedule!r}",
+        cfg.beta_schedule in BETA_SCHEDULES,
+        f"beta_schedule must be one of {BETA_SCHEDULES}, got {cfg.beta_schedule!r}",
     )
     _check(
         cfg.beta_schedule != "adaptive" or cfg.beta > 0,
         "beta_schedule = 'adaptive' needs beta > 0 (its upper bound)",
     )
+    _check(cfg.beta_decay_iters >= 1, f"beta_decay_iters must be >= 1, got {cfg.beta_decay_iters}")
     _check(cfg.beta_patience >= 1, f"beta_patience must be >= 1, got {cfg.beta_patience}")
     _check(cfg.beta_step > 0, f"beta_step must be > 0, got {cfg.beta_step}")
     _check(cfg.l2 >= 0, f"l2 must be >= 0, got {cfg.l2}")

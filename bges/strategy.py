@@ -16,6 +16,10 @@ The reference set ν is made of the embeddings of the previous ``num_prev`` poli
 of its unperturbed θ. Before any history exists (t = 0) it is the embedding of θ_0 itself
 (Alg. 7, "Initialize"). For imitation (β < 0) a fixed set of expert embeddings replaces it.
 
+With ``beta_schedule = "linear"`` β is annealed, β_t = β·max(0, 1 − t/``beta_decay_iters``):
+strong repulsion while the search is young, plain ES after ``beta_decay_iters``, so a
+policy that has left a trap is no longer pushed on by the repulsion.
+
 With ``beta_schedule = "adaptive"`` β moves within [0, cfg.beta] in the spirit of NSRA-ES
 (Conti et al. 2018): it starts at 0 (plain ES), rises by ``beta_step`` each time the eval
 return R_t has not set a new best for ``beta_patience`` iterations (stuck: explore), and
@@ -89,7 +93,7 @@ class TellInfo:
     wd_mean: float  # mean WD score of the perturbed policies against ν (0 for ES)
     wd_estimate: float  # set-level estimate after the test-function update
     grad_norm: float
-    beta: float  # β used for this update (changes only with beta_schedule = "adaptive")
+    beta: float  # β used for this update (changes with beta_schedule "linear" / "adaptive")
     timesteps: int
     dropped_pairs: int
     extra: dict = field(default_factory=dict)
@@ -184,6 +188,8 @@ class BGES:
 
         if self.adaptive:
             self._adapt_beta(eval_return)
+        elif cfg.beta_schedule == "linear":
+            self.beta = self.beta_max * max(0.0, 1.0 - self.iteration / cfg.beta_decay_iters)
         wd_scores, wd_estimate = None, 0.0
         if self.beta_max != 0.0 and rewards.shape[0] > 0:
             self._ensure_regularizer(embed_dim)

@@ -109,3 +109,5 @@ def test_adaptive_beta_needs_a_positive_bound():
         build_config(None, ["beta_schedule=adaptive", "beta=-0.5"])
     with pytest.raises(ConfigError, match="beta_schedule must be"):
         build_config(None, ["beta_schedule=sometimes"])
+    with pytest.raises(ConfigError, match="beta_decay_iters must be >= 1"):
+        build_config(None, ["beta_schedule=linear", "beta_decay_iters=0"])

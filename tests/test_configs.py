@@ -44,10 +44,13 @@ def test_shipped_config_runs_two_iterations(name, algo):
 
 def test_point_config_uses_the_paper_hyper_parameters():
     cfg = build_config("point")
-    assert (cfg.env, cfg.embedding, cfg.num_prev, cfg.horizon) == (
+    assert (cfg.env, cfg.sigma, cfg.num_prev, cfg.horizon, cfg.num_features) == (
         "bges/Point-v0",
-        "final_state",
+        0.01,
         2,
         50,
+        1000,
     )
+    # the measured departures from B.2 (see the config's comments)
+    assert (cfg.embedding, cfg.beta_schedule, cfg.optimizer) == ("states", "linear", "sgd")
     assert dataclasses.replace(cfg, algo="es").effective_beta == 0.0

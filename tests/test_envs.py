@@ -201,6 +201,22 @@ def test_point_straight_push_is_a_local_maximum():
     env.close()
 
 
+def test_point_a_valley_separates_the_trap_from_the_way_around():
+    """Constant sideways thrust either stays in the U or leaves it — and then scores worse."""
+    env = gym.make(POINT_ID, reset_noise_scale=0.0)
+    trapped, *_ = rollout(env, straight)
+    left = 0
+    for delta in np.linspace(0.15, 1.0, 18):
+        ret, obs, _, path = rollout(env, lambda t, o, d=delta: (1.0, d))
+        escaped = obs[0] > 14.3
+        left += escaped
+        assert ret < trapped, f"constant thrust (1, {delta:.2f}) beats the trap"
+        if not escaped:
+            assert np.max(np.abs(path[:, 1])) < 1.7  # stayed between the side walls
+    assert left >= 10  # most of these do leave the U, only to score worse
+    env.close()
+
+
 def test_point_rotation_never_slows_the_body(point):
     """The MuJoCo-4 failure of the demo model: a spinning hinge must not matter here."""
     env = point.unwrapped

@@ -139,6 +139,22 @@ def test_adaptive_beta_rises_when_stuck_and_falls_on_progress():
     assert [round(i.beta, 9) for i in down] == [0.2, 0.1, 0.0, 0.0]
 
 
+def test_linear_beta_schedule_anneals_to_plain_es():
+    noise = NoiseTable.from_seed(4, size=100_000, seed=0)
+    cfg = _cfg(beta=0.4, beta_schedule="linear", beta_decay_iters=4)
+    s = BGES(cfg, 4, obs_dim=1, noise=noise)
+    infos = _run(s, noise, lambda t: float(np.sum(t)), lambda t: t[:2], 6)
+    assert [round(i.beta, 9) for i in infos] == [0.4, 0.3, 0.2, 0.1, 0.0, 0.0]
+    # at β = 0 the update is exactly vanilla ES's for the same noise and returns
+    es = BGES(dataclasses.replace(cfg, algo="es"), 4, obs_dim=1, noise=noise)
+    es.load_state_dict(s.state_dict())
+    a = _run(s, noise, lambda t: float(np.sum(t)), lambda t: t[:2], 1)[0]
+    b = _run(es, noise, lambda t: float(np.sum(t)), lambda t: t[:2], 1)[0]
+    assert a.beta == 0.0 and a.wd_mean != 0.0  # test functions still updated
+    np.testing.assert_array_equal(s.theta, es.theta)
+    assert a.grad_norm == b.grad_norm
+
+
 def test_adaptive_beta_state_survives_a_checkpoint():
     noise = NoiseTable.from_seed(4, size=100_000, seed=0)
     cfg = _cfg(beta=0.5, beta_schedule="adaptive", beta_patience=1, beta_step=0.2)

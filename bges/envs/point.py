@@ -3,10 +3,13 @@
 Design note
 -----------
 The paper's point task (App. B, "Efficient Exploration"): 6-dim state, 2-dim action,
-reward per step ``-||(25, 0) - (x, y)||``, horizon 50. The trap's walls follow the public
-demo: a back box at (14, 0) with half-size (0.3, 2, 2) and side boxes at (13, ±2) with
-half-size (1, 0.3, 2), so the U opens towards the start at the origin. The goal marker at
-(25, 0) is visual only.
+reward per step ``-||(25, 0) - (x, y)||``, horizon 50. The back wall follows the public
+demo (a box at (14, 0) with half-size (0.3, 2, 2)); the two side walls are longer than the
+demo's: boxes at (10, ±2) with half-size (4, 0.3, 2), so the U runs from x = 6 to 14 and
+opens towards the start at the origin. The goal marker at (25, 0) is visual only. With the
+demo's short side walls (x 12 ... 14) a constant sideways thrust of 0.15 already got past
+them *and scored better than the trap*, so there was no valley to cross, and ES (SGD, lr 0.01)
+left the "trap" on 3 of 5 seeds; see the landscape below.
 
 A literal port of the demo model is fragile under MuJoCo >= 3: its sphere sits on the
 floor and turns about a free z-hinge that also carries an off-centre "arrow" geom, so any
@@ -31,16 +34,18 @@ two slides matter:
 The landscape this gives (measured; ``tests/test_envs.py`` checks it): full thrust
 ``(+1, 0)`` reaches the back wall (sphere centre x ≈ 13.20, the wall face is at 13.7)
 at step ≈ 26 and stays there; return ≈ -777 (-774...-779 over reset seeds), the demo's
--775...-790. It is a local maximum. Without reset noise, constant actions ``(1, δ)`` with
-0 < |δ| ≤ 0.14 end in the trap with a lower return (the distance grows with |y|, and the
-thrust is already at its bound, so ``(1 - ε, 0)`` is worse too); random per-step action
-perturbations (σ = 0.02...0.1) never improve it; an affine policy ``clip(b + A s)``
-pushing straight, perturbed in its parameters with σ ≤ 0.02 (features scaled to O(1)),
-gains at most 0.003 (from cancelling the reset's y offset) and never escapes. Leaving
-the U takes a lateral thrust of |δ| ≈ 0.15 (0.14 from some starts), and going around
-scores clearly higher: up at full diagonal thrust for 12 steps, down for 20, braking
-from step 43 gives ≈ -605. Reset: ``x, y`` get U(±0.1) and their velocities
-N(0, 0.1²); the hinge starts at rest at 0.
+-775...-790. It is a local maximum: without reset noise, constant actions ``(1, δ)`` with
+0 < |δ| ≤ 0.28 slide along a side wall into a corner of the U with a lower return, and
+``(1 - ε, 0)`` is worse too; random per-step action perturbations (σ = 0.02...0.1) never
+improve it; an affine policy ``clip(b + A s)`` pushing straight, perturbed in its
+parameters with σ ≤ 0.02 (features scaled to O(1)), gains at most 0.003 (from cancelling
+the reset's y offset) and never escapes. A valley separates it from the way around: every
+constant thrust that leaves the U (|δ| ≥ 0.29) scores *worse* than the trap (-838 at
+δ = 0.29, -800 at best, δ = 0.5), so only a policy that steers — out sideways, then back
+towards the goal — does better: up at full diagonal thrust for 12 steps, down for 20,
+braking from step 43 gives ≈ -607 (the best such open-loop schedule found, ≈ -605).
+Reset: ``x, y`` get U(±0.1) and their velocities N(0, 0.1²); the hinge starts at rest
+at 0.
 """
 
 from __future__ import annotations

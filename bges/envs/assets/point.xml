@@ -1,7 +1,9 @@
 <!--
   bges/Point-v0: a point mass on a plane with a U-shaped trap between it and the goal.
 
-  Written for predictable motion under MuJoCo >= 3 (see bges/envs/point.py):
+  Written for predictable motion under MuJoCo >= 3 (see bges/envs/point.py), with side
+  walls longer than the demo's (x 6 ... 14) so that a valley separates the trap from the
+  way around it:
   * only the agent sphere and the three walls collide; the floor, the heading arrow and
     the goal marker are visual (contype = conaffinity = 0);
   * agent/wall contacts are frictionless (condim 1), so a contact force always points
@@ -31,10 +33,10 @@
     <geom name="floor" type="plane" pos="12 0 0" size="40 40 0.1" material="floor_mat"
           contype="0" conaffinity="0"/>
 
-    <!-- the trap: back wall and two side walls, opening towards the start (-x) -->
+    <!-- the trap: back wall and two long side walls (x 6 ... 14), opening towards the start (-x) -->
     <geom name="wall_back" type="box" pos="14 0 1" size="0.3 2 2" rgba="0.55 0.55 0.6 1"/>
-    <geom name="wall_left" type="box" pos="13 2 1" size="1 0.3 2" rgba="0.55 0.55 0.6 1"/>
-    <geom name="wall_right" type="box" pos="13 -2 1" size="1 0.3 2" rgba="0.55 0.55 0.6 1"/>
+    <geom name="wall_left" type="box" pos="10 2 1" size="4 0.3 2" rgba="0.55 0.55 0.6 1"/>
+    <geom name="wall_right" type="box" pos="10 -2 1" size="4 0.3 2" rgba="0.55 0.55 0.6 1"/>
 
     <!-- goal marker, never collides -->
     <geom name="goal" type="cylinder" pos="25 0 0.02" size="0.6 0.02" rgba="0.2 0.8 0.2 1"

@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# Deceptive Point (App. B.2): BGES vs ES on seeds 0-4, and the Fig. 10 ablations of BGES
+# (embeddings final state / reward-to-go; 1 and 5 previous policies). One bges-train run each,
+# sequentially (each uses both cores); finished runs are skipped.
+# Usage: experiments/point.sh [SEEDS...] [-- SETS...]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+seeds=(0 1 2 3 4)
+extra=()
+if [[ $# -gt 0 ]]; then
+    seeds=()
+    while [[ $# -gt 0 && "$1" != "--" ]]; do seeds+=("$1"); shift; done
+    [[ $# -gt 0 ]] && shift && extra=("$@")
+fi
+sets=()
+for e in "${extra[@]}"; do sets+=(--set "$e"); done
+for variant in bges es final rtg prev1 prev5; do
+    for seed in "${seeds[@]}"; do
+        case $variant in
+            bges) args=() ;;
+            es) args=(--set algo=es) ;;
+            rtg) args=(--set embedding=reward_to_go) ;;
+            final) args=(--set embedding=final_state) ;;
+            prev1) args=(--set num_prev=1) ;;
+            prev5) args=(--set num_prev=5) ;;
+        esac
+        out="runs/point/$variant-s$seed"
+        [[ -e "$out/summary.json" ]] && continue
+        rm -rf "$out"
+        bges-train --config point --set "seed=$seed" "${args[@]}" "${sets[@]}" \
+            --out "$out" --no-progress
+    done
+done
