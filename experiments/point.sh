@@ -2,7 +2,7 @@
 # Deceptive Point (App. B.2): BGES vs ES on seeds 0-4, and the Fig. 10 ablations of BGES
 # (embeddings final state / reward-to-go; 1 and 5 previous policies). One bges-train run each,
 # sequentially (each uses both cores); finished runs are skipped.
-# Usage: experiments/point.sh [SEEDS...] [-- SETS...]
+# Usage: [VARIANTS="bges es"] experiments/point.sh [SEEDS...] [-- SETS...]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 seeds=(0 1 2 3 4)
@@ -14,7 +14,8 @@ if [[ $# -gt 0 ]]; then
 fi
 sets=()
 for e in "${extra[@]}"; do sets+=(--set "$e"); done
-for variant in bges es final rtg prev1 prev5; do
+read -r -a variants <<< "${VARIANTS:-bges es final rtg prev1 prev5}"
+for variant in "${variants[@]}"; do
     for seed in "${seeds[@]}"; do
         case $variant in
             bges) args=() ;;

@@ -18,6 +18,7 @@ from bges.divergences import (
     divergence_integrand,
     make_regularizer,
 )
+from bges.es import centered_ranks
 from bges.wasserstein import WassersteinRegularizer
 
 pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")
@@ -212,3 +213,15 @@ def test_registry_rejects_unknown_names_and_keywords():
         KDEDivergenceRegularizer(3, divergence="chi2")
     with pytest.raises(ValueError, match="dimension"):
         make_regularizer("js", 3).update(np.zeros((4, 2)), np.zeros((4, 2)))
+
+
+def test_hellinger_js_and_tv_scores_rank_points_alike_kl_does_not():
+    """Their integrands are increasing functions of |log p/q|, so under rank shaping the
+    three give the same ES update (Swimmer runs with them are identical); KL is not even."""
+    ell = np.random.default_rng(0).normal(scale=3.0, size=400)
+    ell = ell[np.abs(ell) > 1e-3]
+    ranks = {n: centered_ranks(divergence_integrand(ell, n)) for n in ("hellinger", "js", "tv")}
+    np.testing.assert_array_equal(ranks["js"], ranks["hellinger"])
+    np.testing.assert_array_equal(ranks["tv"], ranks["hellinger"])
+    kl = centered_ranks(divergence_integrand(ell, "kl"))
+    assert not np.array_equal(kl, ranks["hellinger"])
