@@ -5,15 +5,8 @@
 # Usage: [VARIANTS="bges es"] experiments/point.sh [SEEDS...] [-- SETS...]
 set -euo pipefail
 cd "$(dirname "$0")/.."
-seeds=(0 1 2 3 4)
-extra=()
-if [[ $# -gt 0 ]]; then
-    seeds=()
-    while [[ $# -gt 0 && "$1" != "--" ]]; do seeds+=("$1"); shift; done
-    [[ $# -gt 0 ]] && shift && extra=("$@")
-fi
-sets=()
-for e in "${extra[@]}"; do sets+=(--set "$e"); done
+source experiments/common.sh
+parse_args "0 1 2 3 4" "$@"
 read -r -a variants <<< "${VARIANTS:-bges es final rtg prev1 prev5}"
 for variant in "${variants[@]}"; do
     for seed in "${seeds[@]}"; do
@@ -25,10 +18,6 @@ for variant in "${variants[@]}"; do
             prev1) args=(--set num_prev=1) ;;
             prev5) args=(--set num_prev=5) ;;
         esac
-        out="runs/point/$variant-s$seed"
-        [[ -e "$out/summary.json" ]] && continue
-        rm -rf "$out"
-        bges-train --config point --set "seed=$seed" "${args[@]}" "${sets[@]}" \
-            --out "$out" --no-progress
+        train point "runs/point/$variant-s$seed" "$seed" "${args[@]}"
     done
 done

@@ -4,15 +4,8 @@
 # sequentially (each uses both cores). Usage: experiments/swimmer.sh [SEEDS...] [-- SETS...]
 set -euo pipefail
 cd "$(dirname "$0")/.."
-seeds=(0 1 2)
-extra=()
-if [[ $# -gt 0 ]]; then
-    seeds=()
-    while [[ $# -gt 0 && "$1" != "--" ]]; do seeds+=("$1"); shift; done
-    [[ $# -gt 0 ]] && shift && extra=("$@")
-fi
-sets=()
-for e in "${extra[@]}"; do sets+=(--set "$e"); done
+source experiments/common.sh
+parse_args "0 1 2" "$@"
 for variant in bges es hellinger js kl tv; do
     for seed in "${seeds[@]}"; do
         case $variant in
@@ -20,10 +13,6 @@ for variant in bges es hellinger js kl tv; do
             es) args=(--set algo=es) ;;
             *) args=(--set "regularizer=$variant") ;;
         esac
-        out="runs/swimmer/$variant-s$seed"
-        [[ -e "$out/summary.json" ]] && continue
-        rm -rf "$out"
-        bges-train --config swimmer --set "seed=$seed" "${args[@]}" "${sets[@]}" \
-            --out "$out" --no-progress
+        train swimmer "runs/swimmer/$variant-s$seed" "$seed" "${args[@]}"
     done
 done
