@@ -81,6 +81,34 @@ def load_expert(spec: str) -> np.ndarray | None:
     return emb
 
 
+def load_init(cfg: Config) -> dict | None:
+    """θ ``(P,)`` and packed observation statistics of ``cfg.init``'s checkpoint, or None.
+
+    ``cfg.init`` is a run directory (its latest checkpoint) or a checkpoint directory. The
+    source must have the same env and policy architecture, so its θ fits this run's policy.
+    """
+    if not cfg.init:
+        return None
+    path = Path(cfg.init)
+    try:
+        ckpt = path if (path / "meta.json").is_file() else latest_checkpoint(path)
+        _, state, meta = load_checkpoint(ckpt)
+        source = validate(from_mapping(meta["config"]))
+        theta = np.asarray(state["theta"], dtype=np.float64)
+        obs_stat = np.asarray(state["obs_stat"], dtype=np.float64)
+    except CheckpointError as err:
+        raise ConfigError(f"init {cfg.init!r}: {err}") from None
+    except (ConfigError, KeyError, TypeError, ValueError) as err:
+        raise ConfigError(f"init {cfg.init!r}: checkpoint {ckpt} is unreadable: {err}") from None
+    for key in ("env", "policy", "hidden_sizes", "policy_bias"):
+        if getattr(source, key) != getattr(cfg, key):
+            raise ConfigError(
+                f"init {cfg.init!r} was trained with {key} = {getattr(source, key)!r}, "
+                f"this run has {getattr(cfg, key)!r}"
+            )
+    return {"theta": theta, "obs_stat": obs_stat, "checkpoint": str(ckpt)}
+
+
 def embedding_dim(cfg: Config) -> int:
     """Length of the run's embedding vector, from a one-step dummy trajectory."""
     from bges.embeddings import Trajectory, embed
@@ -152,6 +180,7 @@ def train_main(argv: list[str] | None = None) -> int:
                 f"expert embeddings have dimension {expert.shape[1]}, but {cfg.embedding!r} "
                 f"on {cfg.env} with horizon {cfg.horizon} gives {embedding_dim(cfg)}"
             )
+        init = load_init(cfg) if state is None else None  # a resumed run has its own θ
     except (UsageError, ConfigError) as err:
         return _fail("bges-train", str(err))
     from workers.driver import train  # Ray is imported only once the input is good
@@ -163,6 +192,7 @@ def train_main(argv: list[str] | None = None) -> int:
         state=state,
         start_iteration=start,
         expert=expert,
+        init=init,
         progress=not args.no_progress,
     )
     print(json.dumps({k: summary[k] for k in ("run_dir", "iteration", "eval_return")}))

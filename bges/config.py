@@ -61,6 +61,7 @@ class Config:
     dual_steps: int = 100  # warm-started Alg. 1 steps per iteration
     num_prev: int = 2  # reference set: embeddings of the previous k policies
     expert: str = ""  # imitation: .npz of expert embeddings used as the reference set
+    init: str = ""  # warm start: run dir or checkpoint whose θ and obs statistics start this run
     fitness_shaping: str = "centered_rank"
     policy: str = "linear"
     hidden_sizes: tuple[int, ...] = (64, 64)

@@ -37,6 +37,7 @@ def _one_line_error(capsys, code, needle):
         (["--set", "colour=red"], "unknown config key 'colour'"),
         (["--frobnicate"], "unrecognized arguments"),
         (["--set", "expert=missing.npz", "--set", "beta=-0.5"], "expert 'missing.npz'"),
+        (["--set", "init=no-such-run"], "init 'no-such-run': no checkpoint in no-such-run"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(capsys, tmp_path, args, needle):
@@ -109,6 +110,33 @@ def test_eval_saves_an_expert_file_that_training_accepts(ray_session, capsys, tm
     _one_line_error(capsys, train_main([*bad, "--out", str(tmp_path / "x")]), "dimension 30")
     imitation = [*TINY, "--set", f"expert={expert}", "--set", "beta=-0.5"]
     assert train_main([*imitation, "--out", str(tmp_path / "imitation")]) == 0
+
+
+def test_init_warm_starts_theta_and_observation_statistics(ray_session, capsys, tmp_path):
+    import numpy as np
+
+    from bges.checkpoint import checkpoint_dir, load_checkpoint
+
+    source = tmp_path / "source"
+    assert train_main([*TINY, "--set", "lr=0.5", "--out", str(source)]) == 0
+    _, src, _ = load_checkpoint(checkpoint_dir(source, 2))
+    assert np.abs(src["theta"]).max() > 0.1  # far from any fresh θ_0
+    tuned = tmp_path / "tuned"
+    args = [*TINY, "--set", "lr=0.001", "--set", "iterations=1", "--set", "seed=7"]
+    assert train_main([*args, "--set", f"init={source}", "--out", str(tuned)]) == 0
+    _, new, _ = load_checkpoint(checkpoint_dir(tuned, 1))
+    # one Adam step of size ≤ lr from the source's θ, not from a fresh start
+    assert np.abs(new["theta"] - src["theta"]).max() <= 0.0011
+    # observation statistics continue from the source's: its count plus this run's steps
+    assert new["obs_stat"][0] > src["obs_stat"][0] > 0
+    # a checkpoint directory works too; another env's policy is refused in one line
+    ckpt = checkpoint_dir(source, 1)
+    assert train_main([*args, "--set", f"init={ckpt}", "--out", str(tmp_path / "c")]) == 0
+    capsys.readouterr()
+    other = [*args, "--set", "env=bges/Point-v0", "--set", f"init={source}"]
+    code = train_main([*other, "--out", str(tmp_path / "point")])
+    _one_line_error(capsys, code, "was trained with env = 'Swimmer-v5'")
+    assert not (tmp_path / "point").exists()
 
 
 def test_plot_curves_trajectories_and_table(ray_session, capsys, tmp_path):

@@ -80,9 +80,14 @@ def train(
     state: dict | None = None,
     start_iteration: int = 0,
     expert: np.ndarray | None = None,
+    init: dict | None = None,
     progress: bool = True,
 ) -> dict:
-    """Run iterations ``start_iteration … cfg.iterations − 1``; returns a summary dict."""
+    """Run iterations ``start_iteration … cfg.iterations − 1``; returns a summary dict.
+
+    ``init`` (from :func:`bges.cli.load_init`) warm-starts a new run: its ``theta`` and
+    ``obs_stat`` replace the random θ_0 and the empty observation statistics.
+    """
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.toml").write_text(to_toml(cfg))
@@ -91,7 +96,7 @@ def train(
     runlog = RunLog(run_dir, resume_iteration=start_iteration if state is not None else None)
     wall0 = time.perf_counter()
     prev_wall = runlog.rows[-1]["wall_s"] if runlog.rows else 0.0
-    master = Master.remote(cfg, state, expert)
+    master = Master.remote(cfg, state, expert, init)
     console = Console(stderr=True)
     columns = [
         TextColumn("[bold]{task.description}"),
@@ -113,6 +118,8 @@ def train(
         "rollouts_per_node": {},
     }
     log.info("run %s: iterations %d..%d", run_dir, start_iteration, cfg.iterations - 1)
+    if init is not None and state is None:
+        log.info("warm start from %s", init["checkpoint"])
     try:
         with Progress(*columns, console=console, disable=not progress, transient=False) as bar:
             task = bar.add_task(

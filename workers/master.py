@@ -14,6 +14,7 @@ import ray
 
 from bges.config import Config
 from bges.noise import NoiseTable, make_noise
+from bges.policies import RunningStat
 from bges.rollout import build_policy
 from bges.strategy import BGES
 from workers.pool import WorkerPool
@@ -26,13 +27,26 @@ def noise_seed(cfg: Config) -> list[int]:
 
 @ray.remote(num_cpus=0, max_restarts=0)
 class Master:
-    def __init__(self, cfg: Config, state: dict | None = None, expert: np.ndarray | None = None):
+    def __init__(
+        self,
+        cfg: Config,
+        state: dict | None = None,
+        expert: np.ndarray | None = None,
+        init: dict | None = None,
+    ):
         self.cfg = cfg
         policy = build_policy(cfg)
         noise = make_noise(cfg.noise_size, noise_seed(cfg))
         table = NoiseTable(noise, policy.num_params)
-        theta0 = policy.initial_params(np.random.default_rng([cfg.seed, 0x7E7A]))
+        if init is not None:
+            theta0 = np.asarray(init["theta"], dtype=np.float64)
+            if theta0.shape != (policy.num_params,):
+                raise ValueError(f"init θ has shape {theta0.shape}, not ({policy.num_params},)")
+        else:
+            theta0 = policy.initial_params(np.random.default_rng([cfg.seed, 0x7E7A]))
         self.strategy = BGES(cfg, policy.num_params, policy.obs_dim, table, theta0, expert)
+        if init is not None:
+            self.strategy.obs_stat = RunningStat.from_array(np.asarray(init["obs_stat"]))
         if state is not None:
             self.strategy.load_state_dict(state)
         self.noise_ref = ray.put(noise)  # one copy per node, read zero-copy by the workers
