@@ -28,7 +28,14 @@ from bges.config import (
 from bges.embeddings import get_embedding
 
 # keys that may change when a run is resumed without changing its results
-RESUMABLE_KEYS = {"iterations", "checkpoint_every", "num_workers", "cpus_per_worker", "chunk_pairs"}
+RESUMABLE_KEYS = {
+    "iterations",
+    "checkpoint_every",
+    "save_embeddings",
+    "num_workers",
+    "cpus_per_worker",
+    "chunk_pairs",
+}
 
 
 class UsageError(Exception):

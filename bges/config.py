@@ -73,6 +73,7 @@ class Config:
     seed: int = 0
     noise_size: int = 25_000_000
     checkpoint_every: int = 10
+    save_embeddings: bool = True  # write embeddings.parquet/ (n·k floats per iteration)
     eval_episodes: int = 1
 
     @property

@@ -5,7 +5,7 @@
 - ``embeddings.parquet/``: a Parquet dataset directory with one part file per iteration
   (``pyarrow.parquet.read_table("embeddings.parquet")`` reads it as one table), columns
   ``iteration``, ``kind`` (``"+"``, ``"-"`` or ``"center"``), ``pair``, ``reward``,
-  ``embedding`` (list<float32>).
+  ``embedding`` (list<float32>). Not written when the config has ``save_embeddings = false``.
 - ``tb/``: TensorBoard event files written with tensorboard's own event writer.
 
 On resume everything past the checkpoint's iteration is dropped first, so the outputs of
@@ -47,11 +47,14 @@ METRIC_COLUMNS = (
 class RunLog:
     """Writes the per-iteration outputs of one run directory."""
 
-    def __init__(self, run_dir: Path, resume_iteration: int | None = None):
+    def __init__(
+        self, run_dir: Path, resume_iteration: int | None = None, save_embeddings: bool = True
+    ):
         self.run_dir = Path(run_dir)
         self.metrics_path = self.run_dir / "metrics.parquet"
         self.emb_dir = self.run_dir / "embeddings.parquet"
-        self.emb_dir.mkdir(parents=True, exist_ok=True)
+        if save_embeddings:
+            self.emb_dir.mkdir(parents=True, exist_ok=True)
         self.rows: list[dict] = []
         if resume_iteration is not None:
             self._truncate(resume_iteration)

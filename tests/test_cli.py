@@ -130,9 +130,12 @@ def test_init_warm_starts_theta_and_observation_statistics(ray_session, capsys, 
     # observation statistics continue from the source's: its count plus this run's steps
     assert new["obs_stat"][0] > src["obs_stat"][0] > 0
     # a checkpoint directory works too; another env's policy is refused in one line
-    ckpt = checkpoint_dir(source, 1)
-    assert train_main([*args, "--set", f"init={ckpt}", "--out", str(tmp_path / "c")]) == 0
+    ckpt, lean = checkpoint_dir(source, 1), tmp_path / "lean"
+    no_emb = ["--set", "save_embeddings=false"]
+    assert train_main([*args, *no_emb, "--set", f"init={ckpt}", "--out", str(lean)]) == 0
     capsys.readouterr()
+    assert pq.read_table(lean / "metrics.parquet").num_rows == 1
+    assert (source / "embeddings.parquet").is_dir() and not (lean / "embeddings.parquet").exists()
     other = [*args, "--set", "env=bges/Point-v0", "--set", f"init={source}"]
     code = train_main([*other, "--out", str(tmp_path / "point")])
     _one_line_error(capsys, code, "was trained with env = 'Swimmer-v5'")

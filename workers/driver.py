@@ -93,7 +93,11 @@ def train(
     (run_dir / "config.toml").write_text(to_toml(cfg))
     handler = _setup_logging(run_dir)
     started = connect(address, cfg)
-    runlog = RunLog(run_dir, resume_iteration=start_iteration if state is not None else None)
+    runlog = RunLog(
+        run_dir,
+        resume_iteration=start_iteration if state is not None else None,
+        save_embeddings=cfg.save_embeddings,
+    )
     wall0 = time.perf_counter()
     prev_wall = runlog.rows[-1]["wall_s"] if runlog.rows else 0.0
     master = Master.remote(cfg, state, expert, init)

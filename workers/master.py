@@ -76,7 +76,9 @@ class Master:
                 "rewards": results.rewards,
                 "eval_embeddings": results.eval_embeddings,
                 "eval_rewards": results.eval_rewards,
-            },
+            }
+            if self.cfg.save_embeddings
+            else None,
         }
 
     def state_dict(self) -> dict:
