@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from bges.cli import embedding_dim, load_expert
-from bges.config import build_config, shipped_configs
+from bges.config import PACKAGE_DIR, build_config, shipped_configs
 from bges.embeddings import get_embedding
 from bges.noise import NoiseTable, make_noise
-from bges.rollout import build_policy, evaluate_ask, make_env
+from bges.rollout import build_policy, evaluate_ask, make_env, rollout
 from bges.strategy import BGES
 
 TINY = ["num_perturbations=4", "horizon=20", "num_features=50", "dual_steps=5"]
@@ -54,3 +54,22 @@ def test_point_config_uses_the_paper_hyper_parameters():
     # the measured departures from B.2 (see the config's comments)
     assert (cfg.embedding, cfg.beta_schedule, cfg.optimizer) == ("states", "linear", "sgd")
     assert dataclasses.replace(cfg, algo="es").effective_beta == 0.0
+
+
+def test_shipped_expert_reproduces_its_returns_above_360():
+    """The imitation expert's θ, rolled out again, gives the returns stored with it (> 360)."""
+    path = PACKAGE_DIR / "experts" / "swimmer.npz"
+    with np.load(path) as npz:
+        theta, mean, std = npz["theta"], npz["obs_mean"], npz["obs_std"]
+        returns, embeddings = npz["returns"], npz["embeddings"]
+    cfg = build_config("imitation")
+    env, policy = make_env(cfg.env, cfg.horizon), build_policy(cfg)
+    emb = get_embedding("reward_to_go")
+    seeds = (10_000, 10_007)  # bges-eval's env seeds are 10000, 10001, …: episodes 0 and 7
+    try:
+        runs = [rollout(env, policy, theta, mean, std, cfg.horizon, s, emb) for s in seeds]
+    finally:
+        env.close()
+    np.testing.assert_allclose([r.reward for r in runs], returns[[0, 7]], rtol=1e-6)
+    np.testing.assert_allclose(runs[1].embedding, embeddings[7], rtol=1e-5)
+    assert returns.shape == (20,) and returns.mean() > 360.0
