@@ -73,3 +73,15 @@ def test_shipped_expert_reproduces_its_returns_above_360():
     np.testing.assert_allclose([r.reward for r in runs], returns[[0, 7]], rtol=1e-6)
     np.testing.assert_allclose(runs[1].embedding, embeddings[7], rtol=1e-5)
     assert returns.shape == (20,) and returns.mean() > 360.0
+
+
+def test_swimmer_config_departures_and_baselines_share_them():
+    cfg = build_config("swimmer")
+    assert (cfg.env, cfg.num_perturbations, cfg.iterations) == ("Swimmer-v5", 80, 100)
+    # the measured departures (see the config's comments and README, Results)
+    assert (cfg.embedding, cfg.beta_schedule, cfg.beta_decay_iters) == ("states", "linear", 100)
+    assert not cfg.save_embeddings
+    for name in ("hellinger", "js", "kl", "tv"):  # a baseline changes only the regulariser
+        other = build_config("swimmer", [f"regularizer={name}"])
+        assert dataclasses.replace(other, regularizer="wd") == cfg
+    assert dataclasses.replace(cfg, algo="es").effective_beta == 0.0
