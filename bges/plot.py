@@ -21,7 +21,31 @@ from matplotlib.patches import Rectangle  # noqa: E402
 from bges.checkpoint import latest_checkpoint, load_checkpoint  # noqa: E402
 from bges.config import Config, ConfigError, from_mapping, load_toml  # noqa: E402
 
-NOT_GROUPED = {"seed", "num_workers", "cpus_per_worker", "chunk_pairs", "checkpoint_every"}
+NOT_GROUPED = {
+    "seed",
+    "num_workers",
+    "cpus_per_worker",
+    "chunk_pairs",
+    "checkpoint_every",
+    "save_embeddings",
+}
+# settings vanilla ES (algo = "es", β = 0) does not read: ES runs group together whatever they say
+ES_IGNORES = {
+    "beta",
+    "beta_schedule",
+    "beta_decay_iters",
+    "beta_patience",
+    "beta_step",
+    "embedding",
+    "regularizer",
+    "gamma",
+    "relative_gamma",
+    "cost",
+    "num_features",
+    "dual_steps",
+    "num_prev",
+    "expert",
+}
 
 
 def load_run(run_dir: Path) -> tuple[dict, dict[str, np.ndarray]]:
@@ -36,15 +60,23 @@ def load_run(run_dir: Path) -> tuple[dict, dict[str, np.ndarray]]:
 
 def group_runs(runs: list[tuple[Path, dict, dict]]) -> dict[str, list[tuple[Path, dict, dict]]]:
     """Group runs by config minus seed; labels name only the keys that differ."""
-    keys = [
-        tuple(sorted((k, str(v)) for k, v in cfg.items() if k not in NOT_GROUPED))
-        for _, cfg, _ in runs
-    ]
-    varying = sorted({k for key in keys for k, v in key if len({dict(o)[k] for o in keys}) > 1})
+
+    def key(cfg: dict) -> tuple:
+        ignored = NOT_GROUPED | (ES_IGNORES if cfg.get("algo") == "es" else set())
+        return tuple(sorted((k, "-" if k in ignored else str(v)) for k, v in cfg.items()))
+
+    keys = [key(cfg) for _, cfg, _ in runs]
+    values: dict[str, set[str]] = {}
+    for kv in keys:
+        for k, v in kv:
+            if v != "-":  # a setting a run ignores does not make its group differ
+                values.setdefault(k, set()).add(v)
+    varying = sorted(k for k, vs in values.items() if len(vs) > 1)
     groups: dict[str, list] = {}
-    for key, run in zip(keys, runs, strict=True):
-        d = dict(key)
-        label = " ".join(f"{k}={d[k]}" for k in varying) or d.get("algo", "run")
+    for kv, run in zip(keys, runs, strict=True):
+        d = dict(kv)
+        shown = [k for k in varying if d[k] != "-"]
+        label = " ".join(f"{k}={d[k]}" for k in shown) or d.get("algo", "run")
         groups.setdefault(label, []).append(run)
     return groups
 

@@ -157,3 +157,27 @@ def test_plot_curves_trajectories_and_table(ray_session, capsys, tmp_path):
     rows = table.read_text().splitlines()
     assert len(rows) == 3 and "| 0, 1 |" in rows[2]  # one group, both seeds
     _one_line_error(capsys, plot_main([str(tmp_path), "-o", str(png)]), "not a run directory")
+
+
+def test_plot_groups_es_runs_whatever_their_bges_only_settings():
+    from bges.config import Config
+    from bges.plot import group_runs
+
+    base = Config().to_dict()
+
+    def run(seed, **kw):
+        return (f"run{seed}", {**base, "seed": seed, **kw}, {})
+
+    runs = [
+        run(0, algo="es", embedding="states", beta_schedule="linear", save_embeddings=False),
+        run(1, algo="es"),
+        run(0, embedding="states", save_embeddings=False),
+        run(1, embedding="states"),
+        run(0),
+    ]
+    groups = group_runs(runs)
+    assert {k: len(v) for k, v in groups.items()} == {
+        "algo=es": 2,
+        "algo=bges embedding=states": 2,
+        "algo=bges embedding=reward_to_go": 1,
+    }
