@@ -122,7 +122,7 @@ def train(
         "rollouts_per_node": {},
     }
     log.info("run %s: iterations %d..%d", run_dir, start_iteration, cfg.iterations - 1)
-    if init is not None and state is None:
+    if init is not None:  # the CLI passes none for a resumed run
         log.info("warm start from %s", init["checkpoint"])
     try:
         with Progress(*columns, console=console, disable=not progress, transient=False) as bar:
