@@ -1,41 +1,91 @@
-"""How much of a run's repulsion signal is just its return.
+"""How much of a run's behaviour signal is just its return.
 
 For each iteration t of a run directory, the perturbed policies' embeddings (from
-``embeddings.parquet``) are compared with the reference set BGES repels from, the rollouts of
-iterations t−1 and t−2 (``num_prev = 2``): the mean squared distance of each embedding to the
-reference set is a proxy for its WD score. Printed per iteration: the Pearson correlation of
-that distance with the rollout's return R_k, and with |R_k − R̄_ref| (how far its return is
-from the reference set's mean return). A correlation near −1 with R_k means that, at that
-iteration, moving away from the previous policies in embedding space is the same as losing
-return. Usage: ``python experiments/repulsion_vs_return.py RUN_DIR [--every N]``.
+``embeddings.parquet``) are compared with the reference set of the run: the shipped or given
+expert's embeddings when the run's config names an ``expert`` (imitation, β < 0), else the
+rollouts of iterations t−1 and t−2 (``num_prev = 2``, the set BGES repels from). Printed
+per iteration:
+
+* the Pearson correlation of the mean squared distance of each embedding to the reference
+  set (a proxy for its WD score) with the rollout's return R_k, and with |R_k − R̄_ref|
+  (how far its return is from the reference set's mean return);
+* the Spearman (rank) correlation of the run's own regulariser scores (Alg. 7 step 5,
+  rebuilt from the run's config and updated at every iteration as in the run) with R_k.
+  BGES ranks the scores and the rewards separately (``fitness_shaping = "centered_rank"``),
+  so a rank correlation near ±1 means that the behaviour term orders the perturbations as
+  the reward does: for β < 0 and a correlation near −1 the update is ES's, rescaled.
+
+A correlation near −1 with R_k means that, at that iteration, moving away from the reference
+in embedding space is the same as losing return. Usage:
+``python experiments/repulsion_vs_return.py RUN_DIR [--every N]``.
 """
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
 
+from bges.cli import PACKAGE_DIR
+from bges.config import build_config
+from bges.divergences import make_regularizer
 
-def correlations(run_dir: str, every: int) -> list[tuple[int, float, float]]:
-    table = pq.read_table(f"{run_dir}/embeddings.parquet")
+
+def _ranks(a: np.ndarray) -> np.ndarray:
+    return np.argsort(np.argsort(a)).astype(np.float64)
+
+
+def _expert(spec: str) -> tuple[np.ndarray, float]:
+    """Embeddings (m, k) and mean return of an expert .npz path or shipped name."""
+    path = Path(spec)
+    if not path.is_file():
+        path = PACKAGE_DIR / "experts" / f"{spec.removesuffix('.npz')}.npz"
+    with np.load(path, allow_pickle=False) as npz:
+        returns = npz["returns"] if "returns" in npz else np.array([np.nan])
+        return np.asarray(npz["embeddings"], dtype=np.float64), float(np.mean(returns))
+
+
+def correlations(run_dir: str, every: int) -> list[tuple[int, float, float, float]]:
+    """Rows (t, corr(dist, R), corr(dist, |R − R̄_ref|), spearman(score, R)) every ``every``."""
+    cfg = build_config(str(Path(run_dir) / "config.toml"))
+    table = pq.read_table(Path(run_dir) / "embeddings.parquet")
     it = table.column("iteration").to_numpy()
     kind = table.column("kind").to_numpy(zero_copy_only=False)
     rew = table.column("reward").to_numpy()
     emb = np.stack(table.column("embedding").to_numpy(zero_copy_only=False)).astype(np.float64)
+    expert = _expert(cfg.expert) if cfg.expert else None
+    reg = make_regularizer(
+        cfg.regularizer,
+        emb.shape[1],
+        gamma=cfg.gamma,
+        relative_gamma=cfg.relative_gamma,
+        cost=cfg.cost,
+        num_features=cfg.num_features,
+        steps=cfg.dual_steps,
+        seed=cfg.seed,
+    )
+    first = 0 if expert is not None else 2
     rows = []
-    for t in range(2, int(it.max()) + 1, every):
-        ref = (it == t - 1) | (it == t - 2)
+    for t in range(first, int(it.max()) + 1):
         cur = (it == t) & (kind != "center")
         x, r = emb[cur], rew[cur]
-        y = emb[ref]
+        if expert is not None:
+            y, r_ref = expert
+        else:
+            ref = (it == t - 1) | (it == t - 2)
+            y, r_ref = emb[ref], float(rew[ref].mean())
+        reg.update(x, y)
+        if (t - first) % every:
+            continue
         dist = (x * x).sum(1) - 2.0 * (x @ y.mean(0)) + (y * y).sum(1).mean()  # mean ‖x − y‖²
         rows.append(
             (
                 t,
                 float(np.corrcoef(dist, r)[0, 1]),
-                float(np.corrcoef(dist, np.abs(r - rew[ref].mean()))[0, 1]),
+                float(np.corrcoef(dist, np.abs(r - r_ref))[0, 1]),
+                float(np.corrcoef(_ranks(reg.scores(x)), _ranks(r))[0, 1]),
             )
         )
     return rows
@@ -47,12 +97,11 @@ def main() -> None:
     parser.add_argument("--every", type=int, default=10)
     args = parser.parse_args()
     rows = correlations(args.run_dir, args.every)
-    print("iteration  corr(dist, R)  corr(dist, |R - R_ref|)")
-    for t, c1, c2 in rows:
-        print(f"{t:9d}  {c1:13.2f}  {c2:23.2f}")
-    c1 = np.array([r[1] for r in rows])
-    c2 = np.array([r[2] for r in rows])
-    print(f"median     {np.median(c1):13.2f}  {np.median(c2):23.2f}")
+    print("iteration  corr(dist, R)  corr(dist, |R - R_ref|)  spearman(score, R)")
+    for t, c1, c2, c3 in rows:
+        print(f"{t:9d}  {c1:13.2f}  {c2:23.2f}  {c3:18.2f}")
+    med = np.median(np.array([r[1:] for r in rows]), axis=0)
+    print(f"median     {med[0]:13.2f}  {med[1]:23.2f}  {med[2]:18.2f}")
 
 
 if __name__ == "__main__":
