@@ -17,12 +17,12 @@ import numpy as np
 
 from bges.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint
 from bges.config import (
-    PACKAGE_DIR,
     Config,
     ConfigError,
     build_config,
     from_mapping,
     parse_set,
+    resolve_expert_path,
     validate,
 )
 from bges.embeddings import get_embedding
@@ -72,12 +72,7 @@ def load_expert(spec: str) -> np.ndarray | None:
     """Expert embeddings ``(m, k)`` from an .npz path or a shipped expert name."""
     if not spec:
         return None
-    path = Path(spec)
-    if not path.is_file():
-        shipped = PACKAGE_DIR / "experts" / f"{spec.removesuffix('.npz')}.npz"
-        if not shipped.is_file():
-            raise ConfigError(f"expert {spec!r} is not a file nor a shipped expert")
-        path = shipped
+    path = resolve_expert_path(spec)
     try:
         with np.load(path, allow_pickle=False) as npz:
             emb = np.asarray(npz["embeddings"], dtype=np.float32)

@@ -207,6 +207,17 @@ def resolve_config_path(spec: str) -> Path:
     raise ConfigError(f"config {spec!r} is not a file nor a shipped config ({names})")
 
 
+def resolve_expert_path(spec: str) -> Path:
+    """A path to an expert .npz, or the name of a shipped expert (``swimmer`` → swimmer.npz)."""
+    path = Path(spec)
+    if path.is_file():
+        return path
+    shipped = PACKAGE_DIR / "experts" / f"{spec.removesuffix('.npz')}.npz"
+    if shipped.is_file():
+        return shipped
+    raise ConfigError(f"expert {spec!r} is not a file nor a shipped expert")
+
+
 def load_toml(path: Path) -> dict[str, Any]:
     try:
         with open(path, "rb") as f:

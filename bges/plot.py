@@ -19,7 +19,13 @@ import pyarrow.parquet as pq  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
 from bges.checkpoint import latest_checkpoint, load_checkpoint  # noqa: E402
-from bges.config import Config, ConfigError, from_mapping, load_toml  # noqa: E402
+from bges.config import (  # noqa: E402
+    Config,
+    ConfigError,
+    from_mapping,
+    load_toml,
+    resolve_expert_path,
+)
 
 NOT_GROUPED = {
     "seed",
@@ -159,6 +165,16 @@ def results_table(run_dirs: list[Path]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def expert_return(spec: str) -> float | None:
+    """Mean return stored with an expert (path or shipped name), None if it has none."""
+    try:
+        with np.load(resolve_expert_path(spec), allow_pickle=False) as npz:
+            returns = np.asarray(npz["returns"], dtype=np.float64) if "returns" in npz else None
+    except (ConfigError, OSError, ValueError):
+        return None  # moved or unreadable: the curves are still worth drawing
+    return float(returns.mean()) if returns is not None and returns.size else None
+
+
 def plot_runs(run_dirs: list[Path], output: Path, trajectories: bool = False) -> None:
     """Write a PNG with the learning curves of ``run_dirs`` (and Point paths if asked)."""
     runs = [(d, *load_run(d)) for d in run_dirs]
@@ -171,6 +187,12 @@ def plot_runs(run_dirs: list[Path], output: Path, trajectories: bool = False) ->
         grid, med, lo, hi = _band(curves)
         ax.plot(grid, med, color=f"C{i}", label=f"{label} (n={len(members)})")
         ax.fill_between(grid, lo, hi, color=f"C{i}", alpha=0.2)
+    experts = sorted({cfg["expert"] for _, cfg, _ in runs if cfg.get("expert")})
+    for spec in experts:  # imitation runs: the level of the expert they imitate
+        level = expert_return(spec)
+        if level is not None:
+            label = f"expert {Path(spec).stem} ({level:.1f})"
+            ax.axhline(level, color="k", ls="--", lw=1, label=label)
     ax.set_xlabel("timesteps")
     ax.set_ylabel("eval return (median, min–max over seeds)")
     ax.set_title(runs[0][1].get("env", ""))

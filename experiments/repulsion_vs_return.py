@@ -28,8 +28,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
-from bges.cli import PACKAGE_DIR
-from bges.config import build_config
+from bges.config import build_config, resolve_expert_path
 from bges.divergences import make_regularizer
 
 
@@ -39,10 +38,7 @@ def _ranks(a: np.ndarray) -> np.ndarray:
 
 def _expert(spec: str) -> tuple[np.ndarray, float]:
     """Embeddings (m, k) and mean return of an expert .npz path or shipped name."""
-    path = Path(spec)
-    if not path.is_file():
-        path = PACKAGE_DIR / "experts" / f"{spec.removesuffix('.npz')}.npz"
-    with np.load(path, allow_pickle=False) as npz:
+    with np.load(resolve_expert_path(spec), allow_pickle=False) as npz:
         returns = npz["returns"] if "returns" in npz else np.array([np.nan])
         return np.asarray(npz["embeddings"], dtype=np.float64), float(np.mean(returns))
 

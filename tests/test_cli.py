@@ -6,6 +6,7 @@ import json
 import shutil
 import subprocess
 
+import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
@@ -181,3 +182,13 @@ def test_plot_groups_es_runs_whatever_their_bges_only_settings():
         "algo=bges embedding=states": 2,
         "algo=bges embedding=reward_to_go": 1,
     }
+
+
+def test_expert_return_for_the_plot_line(tmp_path):
+    """bges-plot draws the imitated expert's level from the returns stored with it."""
+    from bges.plot import expert_return
+
+    assert 360.0 < expert_return("swimmer") < 362.0  # the shipped expert (360.8)
+    np.savez(tmp_path / "bare.npz", embeddings=np.zeros((2, 3)))
+    assert expert_return(str(tmp_path / "bare.npz")) is None  # no returns stored
+    assert expert_return(str(tmp_path / "missing.npz")) is None
