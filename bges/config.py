@@ -195,26 +195,29 @@ def shipped_configs() -> list[str]:
     return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
 
 
-def resolve_config_path(spec: str) -> Path:
-    """A path to a TOML file, or the name of a shipped config (``point`` → point.toml)."""
+def _file_or_shipped(spec: str, folder: str, suffix: str) -> Path | None:
+    """``spec`` if it is a file, else the package's ``folder/spec+suffix`` if that is one."""
     path = Path(spec)
     if path.is_file():
         return path
-    shipped = PACKAGE_DIR / "configs" / f"{spec.removesuffix('.toml')}.toml"
-    if shipped.is_file():
-        return shipped
+    shipped = PACKAGE_DIR / folder / f"{spec.removesuffix(suffix)}{suffix}"
+    return shipped if shipped.is_file() else None
+
+
+def resolve_config_path(spec: str) -> Path:
+    """A path to a TOML file, or the name of a shipped config (``point`` → point.toml)."""
+    path = _file_or_shipped(spec, "configs", ".toml")
+    if path is not None:
+        return path
     names = ", ".join(shipped_configs())
     raise ConfigError(f"config {spec!r} is not a file nor a shipped config ({names})")
 
 
 def resolve_expert_path(spec: str) -> Path:
     """A path to an expert .npz, or the name of a shipped expert (``swimmer`` → swimmer.npz)."""
-    path = Path(spec)
-    if path.is_file():
+    path = _file_or_shipped(spec, "experts", ".npz")
+    if path is not None:
         return path
-    shipped = PACKAGE_DIR / "experts" / f"{spec.removesuffix('.npz')}.npz"
-    if shipped.is_file():
-        return shipped
     raise ConfigError(f"expert {spec!r} is not a file nor a shipped expert")
 
 

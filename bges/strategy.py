@@ -42,11 +42,31 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bges.config import Config
-from bges.divergences import make_regularizer
+from bges.divergences import KDEDivergenceRegularizer, make_regularizer
 from bges.es import antithetic_gradient, bges_fitness
 from bges.noise import NoiseTable
 from bges.optim import make_optimizer
 from bges.policies import RunningStat
+from bges.wasserstein import WassersteinRegularizer
+
+
+def regularizer_for(
+    cfg: Config, embed_dim: int
+) -> WassersteinRegularizer | KDEDivergenceRegularizer:
+    """The behavioural regulariser (WD or a Fig. 6 divergence) a run of ``cfg`` uses.
+
+    ``embed_dim``: k, the size of one embedding Φ(τ). Same construction as in :class:`BGES`.
+    """
+    return make_regularizer(
+        cfg.regularizer,
+        embed_dim,
+        gamma=cfg.gamma,
+        relative_gamma=cfg.relative_gamma,
+        cost=cfg.cost,
+        num_features=cfg.num_features,
+        steps=cfg.dual_steps,
+        seed=cfg.seed,
+    )
 
 
 @dataclass(frozen=True)
@@ -162,17 +182,7 @@ class BGES:
 
     def _ensure_regularizer(self, embed_dim: int) -> None:
         if self.regularizer is None:
-            cfg = self.cfg
-            self.regularizer = make_regularizer(
-                cfg.regularizer,
-                embed_dim,
-                gamma=cfg.gamma,
-                relative_gamma=cfg.relative_gamma,
-                cost=cfg.cost,
-                num_features=cfg.num_features,
-                steps=cfg.dual_steps,
-                seed=cfg.seed,
-            )
+            self.regularizer = regularizer_for(self.cfg, embed_dim)
 
     def tell(self, ask: Ask, res: Results) -> TellInfo:
         """Steps 4–6 of Alg. 7 for the results of ``ask``; returns the iteration's metrics."""

@@ -29,7 +29,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from bges.config import build_config, resolve_expert_path
-from bges.divergences import make_regularizer
+from bges.strategy import regularizer_for
 
 
 def _ranks(a: np.ndarray) -> np.ndarray:
@@ -52,16 +52,7 @@ def correlations(run_dir: str, every: int) -> list[tuple[int, float, float, floa
     rew = table.column("reward").to_numpy()
     emb = np.stack(table.column("embedding").to_numpy(zero_copy_only=False)).astype(np.float64)
     expert = _expert(cfg.expert) if cfg.expert else None
-    reg = make_regularizer(
-        cfg.regularizer,
-        emb.shape[1],
-        gamma=cfg.gamma,
-        relative_gamma=cfg.relative_gamma,
-        cost=cfg.cost,
-        num_features=cfg.num_features,
-        steps=cfg.dual_steps,
-        seed=cfg.seed,
-    )
+    reg = regularizer_for(cfg, emb.shape[1])
     first = 0 if expert is not None else 2
     rows = []
     for t in range(first, int(it.max()) + 1):
