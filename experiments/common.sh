@@ -14,11 +14,28 @@ parse_args() {
     fi
 }
 
-# train CONFIG OUT SEED [ARGS...]: one run into OUT, skipped when OUT has already finished.
+# train CONFIG OUT SEED [ARGS...]: one run into OUT, skipped when OUT has already finished;
+# a finished run is continued (bges-train --resume, bit for bit) when the command line's
+# `-- iterations=N` asks for more iterations than it has.
 train() {
     local config=$1 out=$2 seed=$3
     shift 3
-    [[ -e "$out/summary.json" ]] && return 0
+    if [[ -e "$out/summary.json" ]]; then
+        local want done
+        want=$(requested_iterations)
+        done=$(python -c 'import json, sys; print(json.load(open(sys.argv[1]))["iteration"])' \
+            "$out/summary.json")
+        [[ -n "$want" && "$want" -gt "$done" ]] || return 0
+        bges-train --resume "$out" --set "iterations=$want" --no-progress
+        return
+    fi
     rm -rf "$out"
     bges-train --config "$config" --set "seed=$seed" "$@" "${sets[@]}" --out "$out" --no-progress
+}
+
+# requested_iterations: N of the last `iterations=N` among the command line's SETS, else "".
+requested_iterations() {
+    local want="" e
+    for e in "${sets[@]}"; do [[ $e == iterations=* ]] && want=${e#iterations=}; done
+    echo "$want"
 }

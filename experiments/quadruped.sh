@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# Deceptive Quadruped (App. B.2): BGES vs ES, reward-to-go embedding. The config runs 200
+# iterations (≈ 15 min per run on 2 cores); pass `-- iterations=N` for shorter runs, and
+# rerun with a larger N to continue finished runs (bges-train --resume, bit for bit).
+# Usage: [VARIANTS="bges es"] experiments/quadruped.sh [SEEDS...] [-- SETS...]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+source experiments/common.sh
+parse_args "0 1 2" "$@"
+read -r -a variants <<< "${VARIANTS:-bges es}"
+for variant in "${variants[@]}"; do
+    for seed in "${seeds[@]}"; do
+        case $variant in
+            bges) args=() ;;
+            es) args=(--set algo=es) ;;
+        esac
+        train quadruped "runs/quadruped/$variant-s$seed" "$seed" "${args[@]}"
+    done
+done

@@ -1,0 +1,59 @@
+"""experiments/common.sh: which bges-train command a script runs for a run directory.
+
+A stub ``bges-train`` on PATH records its arguments, so these tests run no training.
+"""
+
+import json
+import os
+import subprocess
+from pathlib import Path
+
+import pytest
+
+COMMON = Path(__file__).parents[1] / "experiments" / "common.sh"
+
+
+@pytest.fixture
+def stub_path(tmp_path):
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    stub = bin_dir / "bges-train"
+    stub.write_text('#!/usr/bin/env bash\necho "$@" >> "$STUB_LOG"\n')
+    stub.chmod(0o755)
+    return bin_dir
+
+
+def _train(tmp_path, stub_path, out: Path, cli_args: str) -> list[str]:
+    """Source common.sh, parse ``cli_args`` as a script's command line, train seed 3 into out."""
+    log = tmp_path / "calls.log"
+    script = (
+        f'source "{COMMON}"; parse_args "0 1" {cli_args}; train swimmer "{out}" 3 --set algo=es'
+    )
+    env = {**os.environ, "PATH": f"{stub_path}:{os.environ['PATH']}", "STUB_LOG": str(log)}
+    subprocess.run(["bash", "-euo", "pipefail", "-c", script], check=True, env=env, timeout=30)
+    return log.read_text().splitlines() if log.exists() else []
+
+
+def _finished(run_dir: Path, iterations: int) -> Path:
+    run_dir.mkdir()
+    (run_dir / "summary.json").write_text(json.dumps({"iteration": iterations}))
+    return run_dir
+
+
+def test_a_new_run_gets_the_config_seed_and_the_command_lines_sets(tmp_path, stub_path):
+    out = tmp_path / "run"
+    calls = _train(tmp_path, stub_path, out, "3 -- iterations=40 lr=0.1")
+    assert calls == [
+        f"--config swimmer --set seed=3 --set algo=es --set iterations=40 --set lr=0.1 "
+        f"--out {out} --no-progress"
+    ]
+
+
+def test_a_finished_run_is_skipped_unless_more_iterations_are_asked_for(tmp_path, stub_path):
+    out = _finished(tmp_path / "run", 40)
+    assert _train(tmp_path, stub_path, out, "3") == []
+    assert _train(tmp_path, stub_path, out, "3 -- iterations=40") == []
+    assert _train(tmp_path, stub_path, out, "3 -- iterations=30") == []
+    calls = _train(tmp_path, stub_path, out, "3 -- iterations=100")
+    assert calls == [f"--resume {out} --set iterations=100 --no-progress"]
+    assert (out / "summary.json").exists()  # continued, not deleted
