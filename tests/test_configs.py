@@ -28,18 +28,29 @@ def test_shipped_config_runs_two_iterations(name, algo):
     cfg = build_config(name, [*tiny, f"algo={algo}"])
     if expert is not None:
         assert expert.shape[1] == embedding_dim(cfg)
+    strategy, infos = _run(cfg, expert, iterations=2)
+    for it, info in enumerate(infos):
+        assert info.iteration == it and np.isfinite(info.eval_return)
+        assert (info.wd_mean != 0.0) == (algo == "bges" and cfg.beta != 0.0)
+    assert not np.array_equal(strategy.theta, np.zeros_like(strategy.theta))
+
+
+def _run(cfg, expert, iterations: int):
+    """``iterations`` ask/tell steps of ``cfg`` in this process; the strategy and its infos."""
     policy = build_policy(cfg)
     env = make_env(cfg.env, cfg.horizon)
     noise = NoiseTable(make_noise(100_000, seed=0), policy.num_params)
     strategy = BGES(cfg, policy.num_params, policy.obs_dim, noise, expert_embeddings=expert)
     embedding = get_embedding(cfg.embedding)
-    for it in range(2):
-        ask = strategy.ask()
-        info = strategy.tell(ask, evaluate_ask(env, policy, noise, ask, cfg.horizon, embedding))
-        assert info.iteration == it and np.isfinite(info.eval_return)
-        assert (info.wd_mean != 0.0) == (algo == "bges" and cfg.beta != 0.0)
-    assert not np.array_equal(strategy.theta, np.zeros(policy.num_params))
-    env.close()
+    infos = []
+    try:
+        for _ in range(iterations):
+            ask = strategy.ask()
+            res = evaluate_ask(env, policy, noise, ask, cfg.horizon, embedding)
+            infos.append(strategy.tell(ask, res))
+    finally:
+        env.close()
+    return strategy, infos
 
 
 def test_point_config_uses_the_paper_hyper_parameters():
@@ -73,6 +84,42 @@ def test_shipped_expert_reproduces_its_returns_above_360():
     np.testing.assert_allclose([r.reward for r in runs], returns[[0, 7]], rtol=1e-6)
     np.testing.assert_allclose(runs[1].embedding, embeddings[7], rtol=1e-5)
     assert returns.shape == (20,) and returns.mean() > 360.0
+
+
+def test_states_expert_is_the_same_expert_embedded_as_states():
+    """swimmer-states.npz: the shipped expert's θ and episodes, embedded as state sequences."""
+    with np.load(PACKAGE_DIR / "experts" / "swimmer.npz") as rtg:
+        theta, mean, std, returns = rtg["theta"], rtg["obs_mean"], rtg["obs_std"], rtg["returns"]
+    with np.load(PACKAGE_DIR / "experts" / "swimmer-states.npz") as npz:
+        np.testing.assert_array_equal(npz["theta"], theta)
+        np.testing.assert_array_equal(npz["returns"], returns)
+        embeddings = npz["embeddings"]
+    cfg = build_config("imitation-states")
+    assert embeddings.shape == (20, embedding_dim(cfg)) == (20, 8 * cfg.horizon)
+    env, policy = make_env(cfg.env, cfg.horizon), build_policy(cfg)
+    try:  # episode 7 (env seed 10007, as above), rolled out again
+        run = rollout(env, policy, theta, mean, std, cfg.horizon, 10_007, get_embedding("states"))
+    finally:
+        env.close()
+    np.testing.assert_allclose(run.embedding, embeddings[7], rtol=1e-5, atol=1e-6)
+
+
+def test_imitation_states_differs_from_imitation_only_in_the_embedding():
+    states, paper = build_config("imitation-states"), build_config("imitation")
+    assert (states.embedding, states.expert) == ("states", "swimmer-states")
+    assert not states.save_embeddings  # 8 000 floats per rollout
+    same = dataclasses.replace(states, embedding=paper.embedding, expert=paper.expert)
+    assert dataclasses.replace(same, save_embeddings=True) == paper
+
+
+def test_es_baselines_of_imitation_and_imitation_states_are_the_same_run():
+    """ES never reads the embedding or the expert, so one ES run serves both configs."""
+    thetas = []
+    for name in ("imitation", "imitation-states"):
+        cfg = build_config(name, [*TINY, "algo=es"])
+        strategy, _ = _run(cfg, load_expert(cfg.expert), iterations=2)
+        thetas.append(strategy.theta)
+    np.testing.assert_array_equal(thetas[0], thetas[1])
 
 
 def test_swimmer_config_departures_and_baselines_share_them():
