@@ -175,6 +175,20 @@ def expert_return(spec: str) -> float | None:
     return float(returns.mean()) if returns is not None and returns.size else None
 
 
+def expert_levels(specs) -> dict[float, list[str]]:
+    """{mean return (1 decimal): expert names} for the non-empty expert specs among ``specs``.
+
+    Files of one expert (e.g. its reward-to-go and its states embeddings) share a level and
+    so one line in the plot; experts without stored returns are left out.
+    """
+    levels: dict[float, list[str]] = {}
+    for spec in sorted({s for s in specs if s}):
+        level = expert_return(spec)
+        if level is not None:
+            levels.setdefault(round(level, 1), []).append(Path(spec).stem)
+    return levels
+
+
 def plot_runs(run_dirs: list[Path], output: Path, trajectories: bool = False) -> None:
     """Write a PNG with the learning curves of ``run_dirs`` (and Point paths if asked)."""
     runs = [(d, *load_run(d)) for d in run_dirs]
@@ -187,12 +201,10 @@ def plot_runs(run_dirs: list[Path], output: Path, trajectories: bool = False) ->
         grid, med, lo, hi = _band(curves)
         ax.plot(grid, med, color=f"C{i}", label=f"{label} (n={len(members)})")
         ax.fill_between(grid, lo, hi, color=f"C{i}", alpha=0.2)
-    experts = sorted({cfg["expert"] for _, cfg, _ in runs if cfg.get("expert")})
-    for spec in experts:  # imitation runs: the level of the expert they imitate
-        level = expert_return(spec)
-        if level is not None:
-            label = f"expert {Path(spec).stem} ({level:.1f})"
-            ax.axhline(level, color="k", ls="--", lw=1, label=label)
+    # imitation runs: the level of the expert they imitate
+    for level, names in expert_levels(cfg.get("expert", "") for _, cfg, _ in runs).items():
+        label = f"expert {', '.join(names)} ({level:.1f})"
+        ax.axhline(level, color="k", ls="--", lw=1, label=label)
     ax.set_xlabel("timesteps")
     ax.set_ylabel("eval return (median, min–max over seeds)")
     ax.set_title(runs[0][1].get("env", ""))

@@ -192,3 +192,15 @@ def test_expert_return_for_the_plot_line(tmp_path):
     np.savez(tmp_path / "bare.npz", embeddings=np.zeros((2, 3)))
     assert expert_return(str(tmp_path / "bare.npz")) is None  # no returns stored
     assert expert_return(str(tmp_path / "missing.npz")) is None
+
+
+def test_one_plot_line_per_expert_level(tmp_path):
+    """The two files of the shipped expert share one line; another expert gets its own."""
+    from bges.plot import expert_levels
+
+    np.savez(tmp_path / "other.npz", embeddings=np.zeros((2, 3)), returns=np.array([10.0, 20.0]))
+    np.savez(tmp_path / "bare.npz", embeddings=np.zeros((2, 3)))
+    specs = ["swimmer", "", "swimmer-states", "swimmer", str(tmp_path / "other.npz")]
+    levels = expert_levels([*specs, str(tmp_path / "bare.npz")])
+    assert sorted(levels) == [15.0, 360.8]
+    assert levels[360.8] == ["swimmer", "swimmer-states"] and levels[15.0] == ["other"]
