@@ -44,6 +44,30 @@ METRIC_COLUMNS = (
 )
 
 
+def read_embeddings(run_dir: Path) -> dict[str, np.ndarray]:
+    """All rollouts of a run's ``embeddings.parquet/``, in file order (iteration, then +, −, θ_t).
+
+    Returns a dict of arrays: ``iteration`` (N,) int64, ``kind`` (N,) str (``"+"``, ``"-"``,
+    ``"center"``), ``pair`` (N,) int64 (−1 for θ_t), ``reward`` (N,) float64 and ``embedding``
+    (N, k) float32, the Φ(τ) the master saw. Raises FileNotFoundError when the run did not
+    save embeddings.
+    """
+    path = Path(run_dir) / "embeddings.parquet"
+    if not path.exists():
+        raise FileNotFoundError(f"{path} not found (run made with save_embeddings = false?)")
+    table = pq.read_table(path)
+    emb = table.column("embedding").combine_chunks()
+    n = len(emb)
+    values = emb.flatten().to_numpy().astype(np.float32, copy=False)
+    return {
+        "iteration": table.column("iteration").to_numpy(),
+        "kind": np.asarray(table.column("kind").to_pylist()),
+        "pair": table.column("pair").to_numpy(),
+        "reward": table.column("reward").to_numpy(),
+        "embedding": values.reshape(n, -1) if n else values.reshape(0, 0),
+    }
+
+
 class RunLog:
     """Writes the per-iteration outputs of one run directory."""
 

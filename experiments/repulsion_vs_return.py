@@ -26,9 +26,9 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-import pyarrow.parquet as pq
 
 from bges.config import build_config, resolve_expert_path
+from bges.metrics import read_embeddings
 from bges.strategy import regularizer_for
 
 
@@ -46,11 +46,9 @@ def _expert(spec: str) -> tuple[np.ndarray, float]:
 def correlations(run_dir: str, every: int) -> list[tuple[int, float, float, float]]:
     """Rows (t, corr(dist, R), corr(dist, |R − R̄_ref|), spearman(score, R)) every ``every``."""
     cfg = build_config(str(Path(run_dir) / "config.toml"))
-    table = pq.read_table(Path(run_dir) / "embeddings.parquet")
-    it = table.column("iteration").to_numpy()
-    kind = table.column("kind").to_numpy(zero_copy_only=False)
-    rew = table.column("reward").to_numpy()
-    emb = np.stack(table.column("embedding").to_numpy(zero_copy_only=False)).astype(np.float64)
+    data = read_embeddings(Path(run_dir))
+    it, kind, rew = data["iteration"], data["kind"], data["reward"]
+    emb = data["embedding"].astype(np.float64)
     expert = _expert(cfg.expert) if cfg.expert else None
     reg = regularizer_for(cfg, emb.shape[1])
     first = 0 if expert is not None else 2

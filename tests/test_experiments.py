@@ -1,4 +1,5 @@
-"""The analysis script in experiments/ (repulsion_vs_return.py) on synthetic run directories."""
+"""The analysis scripts in experiments/ (repulsion_vs_return.py, dual_steps.py) on synthetic
+run directories, and :func:`bges.metrics.read_embeddings` that both use."""
 
 import importlib.util
 from pathlib import Path
@@ -6,24 +7,33 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
+import pytest
 
 from bges.config import build_config, to_toml
+from bges.metrics import read_embeddings
 
-SCRIPT = Path(__file__).parents[1] / "experiments" / "repulsion_vs_return.py"
+EXPERIMENTS = Path(__file__).parents[1] / "experiments"
 
 
-def _load_script():
-    spec = importlib.util.spec_from_file_location("repulsion_vs_return", SCRIPT)
+def _load_script(name: str = "repulsion_vs_return"):
+    spec = importlib.util.spec_from_file_location(name, EXPERIMENTS / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
 
 
-def _write_run(run_dir: Path, embed, expert: str = "", iterations: int = 6, pairs: int = 8):
+def _write_run(
+    run_dir: Path,
+    embed,
+    expert: str = "",
+    iterations: int = 6,
+    pairs: int = 8,
+    sets: tuple[str, ...] = ("dual_steps=20",),
+):
     """A run directory with config.toml and an embeddings.parquet whose embedding is embed(R)."""
     rng = np.random.default_rng(0)
     run_dir.mkdir()
-    cfg = build_config(None, ["env=Swimmer-v5", f"expert={expert}", "dual_steps=20"])
+    cfg = build_config(None, ["env=Swimmer-v5", f"expert={expert}", *sets])
     (run_dir / "config.toml").write_text(to_toml(cfg))
     cols = {"iteration": [], "kind": [], "pair": [], "reward": [], "embedding": []}
     for t in range(iterations):
@@ -57,3 +67,45 @@ def test_behaviour_unrelated_to_the_return_gives_weak_correlations(tmp_path):
     assert rows[0][0] == 2  # the first iteration with two previous ones
     medians = np.median(np.abs(np.array([row[1:] for row in rows])), axis=0)
     assert (medians < 0.3).all()
+
+
+def test_read_embeddings_returns_the_rollouts_as_arrays(tmp_path):
+    _write_run(tmp_path / "run", lambda r, rng: np.full(5, r), iterations=3, pairs=4)
+    data = read_embeddings(tmp_path / "run")
+    assert data["embedding"].shape == (3 * 9, 5) and data["embedding"].dtype == np.float32
+    assert list(data["iteration"]) == [t for t in range(3) for _ in range(9)]
+    assert sorted(set(data["kind"])) == ["+", "-", "center"]
+    np.testing.assert_allclose(data["embedding"][:, 0], data["reward"], rtol=1e-6)
+    with pytest.raises(FileNotFoundError, match="save_embeddings"):
+        read_embeddings(tmp_path / "missing")
+
+
+def test_dual_steps_replay_matches_a_cold_fit_where_they_are_the_same_computation(tmp_path):
+    """At t = 0 the run's chain starts cold, so with --steps = dual_steps it is the reference."""
+    _write_run(tmp_path / "run", lambda r, rng: rng.normal(size=5), iterations=3, pairs=10)
+    rows = _load_script("dual_steps").convergence(str(tmp_path / "run"), every=1, steps=20)
+    assert [row[0] for row in rows] == [0, 1, 2]
+    t0, est, conv, rho = rows[0]
+    assert est == conv and rho == pytest.approx(1.0)
+
+
+def test_dual_steps_finds_an_under_converged_chain(tmp_path):
+    """One dual step per iteration on moving point sets: the cold 400-step fit bounds WD_γ
+    from below more tightly, and orders the policies differently."""
+    _write_run(
+        tmp_path / "run",
+        lambda r, rng: rng.normal(size=5) + r / 50.0,
+        iterations=8,
+        pairs=10,
+        sets=("dual_steps=1",),
+    )
+    rows = _load_script("dual_steps").convergence(str(tmp_path / "run"), every=1, steps=400)
+    est, conv, rho = np.array(rows).T[1:]
+    assert (conv > est).all()
+    assert np.median(rho) < 0.95
+
+
+def test_dual_steps_refuses_a_regularizer_without_a_dual(tmp_path):
+    _write_run(tmp_path / "run", lambda r, rng: rng.normal(size=5), sets=("regularizer=kl",))
+    with pytest.raises(ValueError, match="'kl'"):
+        _load_script("dual_steps").convergence(str(tmp_path / "run"))
