@@ -109,3 +109,27 @@ def test_dual_steps_refuses_a_regularizer_without_a_dual(tmp_path):
     _write_run(tmp_path / "run", lambda r, rng: rng.normal(size=5), sets=("regularizer=kl",))
     with pytest.raises(ValueError, match="'kl'"):
         _load_script("dual_steps").convergence(str(tmp_path / "run"))
+
+
+def _point_state(bias_x: float, bias_y: float = 0.0) -> tuple:
+    """A Point config and a strategy state whose linear policy thrusts at a constant action."""
+    cfg = build_config("point", [])
+    theta = np.zeros(2 * 6 + 2)
+    theta[-2:] = bias_x, bias_y
+    return cfg, {"theta": theta, "obs_stat": np.zeros(2 * 6 + 1)}
+
+
+def test_trap_escape_knows_where_each_maze_ends():
+    trap = _load_script("trap_escape")
+    assert trap.trap_far_x("bges/Quadruped-v0") == pytest.approx(5.3)  # back wall x 5 ± 0.3
+    assert 0.0 < trap.trap_far_x("bges/Point-v0") < 25.0  # between the start and the goal
+
+
+def test_trap_escape_a_straight_push_ends_in_front_of_the_trap():
+    trap = _load_script("trap_escape")
+    cfg, state = _point_state(1.0)
+    returns, pos, far = trap.escape(cfg, state, episodes=2)
+    assert returns.shape == (2,) and pos.shape == (2, 2)
+    assert (pos[:, 0] > 5.0).all() and (pos[:, 0] < far).all()  # moved, but not past it
+    _, still, _ = trap.escape(*_point_state(0.0), episodes=1)
+    assert abs(still[0, 0]) < 0.5  # no thrust: stays at the start
