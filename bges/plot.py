@@ -52,6 +52,8 @@ ES_IGNORES = {
     "num_prev",
     "expert",
 }
+# settings only the WD regulariser reads: runs with a KDE divergence (Fig. 6) ignore them
+WD_ONLY = {"gamma", "relative_gamma", "cost", "num_features", "dual_steps"}
 
 
 def load_run(run_dir: Path) -> tuple[dict, dict[str, np.ndarray]]:
@@ -69,6 +71,8 @@ def group_runs(runs: list[tuple[Path, dict, dict]]) -> dict[str, list[tuple[Path
 
     def key(cfg: dict) -> tuple:
         ignored = NOT_GROUPED | (ES_IGNORES if cfg.get("algo") == "es" else set())
+        if cfg.get("regularizer", "wd") != "wd":
+            ignored = ignored | WD_ONLY
         return tuple(sorted((k, "-" if k in ignored else str(v)) for k, v in cfg.items()))
 
     keys = [key(cfg) for _, cfg, _ in runs]

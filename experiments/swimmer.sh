@@ -1,20 +1,21 @@
 #!/usr/bin/env bash
 # Fig. 6 (escaping local maxima): Swimmer-v5, 80 perturbations, BGES vs ES and the
-# Hellinger / JS / KL / TV regularisers at the same budget, plus BGES with the reward-to-go
-# embedding (constant and linear β). One bges-train run each, sequentially (each uses both
-# cores); finished runs are skipped.
+# Hellinger / JS / KL / TV regularisers at the same budget, plus BGES with the paper's 100
+# dual steps and with the reward-to-go embedding (constant and linear β). One bges-train run
+# each, sequentially (each uses both cores); finished runs are skipped.
 # Usage: [VARIANTS="bges es"] experiments/swimmer.sh [SEEDS...] [-- SETS...]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source experiments/common.sh
 parse_args "0 1 2 3 4" "$@"
-read -r -a variants <<< "${VARIANTS:-bges es hellinger js kl tv rtg rtg-linear}"
+read -r -a variants <<< "${VARIANTS:-bges es hellinger js kl tv dual100 rtg rtg-linear}"
 rtg=(--set embedding=reward_to_go --set save_embeddings=true)
 for variant in "${variants[@]}"; do
     for seed in "${seeds[@]}"; do
         case $variant in
             bges) args=() ;;
             es) args=(--set algo=es) ;;
+            dual100) args=(--set dual_steps=100) ;;
             rtg) args=("${rtg[@]}" --set beta_schedule=constant) ;;
             rtg-linear) args=("${rtg[@]}") ;;
             *) args=(--set "regularizer=$variant") ;;

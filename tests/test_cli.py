@@ -184,6 +184,25 @@ def test_plot_groups_es_runs_whatever_their_bges_only_settings():
     }
 
 
+def test_plot_groups_divergence_runs_whatever_their_wd_only_settings():
+    from bges.config import Config
+    from bges.plot import group_runs
+
+    base = Config().to_dict()
+    runs = [
+        ("kl0", {**base, "regularizer": "kl", "dual_steps": 100}, {}),
+        ("kl1", {**base, "regularizer": "kl", "dual_steps": 1000, "seed": 1}, {}),
+        ("wd0", {**base, "dual_steps": 1000}, {}),
+        ("wd1", {**base, "dual_steps": 100}, {}),
+    ]
+    groups = group_runs(runs)
+    assert {k: [r[0] for r in v] for k, v in groups.items()} == {
+        "dual_steps=1000 regularizer=wd": ["wd0"],
+        "dual_steps=100 regularizer=wd": ["wd1"],
+        "regularizer=kl": ["kl0", "kl1"],
+    }
+
+
 def test_expert_return_for_the_plot_line(tmp_path):
     """bges-plot draws the imitated expert's level from the returns stored with it."""
     from bges.plot import expert_return

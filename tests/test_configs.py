@@ -127,8 +127,22 @@ def test_swimmer_config_departures_and_baselines_share_them():
     assert (cfg.env, cfg.num_perturbations, cfg.iterations) == ("Swimmer-v5", 80, 100)
     # the measured departures (see the config's comments and README, Results)
     assert (cfg.embedding, cfg.beta_schedule, cfg.beta_decay_iters) == ("states", "linear", 100)
+    assert cfg.dual_steps == 1000
     assert not cfg.save_embeddings
     for name in ("hellinger", "js", "kl", "tv"):  # a baseline changes only the regulariser
         other = build_config("swimmer", [f"regularizer={name}"])
         assert dataclasses.replace(other, regularizer="wd") == cfg
     assert dataclasses.replace(cfg, algo="es").effective_beta == 0.0
+
+
+def test_swimmer_divergence_baselines_do_not_read_the_dual_steps():
+    """The Hellinger/JS/KL/TV runs made before the config's dual_steps changed stay valid."""
+    thetas = {}
+    for regularizer in ("kl", "wd"):
+        for steps in (1, 1000):
+            sets = [*TINY, "num_perturbations=16", f"regularizer={regularizer}"]
+            sets.append(f"dual_steps={steps}")
+            strategy, _ = _run(build_config("swimmer", sets), None, iterations=3)
+            thetas[regularizer, steps] = strategy.theta
+    np.testing.assert_array_equal(thetas["kl", 1], thetas["kl", 1000])
+    assert not np.array_equal(thetas["wd", 1], thetas["wd", 1000])  # the WD does read them
