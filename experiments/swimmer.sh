@@ -9,7 +9,8 @@ cd "$(dirname "$0")/.."
 source experiments/common.sh
 parse_args "0 1 2 3 4" "$@"
 read -r -a variants <<< "${VARIANTS:-bges es hellinger js kl tv dual100 rtg rtg-linear}"
-rtg=(--set embedding=reward_to_go --set save_embeddings=true)
+# the reward-to-go runs of README's "What we tried" were made with the paper's 100 dual steps
+rtg=(--set embedding=reward_to_go --set save_embeddings=true --set dual_steps=100)
 for variant in "${variants[@]}"; do
     for seed in "${seeds[@]}"; do
         case $variant in
