@@ -26,6 +26,7 @@ from bges.config import (  # noqa: E402
     load_toml,
     resolve_expert_path,
 )
+from bges.envs import wall_boxes  # noqa: E402
 
 NOT_GROUPED = {
     "seed",
@@ -35,8 +36,10 @@ NOT_GROUPED = {
     "checkpoint_every",
     "save_embeddings",
 }
+# settings only the WD regulariser reads: runs with a KDE divergence (Fig. 6) ignore them
+WD_ONLY = {"gamma", "relative_gamma", "cost", "num_features", "dual_steps"}
 # settings vanilla ES (algo = "es", β = 0) does not read: ES runs group together whatever they say
-ES_IGNORES = {
+ES_IGNORES = WD_ONLY | {
     "beta",
     "beta_schedule",
     "beta_decay_iters",
@@ -44,16 +47,9 @@ ES_IGNORES = {
     "beta_step",
     "embedding",
     "regularizer",
-    "gamma",
-    "relative_gamma",
-    "cost",
-    "num_features",
-    "dual_steps",
     "num_prev",
     "expert",
 }
-# settings only the WD regulariser reads: runs with a KDE divergence (Fig. 6) ignore them
-WD_ONLY = {"gamma", "relative_gamma", "cost", "num_features", "dual_steps"}
 
 
 def load_run(run_dir: Path) -> tuple[dict, dict[str, np.ndarray]]:
@@ -108,12 +104,9 @@ def _path(traj, horizon: int) -> np.ndarray:
 
 
 def _draw_walls(ax, env) -> None:
-    """Draw every colliding box geom of the MuJoCo model, projected on the plane."""
-    model = env.unwrapped.model
-    for g in range(model.ngeom):
-        if model.geom_type[g] == 6 and model.geom_contype[g] | model.geom_conaffinity[g]:
-            (x, y), (hx, hy) = model.geom_pos[g][:2], model.geom_size[g][:2]
-            ax.add_patch(Rectangle((x - hx, y - hy), 2 * hx, 2 * hy, color="0.3"))
+    """Draw the maze's walls (:func:`bges.envs.wall_boxes`), projected on the plane."""
+    for x, y, hx, hy in wall_boxes(env):
+        ax.add_patch(Rectangle((x - hx, y - hy), 2 * hx, 2 * hy, color="0.3"))
 
 
 def plot_trajectories(ax, runs: list[tuple[Path, dict, dict]], episodes: int = 3) -> None:

@@ -25,7 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from bges.config import build_config, resolve_expert_path
+from bges.cli import load_expert
+from bges.config import build_config
 from bges.metrics import read_embeddings
 from bges.strategy import regularizer_for
 
@@ -50,10 +51,7 @@ def convergence(
         raise ValueError(f"{run_dir} uses regularizer {cfg.regularizer!r}, which has no dual steps")
     data = read_embeddings(Path(run_dir))
     it, kind, emb = data["iteration"], data["kind"], data["embedding"]
-    expert = None
-    if cfg.expert:
-        with np.load(resolve_expert_path(cfg.expert), allow_pickle=False) as npz:
-            expert = np.asarray(npz["embeddings"], dtype=np.float32)
+    expert = load_expert(cfg.expert)  # the (m, k) float32 set training uses, or None
     chain = regularizer_for(cfg, emb.shape[1])
     converged_cfg = dataclasses.replace(cfg, dual_steps=steps)
     history: deque[np.ndarray] = deque(maxlen=cfg.num_prev)

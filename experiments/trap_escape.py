@@ -21,6 +21,7 @@ import numpy as np
 
 from bges.checkpoint import latest_checkpoint, load_checkpoint
 from bges.config import build_config
+from bges.envs import wall_boxes
 from bges.evaluate import evaluate_state
 from bges.rollout import make_env
 
@@ -36,20 +37,15 @@ final_position.uses = frozenset({"positions"})
 
 
 def trap_far_x(env_id: str) -> float:
-    """x of the far face of the model's walls: max over colliding boxes of centre + half-size."""
+    """x of the far face of the model's walls: max over :func:`bges.envs.wall_boxes` of x + hx."""
     env = make_env(env_id, 1)
     try:
-        model = env.unwrapped.model
-        faces = [
-            model.geom_pos[g][0] + model.geom_size[g][0]
-            for g in range(model.ngeom)
-            if model.geom_type[g] == 6 and model.geom_contype[g] | model.geom_conaffinity[g]
-        ]
+        faces = [x + hx for x, _, hx, _ in wall_boxes(env)]
     finally:
         env.close()
     if not faces:
         raise ValueError(f"{env_id} has no walls")
-    return float(max(faces))
+    return max(faces)
 
 
 def escape(cfg, state: dict, episodes: int) -> tuple[np.ndarray, np.ndarray, float]:

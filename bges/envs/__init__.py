@@ -31,6 +31,18 @@ _SPECS = (
 )
 
 
+def wall_boxes(env) -> list[tuple[float, float, float, float]]:
+    """(x, y, half-size x, half-size y) in the plane of every colliding box geom of a MuJoCo
+    env's model: the maze's walls (the floor is a plane, the bodies are not boxes)."""
+    model = env.unwrapped.model
+    boxes = []
+    for g in range(model.ngeom):
+        if model.geom_type[g] == 6 and model.geom_contype[g] | model.geom_conaffinity[g]:
+            (x, y), (hx, hy) = model.geom_pos[g][:2], model.geom_size[g][:2]
+            boxes.append((float(x), float(y), float(hx), float(hy)))
+    return boxes
+
+
 def asset_path(name: str) -> str:
     """Absolute file path of a shipped asset, e.g. ``asset_path("point.xml")``."""
     ref = resources.files(__package__).joinpath("assets", name)
