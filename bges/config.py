@@ -28,6 +28,7 @@ OPTIMIZERS = ("adam", "sgd")
 BETA_SCHEDULES = ("constant", "linear", "adaptive")
 POLICIES = ("linear", "mlp")
 COSTS = ("sqeuclidean", "l1", "l2")
+EMBEDDING_NORMS = ("none", "expert")
 
 
 class ConfigError(ValueError):
@@ -61,6 +62,7 @@ class Config:
     dual_steps: int = 100  # warm-started Alg. 1 steps per iteration
     num_prev: int = 2  # reference set: embeddings of the previous k policies
     expert: str = ""  # imitation: .npz of expert embeddings used as the reference set
+    embedding_norm: str = "none"  # "expert": standardise Φ by the expert set's mean, std
     init: str = ""  # warm start: run dir or checkpoint whose θ and obs statistics start this run
     fitness_shaping: str = "centered_rank"
     policy: str = "linear"
@@ -133,6 +135,14 @@ def validate(cfg: Config) -> Config:
     _check(cfg.num_features >= 1, f"num_features must be >= 1, got {cfg.num_features}")
     _check(cfg.dual_steps >= 0, f"dual_steps must be >= 0, got {cfg.dual_steps}")
     _check(cfg.num_prev >= 1, f"num_prev must be >= 1, got {cfg.num_prev}")
+    _check(
+        cfg.embedding_norm in EMBEDDING_NORMS,
+        f"embedding_norm must be one of {EMBEDDING_NORMS}, got {cfg.embedding_norm!r}",
+    )
+    _check(
+        cfg.embedding_norm != "expert" or bool(cfg.expert),
+        "embedding_norm = 'expert' needs an expert (expert = NAME or PATH)",
+    )
     _check(cfg.fitness_shaping in ("centered_rank", "zscore", "none"), "bad fitness_shaping")
     _check(cfg.policy in POLICIES, f"policy must be one of {POLICIES}, got {cfg.policy!r}")
     _check(all(h >= 1 for h in cfg.hidden_sizes), "hidden_sizes must be positive")

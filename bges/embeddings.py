@@ -126,6 +126,34 @@ def get_embedding(spec: str | EmbeddingFn) -> EmbeddingFn:
     raise ValueError(f"unknown embedding {spec!r}; expected one of {names} or 'module:function'")
 
 
+@dataclass(frozen=True)
+class Standardizer:
+    """z ↦ (z − center) / scale per coordinate, fitted on a fixed reference set.
+
+    ``center`` and ``scale`` have shape ``(k,)``: the reference set's mean and standard
+    deviation. A coordinate the reference does not vary in (std < 10·machine ε times the
+    largest one) keeps scale 1, as scikit-learn's ``StandardScaler`` does, so a constant
+    coordinate is only shifted, never blown up.
+    """
+
+    center: np.ndarray
+    scale: np.ndarray
+
+    @classmethod
+    def fit(cls, reference: np.ndarray) -> Standardizer:
+        """From ``reference`` of shape ``(m, k)``, m ≥ 1 embeddings."""
+        ref = np.asarray(reference, dtype=np.float64)
+        if ref.ndim != 2 or ref.shape[0] < 1:
+            raise ValueError(f"reference must be an (m, k) array, got shape {ref.shape}")
+        std = ref.std(axis=0)
+        tiny = 10 * np.finfo(np.float64).eps * max(float(std.max(initial=0.0)), 1.0)
+        return cls(center=ref.mean(axis=0), scale=np.where(std < tiny, 1.0, std))
+
+    def __call__(self, z: np.ndarray) -> np.ndarray:
+        """``z`` of shape ``(..., k)`` → float64 array of the same shape."""
+        return (np.asarray(z, dtype=np.float64) - self.center) / self.scale
+
+
 def embed(fn: EmbeddingFn, traj: Trajectory, horizon: int) -> np.ndarray:
     """Apply a BEM and check its output: a finite-or-NaN 1-d float32 vector."""
     out = np.asarray(fn(traj, horizon), dtype=np.float32)

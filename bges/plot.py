@@ -49,6 +49,7 @@ ES_IGNORES = WD_ONLY | {
     "regularizer",
     "num_prev",
     "expert",
+    "embedding_norm",
 }
 
 

@@ -15,6 +15,8 @@ The reference set ν is made of the embeddings of the previous ``num_prev`` poli
 (default 2, B.2): for each earlier iteration, the embeddings of its perturbed policies and
 of its unperturbed θ. Before any history exists (t = 0) it is the embedding of θ_0 itself
 (Alg. 7, "Initialize"). For imitation (β < 0) a fixed set of expert embeddings replaces it.
+With ``embedding_norm = "expert"`` every embedding is first standardised per coordinate by
+the expert set's mean and standard deviation (:func:`behaviour_space`).
 
 With ``beta_schedule = "linear"`` β is annealed, β_t = β·max(0, 1 − t/``beta_decay_iters``):
 strong repulsion while the search is young, plain ES after ``beta_decay_iters``, so a
@@ -37,12 +39,14 @@ test-function features all come from seeded generators whose state is checkpoint
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from bges.config import Config
 from bges.divergences import KDEDivergenceRegularizer, make_regularizer
+from bges.embeddings import Standardizer
 from bges.es import antithetic_gradient, bges_fitness
 from bges.noise import NoiseTable
 from bges.optim import make_optimizer
@@ -67,6 +71,24 @@ def regularizer_for(
         steps=cfg.dual_steps,
         seed=cfg.seed,
     )
+
+
+def _identity(z: np.ndarray) -> np.ndarray:
+    return z
+
+
+def behaviour_space(cfg: Config, expert: np.ndarray | None) -> Callable[[np.ndarray], np.ndarray]:
+    """The map applied to every embedding ``(..., k)`` before the regulariser sees it.
+
+    ``embedding_norm = "expert"``: a :class:`~bges.embeddings.Standardizer` fitted on the
+    expert set ``(m, k)``, so each coordinate of Φ counts in units of the expert's spread;
+    ``"none"``: the identity. Saved embeddings stay raw; replays apply this map again.
+    """
+    if cfg.embedding_norm == "none":
+        return _identity
+    if expert is None:
+        raise ValueError("embedding_norm = 'expert' needs the expert's embeddings")
+    return Standardizer.fit(expert)
 
 
 @dataclass(frozen=True)
@@ -147,6 +169,9 @@ class BGES:
         self.dropped_pairs_total = 0
         self.reference: deque[np.ndarray] = deque(maxlen=cfg.num_prev)
         self.expert = None if expert_embeddings is None else np.asarray(expert_embeddings)
+        self.to_space = behaviour_space(cfg, self.expert)
+        if self.expert is not None:
+            self.expert = self.to_space(self.expert)
         self.regularizer = None  # built on the first tell, when the embedding size is known
 
     # --- ask -------------------------------------------------------------------------
@@ -177,8 +202,8 @@ class BGES:
         if self.expert is not None:
             return self.expert
         if self.reference:
-            return np.concatenate(list(self.reference))
-        return eval_embeddings
+            return self.to_space(np.concatenate(list(self.reference)))
+        return self.to_space(eval_embeddings)
 
     def _ensure_regularizer(self, embed_dim: int) -> None:
         if self.regularizer is None:
@@ -203,7 +228,7 @@ class BGES:
         wd_scores, wd_estimate = None, 0.0
         if self.beta_max != 0.0 and rewards.shape[0] > 0:
             self._ensure_regularizer(embed_dim)
-            x = embeddings.reshape(-1, embed_dim)  # μ: the n perturbed policies' Φ(τ_k)
+            x = self.to_space(embeddings.reshape(-1, embed_dim))  # μ: the n policies' Φ(τ_k)
             nu = self._reference_set(res.eval_embeddings)
             wd_estimate = float(self.regularizer.update(x, nu))  # step 4 (Alg. 1)
             wd_scores = self.regularizer.scores(x).reshape(-1, 2)  # step 5 (Eq. 5)

@@ -28,7 +28,7 @@ import numpy as np
 from bges.cli import load_expert
 from bges.config import build_config
 from bges.metrics import read_embeddings
-from bges.strategy import regularizer_for
+from bges.strategy import behaviour_space, regularizer_for
 
 
 def _ranks(a: np.ndarray) -> np.ndarray:
@@ -52,6 +52,9 @@ def convergence(
     data = read_embeddings(Path(run_dir))
     it, kind, emb = data["iteration"], data["kind"], data["embedding"]
     expert = load_expert(cfg.expert)  # the (m, k) float32 set training uses, or None
+    space = behaviour_space(cfg, expert)  # embedding_norm, as in training
+    emb = space(emb)
+    expert = None if expert is None else space(expert)
     chain = regularizer_for(cfg, emb.shape[1])
     converged_cfg = dataclasses.replace(cfg, dual_steps=steps)
     history: deque[np.ndarray] = deque(maxlen=cfg.num_prev)

@@ -3,6 +3,8 @@
 # embeddings vs ES, plus the variants tried when the target was missed:
 #   zscore, zscore-es  rewards and WD scores z-scored (the public demo) instead of ranked
 #   beta09             β = −0.9 instead of −0.5
+#   rtg-norm           reward-to-go with each coordinate standardised by the expert's
+#                      mean and std (embedding_norm = "expert")
 #   states             attraction toward the same expert's state sequences
 #                      (`bges-train --config imitation-states`); its ES baseline is `es`
 # One bges-train run each, sequentially (each uses both cores); finished runs are skipped.
@@ -22,6 +24,7 @@ for variant in "${variants[@]}"; do
             zscore) args=(--set fitness_shaping=zscore) ;;
             zscore-es) args=(--set fitness_shaping=zscore --set algo=es) ;;
             beta09) args=(--set beta=-0.9) ;;
+            rtg-norm) args=(--set embedding_norm=expert) ;;
         esac
         train "$config" "runs/imitation/$variant-s$seed" "$seed" "${args[@]}"
     done

@@ -29,7 +29,7 @@ import numpy as np
 
 from bges.config import build_config, resolve_expert_path
 from bges.metrics import read_embeddings
-from bges.strategy import regularizer_for
+from bges.strategy import behaviour_space, regularizer_for
 
 
 def _ranks(a: np.ndarray) -> np.ndarray:
@@ -50,6 +50,9 @@ def correlations(run_dir: str, every: int) -> list[tuple[int, float, float, floa
     it, kind, rew = data["iteration"], data["kind"], data["reward"]
     emb = data["embedding"].astype(np.float64)
     expert = _expert(cfg.expert) if cfg.expert else None
+    space = behaviour_space(cfg, None if expert is None else expert[0])  # as in training
+    emb = space(emb)
+    expert = None if expert is None else (space(expert[0]), expert[1])
     reg = regularizer_for(cfg, emb.shape[1])
     first = 0 if expert is not None else 2
     rows = []

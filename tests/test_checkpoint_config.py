@@ -80,6 +80,8 @@ def test_config_toml_round_trip_and_overrides(tmp_path):
         (["iterations=ten"], "expects int"),
         (["num_perturbations=7"], "even number"),
         (["beta"], "key=value"),
+        (["embedding_norm=zscore"], "embedding_norm must be one of"),
+        (["embedding_norm=expert"], "embedding_norm = 'expert' needs an expert"),
     ],
 )
 def test_bad_config_values_are_named(overrides, message):

@@ -146,3 +146,15 @@ def test_swimmer_divergence_baselines_do_not_read_the_dual_steps():
             thetas[regularizer, steps] = strategy.theta
     np.testing.assert_array_equal(thetas["kl", 1], thetas["kl", 1000])
     assert not np.array_equal(thetas["wd", 1], thetas["wd", 1000])  # the WD does read them
+
+
+def test_imitation_with_expert_standardisation_runs_and_changes_the_update():
+    """`--set embedding_norm=expert` on the reward-to-go imitation config (a README variant)."""
+    tiny = [t for t in TINY if not t.startswith("horizon")]
+    thetas = []
+    for norm in ("none", "expert"):
+        cfg = build_config("imitation", [*tiny, f"embedding_norm={norm}"])
+        strategy, infos = _run(cfg, load_expert(cfg.expert), iterations=2)
+        assert all(np.isfinite(i.wd_estimate) and i.wd_mean != 0.0 for i in infos)
+        thetas.append(strategy.theta)
+    assert not np.array_equal(thetas[0], thetas[1])

@@ -105,6 +105,30 @@ def test_dual_steps_finds_an_under_converged_chain(tmp_path):
     assert np.median(rho) < 0.95
 
 
+def test_replays_see_embeddings_as_training_does_with_expert_standardisation(tmp_path):
+    """embedding_norm = "expert": both scripts standardise by the expert, so changing the
+    units of one embedding coordinate (in the run and the expert alike) changes nothing."""
+    rows = {}
+    for name, scale in (("one", 1.0), ("thousand", 1000.0)):
+        units = np.array([1.0, scale, 1.0])
+        expert = tmp_path / f"expert-{name}.npz"
+        rng = np.random.default_rng(5)
+        np.savez(expert, embeddings=rng.normal(3.0, 1.0, (6, 3)) * units, returns=np.ones(6))
+        run = tmp_path / name
+        _write_run(
+            run,
+            lambda r, rng, units=units: (rng.normal(size=3) + r / 50.0) * units,
+            expert=str(expert),
+            sets=("dual_steps=20", "embedding_norm=expert"),
+        )
+        rows[name] = (
+            _load_script("dual_steps").convergence(str(run), every=2, steps=40),
+            [row[3] for row in _load_script().correlations(str(run), every=2)],
+        )
+    np.testing.assert_allclose(rows["thousand"][0], rows["one"][0], rtol=1e-5)
+    np.testing.assert_allclose(rows["thousand"][1], rows["one"][1], atol=1e-9)
+
+
 def test_dual_steps_refuses_a_regularizer_without_a_dual(tmp_path):
     _write_run(tmp_path / "run", lambda r, rng: rng.normal(size=5), sets=("regularizer=kl",))
     with pytest.raises(ValueError, match="'kl'"):

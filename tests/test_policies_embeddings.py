@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from bges.embeddings import EMBEDDINGS, Trajectory, get_embedding
+from bges.embeddings import EMBEDDINGS, Standardizer, Trajectory, get_embedding
 from bges.policies import LinearPolicy, MLPPolicy, RunningStat, make_policy
 
 
@@ -96,3 +96,17 @@ def test_embedding_by_callable_and_by_module_path():
         get_embedding("velocity")
     with pytest.raises(ValueError, match="cannot load"):
         get_embedding("no_such_module:f")
+
+
+def test_standardizer_gives_the_reference_zero_mean_unit_std():
+    rng = np.random.default_rng(0)
+    ref = rng.normal([5.0, -300.0, 2.0], [0.1, 40.0, 0.0], size=(50, 3))  # last: constant
+    z = Standardizer.fit(ref)(ref)
+    np.testing.assert_allclose(z.mean(axis=0), 0.0, atol=1e-9)
+    np.testing.assert_allclose(z.std(axis=0)[:2], 1.0)
+    # a coordinate the reference does not vary in is shifted, not divided by ~0
+    point = Standardizer.fit(ref)(np.array([5.1, -260.0, 3.0]))
+    expected = (np.array([5.1, -260.0]) - ref[:, :2].mean(axis=0)) / ref[:, :2].std(axis=0)
+    np.testing.assert_allclose(point, [*expected, 1.0])
+    with pytest.raises(ValueError, match=r"\(m, k\) array"):
+        Standardizer.fit(np.ones(3))

@@ -87,6 +87,27 @@ def test_attraction_pulls_the_embedding_toward_a_target_set():
     assert np.linalg.norm(s.theta[:2] - target) < 0.25 * start
 
 
+def test_expert_standardisation_makes_imitation_blind_to_embedding_units():
+    """embedding_norm = "expert": rescaling one coordinate of Φ (and of the expert's Φ) by
+    1000 leaves the run unchanged; without it the large coordinate dominates the WD."""
+    rng = np.random.default_rng(1)
+    target = np.array([1.5, -1.0])
+    expert = target + 0.05 * rng.standard_normal((30, 2))
+    units = np.array([1.0, 1000.0])
+    noise = NoiseTable.from_seed(4, size=100_000, seed=0)
+    thetas = {}
+    for norm in ("expert", "none"):
+        for scale in (np.ones(2), units):
+            cfg = _cfg(beta=-1.0, lr=0.05, embedding_norm=norm, expert="given")
+            s = BGES(cfg, 4, obs_dim=1, noise=noise, expert_embeddings=expert * scale)
+            _run(s, noise, lambda t: 0.0, lambda t, scale=scale: t[:2] * scale, 20)
+            thetas[norm, scale[1]] = s.theta
+    np.testing.assert_allclose(thetas["expert", 1000.0], thetas["expert", 1.0], atol=1e-9)
+    assert not np.allclose(thetas["none", 1000.0], thetas["none", 1.0], atol=1e-3)
+    start = np.linalg.norm(target)
+    assert np.linalg.norm(thetas["expert", 1000.0][:2] - target) < 0.6 * start
+
+
 def test_non_finite_pairs_are_dropped_and_counted():
     noise = NoiseTable.from_seed(3, size=10_000, seed=0)
     s = BGES(_cfg(algo="es", num_perturbations=10), 3, obs_dim=1, noise=noise)
