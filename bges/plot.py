@@ -20,6 +20,7 @@ from matplotlib.patches import Rectangle  # noqa: E402
 
 from bges.checkpoint import latest_checkpoint, load_checkpoint  # noqa: E402
 from bges.config import (  # noqa: E402
+    PACKAGE_DIR,
     Config,
     ConfigError,
     from_mapping,
@@ -53,12 +54,31 @@ ES_IGNORES = WD_ONLY | {
 }
 
 
+def shipped_expert_name(spec: str) -> str:
+    """The shipped expert's name if ``spec`` is a file with the same bytes, else ``spec``.
+
+    Runs that named a copy of a shipped expert then group (and are labelled) with the runs
+    that named it by its name.
+    """
+    if not spec:
+        return spec
+    try:
+        data = resolve_expert_path(spec).read_bytes()
+    except (ConfigError, OSError):
+        return spec
+    for shipped in sorted((PACKAGE_DIR / "experts").glob("*.npz")):
+        if shipped.read_bytes() == data:
+            return shipped.stem
+    return spec
+
+
 def load_run(run_dir: Path) -> tuple[dict, dict[str, np.ndarray]]:
     """(resolved config dict, metrics columns) of a run directory."""
     cfg_path, metrics_path = run_dir / "config.toml", run_dir / "metrics.parquet"
     if not cfg_path.is_file() or not metrics_path.is_file():
         raise ConfigError(f"{run_dir} is not a run directory (no config.toml/metrics.parquet)")
     cfg = {**Config().to_dict(), **load_toml(cfg_path)}  # keys added later: their defaults
+    cfg["expert"] = shipped_expert_name(cfg["expert"])
     table = pq.read_table(metrics_path)
     return cfg, {name: table.column(name).to_numpy() for name in table.column_names}
 

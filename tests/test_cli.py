@@ -184,6 +184,20 @@ def test_plot_groups_es_runs_whatever_their_bges_only_settings():
     }
 
 
+def test_plot_names_a_copy_of_a_shipped_expert_by_its_name(tmp_path):
+    from bges.config import PACKAGE_DIR
+    from bges.plot import shipped_expert_name
+
+    copy = tmp_path / "copy.npz"
+    copy.write_bytes((PACKAGE_DIR / "experts" / "swimmer-states.npz").read_bytes())
+    assert shipped_expert_name(str(copy)) == "swimmer-states"
+    assert shipped_expert_name("swimmer") == "swimmer"
+    other = tmp_path / "other.npz"
+    np.savez(other, embeddings=np.zeros((2, 3)))
+    assert shipped_expert_name(str(other)) == str(other)
+    assert shipped_expert_name("") == "" and shipped_expert_name("missing.npz") == "missing.npz"
+
+
 def test_plot_groups_divergence_runs_whatever_their_wd_only_settings():
     from bges.config import Config
     from bges.plot import group_runs
