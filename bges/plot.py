@@ -8,6 +8,7 @@ seeds are put on a common timestep grid by linear interpolation.
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import matplotlib
@@ -54,6 +55,7 @@ ES_IGNORES = WD_ONLY | {
 }
 
 
+@functools.cache  # one read of each file per process, however many runs name it
 def shipped_expert_name(spec: str) -> str:
     """The shipped expert's name if ``spec`` is a file with the same bytes, else ``spec``.
 

@@ -83,6 +83,7 @@ def behaviour_space(cfg: Config, expert: np.ndarray | None) -> Callable[[np.ndar
     ``embedding_norm = "expert"``: a :class:`~bges.embeddings.Standardizer` fitted on the
     expert set ``(m, k)``, so each coordinate of Φ counts in units of the expert's spread;
     ``"none"``: the identity. Saved embeddings stay raw; replays apply this map again.
+    Only imitation runs standardise, so the reference set is then the (mapped) expert's.
     """
     if cfg.embedding_norm == "none":
         return _identity
@@ -202,8 +203,8 @@ class BGES:
         if self.expert is not None:
             return self.expert
         if self.reference:
-            return self.to_space(np.concatenate(list(self.reference)))
-        return self.to_space(eval_embeddings)
+            return np.concatenate(list(self.reference))
+        return eval_embeddings
 
     def _ensure_regularizer(self, embed_dim: int) -> None:
         if self.regularizer is None:
