@@ -6,7 +6,7 @@ A trajectory of ``T ≤ H`` steps (``H`` = horizon) is given as raw arrays:
 - ``actions``: ``(T, act_dim)``;
 - ``rewards``: ``(T,)``;
 - ``positions``: ``(T + 1, 2)`` — the body's (x, y) in the plane, read from the simulator
-  (``data.qpos[:2]`` for MuJoCo envs); used by ``x_displacement``.
+  (``data.qpos[:2]`` for MuJoCo envs); used by ``positions`` and ``x_displacement``.
 
 Every map returns a float32 vector whose length depends only on the env's spaces and H.
 
@@ -77,6 +77,16 @@ def actions(traj: Trajectory, horizon: int) -> np.ndarray:
     return _pad_zero(np.asarray(traj.actions), horizon).astype(np.float32).ravel()
 
 
+def positions(traj: Trajectory, horizon: int) -> np.ndarray:
+    """The body's path (x_1, y_1, …, x_H, y_H), shape ``(2H,)``; the last one repeats after an end.
+
+    The plane-position part of ``states``: in a maze what a policy does is where it goes,
+    and for the ant this is 2 numbers per step instead of 113.
+    """
+    xy = np.asarray(traj.positions[1:], dtype=np.float64)
+    return _pad_repeat(xy, horizon).astype(np.float32).ravel()
+
+
 def x_displacement(traj: Trajectory, horizon: int) -> np.ndarray:
     """Mean over t = 1 … H of x_t − x_0 (Sec. B.4), shape ``(1,)``."""
     x = _pad_repeat(np.asarray(traj.positions[:, 0], dtype=np.float64), horizon + 1)
@@ -89,6 +99,7 @@ final_state.uses = frozenset({"observations"})
 reward_to_go.uses = frozenset({"rewards"})
 states.uses = frozenset({"observations"})
 actions.uses = frozenset({"actions"})
+positions.uses = frozenset({"positions"})
 x_displacement.uses = frozenset({"positions"})
 ALL_FIELDS = frozenset({"observations", "actions", "rewards", "positions"})
 
@@ -103,6 +114,7 @@ EMBEDDINGS: dict[str, EmbeddingFn] = {
     "reward_to_go": reward_to_go,
     "states": states,
     "actions": actions,
+    "positions": positions,
     "x_displacement": x_displacement,
 }
 

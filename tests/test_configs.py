@@ -104,6 +104,24 @@ def test_states_expert_is_the_same_expert_embedded_as_states():
     np.testing.assert_allclose(run.embedding, embeddings[7], rtol=1e-5, atol=1e-6)
 
 
+def test_positions_embedding_is_the_simulated_path_of_the_body():
+    """On Point the observation starts with qpos (x, y, rot): ``positions`` is that (x, y)."""
+    cfg = build_config("point")
+    env, policy = make_env(cfg.env, cfg.horizon), build_policy(cfg)
+    theta = np.random.default_rng(0).normal(0, 0.5, policy.num_params)
+    mean, std = np.zeros(policy.obs_dim), np.ones(policy.obs_dim)
+    try:
+        runs = [
+            rollout(env, policy, theta, mean, std, cfg.horizon, 3, get_embedding(name))
+            for name in ("positions", "states")
+        ]
+    finally:
+        env.close()
+    path = runs[0].embedding.reshape(cfg.horizon, 2)
+    np.testing.assert_allclose(path, runs[1].embedding.reshape(cfg.horizon, -1)[:, :2], atol=1e-6)
+    assert np.ptp(path[:, 0]) > 0.1  # the body moved, so recorded positions are not zeros
+
+
 def test_imitation_states_differs_from_imitation_only_in_the_embedding():
     states, paper = build_config("imitation-states"), build_config("imitation")
     assert (states.embedding, states.expert) == ("states", "swimmer-states")

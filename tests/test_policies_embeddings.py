@@ -80,6 +80,12 @@ def test_states_repeat_last_state_after_early_end():
     np.testing.assert_array_equal(emb, [[2, 3], [4, 5], [4, 5], [4, 5]])
 
 
+def test_positions_are_the_path_in_the_plane_frozen_after_an_end():
+    # x = 0, 1, 2 then frozen at 2 (y = 0); s_0's position is not part of the path
+    emb = get_embedding("positions")(_traj(2), 4).reshape(4, 2)
+    np.testing.assert_array_equal(emb, [[1, 0], [2, 0], [2, 0], [2, 0]])
+
+
 def test_actions_final_state_and_x_displacement():
     t = _traj(2)
     np.testing.assert_array_equal(get_embedding("actions")(t, 3), [1, 1, 1, 1, 0, 0])

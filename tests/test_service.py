@@ -138,7 +138,9 @@ def test_nan_returns_drop_pairs_and_training_goes_on(ray_session, tmp_path):
     assert "dropped" in (tmp_path / "nan" / "train.log").read_text()
 
 
-@pytest.mark.parametrize("embedding", ["final_state", "states", "actions", "x_displacement"])
+@pytest.mark.parametrize(
+    "embedding", ["final_state", "states", "actions", "positions", "x_displacement"]
+)
 def test_every_embedding_runs_through_the_service(ray_session, tmp_path, embedding):
     summary = _train(ray_session, tmp_path / embedding, embedding=embedding, iterations=1)
     assert summary["iteration"] == 1
