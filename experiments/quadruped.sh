@@ -8,7 +8,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source experiments/common.sh
-parse_args "0 1 2" "$@"
+parse_args "0 1 2 3 4" "$@"
 read -r -a variants <<< "${VARIANTS:-bges es}"
 for variant in "${variants[@]}"; do
     for seed in "${seeds[@]}"; do
