@@ -83,8 +83,7 @@ def positions(traj: Trajectory, horizon: int) -> np.ndarray:
     The plane-position part of ``states``: in a maze what a policy does is where it goes,
     and for the ant this is 2 numbers per step instead of 113.
     """
-    xy = np.asarray(traj.positions[1:], dtype=np.float64)
-    return _pad_repeat(xy, horizon).astype(np.float32).ravel()
+    return _pad_repeat(np.asarray(traj.positions[1:]), horizon).astype(np.float32).ravel()
 
 
 def x_displacement(traj: Trajectory, horizon: int) -> np.ndarray:
