@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Fig. 6 (escaping local maxima): Swimmer-v5, 80 perturbations, BGES vs ES and the
 # Hellinger / JS / KL / TV regularisers at the same budget, plus BGES with the paper's 100
-# dual steps and with the reward-to-go embedding (constant and linear β). One bges-train run
-# each, sequentially (each uses both cores); finished runs are skipped.
+# dual steps and with the reward-to-go embedding (constant and linear β), and BGES, Hellinger
+# and KL with β 0.25 → 0 instead of 0.5 → 0 (beta25, hellinger-beta25, kl-beta25). One
+# bges-train run each, sequentially (each uses both cores); finished runs are skipped.
 # Usage: [VARIANTS="bges es"] experiments/swimmer.sh [SEEDS...] [-- SETS...]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -19,6 +20,8 @@ for variant in "${variants[@]}"; do
             dual100) args=(--set dual_steps=100) ;;
             rtg) args=("${rtg[@]}" --set beta_schedule=constant) ;;
             rtg-linear) args=("${rtg[@]}") ;;
+            beta25) args=(--set beta=0.25) ;;
+            *-beta25) args=(--set "regularizer=${variant%-beta25}" --set beta=0.25) ;;
             *) args=(--set "regularizer=$variant") ;;
         esac
         train swimmer "runs/swimmer/$variant-s$seed" "$seed" "${args[@]}"

@@ -57,3 +57,28 @@ def test_a_finished_run_is_skipped_unless_more_iterations_are_asked_for(tmp_path
     calls = _train(tmp_path, stub_path, out, "3 -- iterations=100")
     assert calls == [f"--resume {out} --set iterations=100 --no-progress"]
     assert (out / "summary.json").exists()  # continued, not deleted
+
+
+def test_swimmer_variants_map_to_their_settings(tmp_path, stub_path):
+    """experiments/swimmer.sh (run from a copy, so no real run directory is touched)."""
+    copy = tmp_path / "project" / "experiments"
+    copy.mkdir(parents=True)
+    for name in ("swimmer.sh", "common.sh"):
+        (copy / name).write_text((COMMON.parent / name).read_text())
+    log = tmp_path / "calls.log"
+    env = {
+        **os.environ,
+        "PATH": f"{stub_path}:{os.environ['PATH']}",
+        "STUB_LOG": str(log),
+        "VARIANTS": "bges es kl beta25 kl-beta25",
+    }
+    subprocess.run(["bash", str(copy / "swimmer.sh"), "3"], check=True, env=env, timeout=30)
+    tail = "--no-progress"
+    assert log.read_text().splitlines() == [
+        f"--config swimmer --set seed=3 --out runs/swimmer/bges-s3 {tail}",
+        f"--config swimmer --set seed=3 --set algo=es --out runs/swimmer/es-s3 {tail}",
+        f"--config swimmer --set seed=3 --set regularizer=kl --out runs/swimmer/kl-s3 {tail}",
+        f"--config swimmer --set seed=3 --set beta=0.25 --out runs/swimmer/beta25-s3 {tail}",
+        f"--config swimmer --set seed=3 --set regularizer=kl --set beta=0.25 "
+        f"--out runs/swimmer/kl-beta25-s3 {tail}",
+    ]
