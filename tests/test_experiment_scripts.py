@@ -23,13 +23,23 @@ def stub_path(tmp_path):
     return bin_dir
 
 
+def _stub_env(stub_path: Path, log: Path, **extra: str) -> dict[str, str]:
+    """The environment that puts the stub bges-train first on PATH, logging to ``log``."""
+    return {
+        **os.environ,
+        "PATH": f"{stub_path}:{os.environ['PATH']}",
+        "STUB_LOG": str(log),
+        **extra,
+    }
+
+
 def _train(tmp_path, stub_path, out: Path, cli_args: str) -> list[str]:
     """Source common.sh, parse ``cli_args`` as a script's command line, train seed 3 into out."""
     log = tmp_path / "calls.log"
     script = (
         f'source "{COMMON}"; parse_args "0 1" {cli_args}; train swimmer "{out}" 3 --set algo=es'
     )
-    env = {**os.environ, "PATH": f"{stub_path}:{os.environ['PATH']}", "STUB_LOG": str(log)}
+    env = _stub_env(stub_path, log)
     subprocess.run(["bash", "-euo", "pipefail", "-c", script], check=True, env=env, timeout=30)
     return log.read_text().splitlines() if log.exists() else []
 
@@ -66,12 +76,7 @@ def test_swimmer_variants_map_to_their_settings(tmp_path, stub_path):
     for name in ("swimmer.sh", "common.sh"):
         (copy / name).write_text((COMMON.parent / name).read_text())
     log = tmp_path / "calls.log"
-    env = {
-        **os.environ,
-        "PATH": f"{stub_path}:{os.environ['PATH']}",
-        "STUB_LOG": str(log),
-        "VARIANTS": "bges es kl beta25 kl-beta25",
-    }
+    env = _stub_env(stub_path, log, VARIANTS="bges es kl beta25 kl-beta25")
     subprocess.run(["bash", str(copy / "swimmer.sh"), "3"], check=True, env=env, timeout=30)
     tail = "--no-progress"
     assert log.read_text().splitlines() == [
