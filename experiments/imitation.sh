@@ -5,6 +5,8 @@
 #   beta09             β = −0.9 instead of −0.5
 #   rtg-norm           reward-to-go with each coordinate standardised by the expert's
 #                      mean and std (embedding_norm = "expert")
+#   steps02, steps02-es  BGES and ES with the Swimmer config's step sizes (σ = 0.02,
+#                      η = 0.02) instead of B.3's (σ = 0.01, η = 0.1)
 #   states             attraction toward the same expert's state sequences
 #                      (`bges-train --config imitation-states`); its ES baseline is `es`
 # One bges-train run each, sequentially (each uses both cores); finished runs are skipped.
@@ -25,6 +27,8 @@ for variant in "${variants[@]}"; do
             zscore-es) args=(--set fitness_shaping=zscore --set algo=es) ;;
             beta09) args=(--set beta=-0.9) ;;
             rtg-norm) args=(--set embedding_norm=expert) ;;
+            steps02) args=(--set sigma=0.02 --set lr=0.02) ;;
+            steps02-es) args=(--set sigma=0.02 --set lr=0.02 --set algo=es) ;;
         esac
         train "$config" "runs/imitation/$variant-s$seed" "$seed" "${args[@]}"
     done

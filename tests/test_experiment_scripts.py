@@ -69,21 +69,39 @@ def test_a_finished_run_is_skipped_unless_more_iterations_are_asked_for(tmp_path
     assert (out / "summary.json").exists()  # continued, not deleted
 
 
-def test_swimmer_variants_map_to_their_settings(tmp_path, stub_path):
-    """experiments/swimmer.sh (run from a copy, so no real run directory is touched)."""
+def _run_script(tmp_path, stub_path, name: str, variants: str, seed: str) -> list[str]:
+    """Run experiments/NAME from a copy (no real run directory is touched) for one seed."""
     copy = tmp_path / "project" / "experiments"
     copy.mkdir(parents=True)
-    for name in ("swimmer.sh", "common.sh"):
-        (copy / name).write_text((COMMON.parent / name).read_text())
+    for script in (name, "common.sh"):
+        (copy / script).write_text((COMMON.parent / script).read_text())
     log = tmp_path / "calls.log"
-    env = _stub_env(stub_path, log, VARIANTS="bges es kl beta25 kl-beta25")
-    subprocess.run(["bash", str(copy / "swimmer.sh"), "3"], check=True, env=env, timeout=30)
+    env = _stub_env(stub_path, log, VARIANTS=variants)
+    subprocess.run(["bash", str(copy / name), seed], check=True, env=env, timeout=30)
+    return log.read_text().splitlines()
+
+
+def test_swimmer_variants_map_to_their_settings(tmp_path, stub_path):
+    calls = _run_script(tmp_path, stub_path, "swimmer.sh", "bges es kl beta25 kl-beta25", "3")
     tail = "--no-progress"
-    assert log.read_text().splitlines() == [
+    assert calls == [
         f"--config swimmer --set seed=3 --out runs/swimmer/bges-s3 {tail}",
         f"--config swimmer --set seed=3 --set algo=es --out runs/swimmer/es-s3 {tail}",
         f"--config swimmer --set seed=3 --set regularizer=kl --out runs/swimmer/kl-s3 {tail}",
         f"--config swimmer --set seed=3 --set beta=0.25 --out runs/swimmer/beta25-s3 {tail}",
         f"--config swimmer --set seed=3 --set regularizer=kl --set beta=0.25 "
         f"--out runs/swimmer/kl-beta25-s3 {tail}",
+    ]
+
+
+def test_imitation_variants_map_to_their_settings(tmp_path, stub_path):
+    calls = _run_script(tmp_path, stub_path, "imitation.sh", "es states steps02 steps02-es", "2")
+    steps = "--set sigma=0.02 --set lr=0.02"
+    tail = "--no-progress"
+    assert calls == [
+        f"--config imitation --set seed=2 --set algo=es --out runs/imitation/es-s2 {tail}",
+        f"--config imitation-states --set seed=2 --out runs/imitation/states-s2 {tail}",
+        f"--config imitation --set seed=2 {steps} --out runs/imitation/steps02-s2 {tail}",
+        f"--config imitation --set seed=2 {steps} --set algo=es "
+        f"--out runs/imitation/steps02-es-s2 {tail}",
     ]
