@@ -6,7 +6,9 @@
 #   rtg-norm           reward-to-go with each coordinate standardised by the expert's
 #                      mean and std (embedding_norm = "expert")
 #   steps02, steps02-es  BGES and ES with the Swimmer config's step sizes (σ = 0.02,
-#                      η = 0.02) instead of B.3's (σ = 0.01, η = 0.1)
+#                      η = 0.02) instead of B.3's (σ = 0.01, η = 0.1); steps02-es is the
+#                      same run as `experiments/swimmer.sh`'s es (ES reads no embedding)
+#   states-steps02     the `states` attraction with those step sizes
 #   states             attraction toward the same expert's state sequences
 #                      (`bges-train --config imitation-states`); its ES baseline is `es`
 # One bges-train run each, sequentially (each uses both cores); finished runs are skipped.
@@ -29,6 +31,7 @@ for variant in "${variants[@]}"; do
             rtg-norm) args=(--set embedding_norm=expert) ;;
             steps02) args=(--set sigma=0.02 --set lr=0.02) ;;
             steps02-es) args=(--set sigma=0.02 --set lr=0.02 --set algo=es) ;;
+            states-steps02) config=imitation-states args=(--set sigma=0.02 --set lr=0.02) ;;
         esac
         train "$config" "runs/imitation/$variant-s$seed" "$seed" "${args[@]}"
     done

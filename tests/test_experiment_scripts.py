@@ -95,7 +95,9 @@ def test_swimmer_variants_map_to_their_settings(tmp_path, stub_path):
 
 
 def test_imitation_variants_map_to_their_settings(tmp_path, stub_path):
-    calls = _run_script(tmp_path, stub_path, "imitation.sh", "es states steps02 steps02-es", "2")
+    calls = _run_script(
+        tmp_path, stub_path, "imitation.sh", "es states steps02 steps02-es states-steps02", "2"
+    )
     steps = "--set sigma=0.02 --set lr=0.02"
     tail = "--no-progress"
     assert calls == [
@@ -104,4 +106,6 @@ def test_imitation_variants_map_to_their_settings(tmp_path, stub_path):
         f"--config imitation --set seed=2 {steps} --out runs/imitation/steps02-s2 {tail}",
         f"--config imitation --set seed=2 {steps} --set algo=es "
         f"--out runs/imitation/steps02-es-s2 {tail}",
+        f"--config imitation-states --set seed=2 {steps} "
+        f"--out runs/imitation/states-steps02-s2 {tail}",
     ]
