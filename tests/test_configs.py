@@ -140,6 +140,24 @@ def test_es_baselines_of_imitation_and_imitation_states_are_the_same_run():
     np.testing.assert_array_equal(thetas[0], thetas[1])
 
 
+def test_es_of_imitation_at_the_swimmer_step_sizes_is_the_swimmer_es_run():
+    """imitation.sh's steps02-es (σ = η = 0.02) is experiments/swimmer.sh's es run."""
+    thetas = []
+    for name, sets in (("imitation", ["sigma=0.02", "lr=0.02"]), ("swimmer", [])):
+        cfg = build_config(name, [*TINY, *sets, "algo=es"])
+        strategy, _ = _run(cfg, load_expert(cfg.expert), iterations=2)
+        thetas.append(strategy.theta)
+    np.testing.assert_array_equal(thetas[0], thetas[1])
+    # the attraction does change the run (its expert fixes the horizon at 1000)
+    tiny = [t for t in TINY if not t.startswith("horizon")]
+    runs = [
+        build_config("imitation", [*tiny, "sigma=0.02", "lr=0.02", f"algo={a}"])
+        for a in ("bges", "es")
+    ]
+    thetas = [_run(cfg, load_expert(cfg.expert), iterations=2)[0].theta for cfg in runs]
+    assert not np.array_equal(*thetas)
+
+
 def test_swimmer_config_departures_and_baselines_share_them():
     cfg = build_config("swimmer")
     assert (cfg.env, cfg.num_perturbations, cfg.iterations) == ("Swimmer-v5", 80, 100)
