@@ -18,6 +18,7 @@ cd "$(dirname "$0")/.."
 source experiments/common.sh
 parse_args "0 1 2 3 4" "$@"
 read -r -a variants <<< "${VARIANTS:-bges es states zscore zscore-es beta09}"
+steps02=(--set sigma=0.02 --set lr=0.02)
 for variant in "${variants[@]}"; do
     for seed in "${seeds[@]}"; do
         config=imitation
@@ -29,9 +30,9 @@ for variant in "${variants[@]}"; do
             zscore-es) args=(--set fitness_shaping=zscore --set algo=es) ;;
             beta09) args=(--set beta=-0.9) ;;
             rtg-norm) args=(--set embedding_norm=expert) ;;
-            steps02) args=(--set sigma=0.02 --set lr=0.02) ;;
-            steps02-es) args=(--set sigma=0.02 --set lr=0.02 --set algo=es) ;;
-            states-steps02) config=imitation-states args=(--set sigma=0.02 --set lr=0.02) ;;
+            steps02) args=("${steps02[@]}") ;;
+            steps02-es) args=("${steps02[@]}" --set algo=es) ;;
+            states-steps02) config=imitation-states args=("${steps02[@]}") ;;
         esac
         train "$config" "runs/imitation/$variant-s$seed" "$seed" "${args[@]}"
     done

@@ -130,31 +130,26 @@ def test_imitation_states_differs_from_imitation_only_in_the_embedding():
     assert dataclasses.replace(same, save_embeddings=True) == paper
 
 
+def _theta(name: str, sets: list[str]) -> np.ndarray:
+    """θ after two ask/tell steps of shipped config ``name`` with ``sets`` (and its expert)."""
+    cfg = build_config(name, sets)
+    return _run(cfg, load_expert(cfg.expert), iterations=2)[0].theta
+
+
 def test_es_baselines_of_imitation_and_imitation_states_are_the_same_run():
     """ES never reads the embedding or the expert, so one ES run serves both configs."""
-    thetas = []
-    for name in ("imitation", "imitation-states"):
-        cfg = build_config(name, [*TINY, "algo=es"])
-        strategy, _ = _run(cfg, load_expert(cfg.expert), iterations=2)
-        thetas.append(strategy.theta)
+    thetas = [_theta(name, [*TINY, "algo=es"]) for name in ("imitation", "imitation-states")]
     np.testing.assert_array_equal(thetas[0], thetas[1])
 
 
 def test_es_of_imitation_at_the_swimmer_step_sizes_is_the_swimmer_es_run():
     """imitation.sh's steps02-es (σ = η = 0.02) is experiments/swimmer.sh's es run."""
-    thetas = []
-    for name, sets in (("imitation", ["sigma=0.02", "lr=0.02"]), ("swimmer", [])):
-        cfg = build_config(name, [*TINY, *sets, "algo=es"])
-        strategy, _ = _run(cfg, load_expert(cfg.expert), iterations=2)
-        thetas.append(strategy.theta)
-    np.testing.assert_array_equal(thetas[0], thetas[1])
+    steps = ["sigma=0.02", "lr=0.02"]
+    es = _theta("imitation", [*TINY, *steps, "algo=es"])
+    np.testing.assert_array_equal(es, _theta("swimmer", [*TINY, "algo=es"]))
     # the attraction does change the run (its expert fixes the horizon at 1000)
     tiny = [t for t in TINY if not t.startswith("horizon")]
-    runs = [
-        build_config("imitation", [*tiny, "sigma=0.02", "lr=0.02", f"algo={a}"])
-        for a in ("bges", "es")
-    ]
-    thetas = [_run(cfg, load_expert(cfg.expert), iterations=2)[0].theta for cfg in runs]
+    thetas = [_theta("imitation", [*tiny, *steps, f"algo={a}"]) for a in ("bges", "es")]
     assert not np.array_equal(*thetas)
 
 
