@@ -2,7 +2,9 @@
 # Fig. 6 (escaping local maxima): Swimmer-v5, 80 perturbations, BGES vs ES and the
 # Hellinger / JS / KL / TV regularisers at the same budget, plus BGES with the paper's 100
 # dual steps and with the reward-to-go embedding (constant and linear β), and BGES, Hellinger
-# and KL with β 0.25 → 0 instead of 0.5 → 0 (beta25, hellinger-beta25, kl-beta25). One
+# and KL with β 0.25 → 0 instead of 0.5 → 0 (beta25, hellinger-beta25, kl-beta25), and at the
+# imitation config's step sizes σ = 0.01, η = 0.1 (App. B.3) instead of σ = η = 0.02 (b3steps
+# for BGES, es-b3steps, hellinger-b3steps, kl-b3steps for the baselines). One
 # bges-train run each, sequentially (each uses both cores); finished runs are skipped.
 # Usage: [VARIANTS="bges es"] experiments/swimmer.sh [SEEDS...] [-- SETS...]
 set -euo pipefail
@@ -12,6 +14,7 @@ parse_args "0 1 2 3 4" "$@"
 read -r -a variants <<< "${VARIANTS:-bges es hellinger js kl tv dual100 rtg rtg-linear}"
 # the reward-to-go runs of README's "What we tried" were made with the paper's 100 dual steps
 rtg=(--set embedding=reward_to_go --set save_embeddings=true --set dual_steps=100)
+b3steps=(--set sigma=0.01 --set lr=0.1)
 for variant in "${variants[@]}"; do
     for seed in "${seeds[@]}"; do
         case $variant in
@@ -22,6 +25,9 @@ for variant in "${variants[@]}"; do
             rtg-linear) args=("${rtg[@]}") ;;
             beta25) args=(--set beta=0.25) ;;
             *-beta25) args=(--set "regularizer=${variant%-beta25}" --set beta=0.25) ;;
+            b3steps) args=("${b3steps[@]}") ;;
+            es-b3steps) args=(--set algo=es "${b3steps[@]}") ;;
+            *-b3steps) args=(--set "regularizer=${variant%-b3steps}" "${b3steps[@]}") ;;
             *) args=(--set "regularizer=$variant") ;;
         esac
         train swimmer "runs/swimmer/$variant-s$seed" "$seed" "${args[@]}"

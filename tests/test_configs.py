@@ -142,6 +142,12 @@ def test_es_baselines_of_imitation_and_imitation_states_are_the_same_run():
     np.testing.assert_array_equal(thetas[0], thetas[1])
 
 
+def test_es_of_swimmer_at_the_imitation_step_sizes_is_the_imitation_es_run():
+    """swimmer.sh's es-b3steps (σ = 0.01, η = 0.1, B.3) is imitation.sh's es run."""
+    es = _theta("swimmer", [*TINY, "sigma=0.01", "lr=0.1", "algo=es"])
+    np.testing.assert_array_equal(es, _theta("imitation", [*TINY, "algo=es"]))
+
+
 def test_es_of_imitation_at_the_swimmer_step_sizes_is_the_swimmer_es_run():
     """imitation.sh's steps02-es (σ = η = 0.02) is experiments/swimmer.sh's es run."""
     steps = ["sigma=0.02", "lr=0.02"]

@@ -82,7 +82,9 @@ def _run_script(tmp_path, stub_path, name: str, variants: str, seed: str) -> lis
 
 
 def test_swimmer_variants_map_to_their_settings(tmp_path, stub_path):
-    calls = _run_script(tmp_path, stub_path, "swimmer.sh", "bges es kl beta25 kl-beta25", "3")
+    variants = "bges es kl beta25 kl-beta25 b3steps es-b3steps hellinger-b3steps"
+    calls = _run_script(tmp_path, stub_path, "swimmer.sh", variants, "3")
+    steps = "--set sigma=0.01 --set lr=0.1"
     tail = "--no-progress"
     assert calls == [
         f"--config swimmer --set seed=3 --out runs/swimmer/bges-s3 {tail}",
@@ -91,6 +93,11 @@ def test_swimmer_variants_map_to_their_settings(tmp_path, stub_path):
         f"--config swimmer --set seed=3 --set beta=0.25 --out runs/swimmer/beta25-s3 {tail}",
         f"--config swimmer --set seed=3 --set regularizer=kl --set beta=0.25 "
         f"--out runs/swimmer/kl-beta25-s3 {tail}",
+        f"--config swimmer --set seed=3 {steps} --out runs/swimmer/b3steps-s3 {tail}",
+        f"--config swimmer --set seed=3 --set algo=es {steps} "
+        f"--out runs/swimmer/es-b3steps-s3 {tail}",
+        f"--config swimmer --set seed=3 --set regularizer=hellinger {steps} "
+        f"--out runs/swimmer/hellinger-b3steps-s3 {tail}",
     ]
 
 
