@@ -28,7 +28,8 @@ OPTIMIZERS = ("adam", "sgd")
 BETA_SCHEDULES = ("constant", "linear", "adaptive")
 POLICIES = ("linear", "mlp")
 COSTS = ("sqeuclidean", "l1", "l2")
-EMBEDDING_NORMS = ("none", "expert")
+EMBEDDING_NORMS = ("none", "expert", "obs")
+OBSERVATION_EMBEDDINGS = ("states", "final_state")  # vectors made of whole observations
 
 
 class ConfigError(ValueError):
@@ -62,7 +63,9 @@ class Config:
     dual_steps: int = 100  # warm-started Alg. 1 steps per iteration
     num_prev: int = 2  # reference set: embeddings of the previous k policies
     expert: str = ""  # imitation: .npz of expert embeddings used as the reference set
-    embedding_norm: str = "none"  # "expert": standardise Φ by the expert set's mean, std
+    # "expert": standardise Φ by the expert set's mean and std; "obs": by the running
+    # observation mean and std (states / final_state embeddings only)
+    embedding_norm: str = "none"
     init: str = ""  # warm start: run dir or checkpoint whose θ and obs statistics start this run
     fitness_shaping: str = "centered_rank"
     policy: str = "linear"
@@ -142,6 +145,11 @@ def validate(cfg: Config) -> Config:
     _check(
         cfg.embedding_norm != "expert" or bool(cfg.expert),
         "embedding_norm = 'expert' needs an expert (expert = NAME or PATH)",
+    )
+    _check(
+        cfg.embedding_norm != "obs" or cfg.embedding in OBSERVATION_EMBEDDINGS,
+        f"embedding_norm = 'obs' needs an embedding made of observations "
+        f"({' or '.join(OBSERVATION_EMBEDDINGS)}), got {cfg.embedding!r}",
     )
     _check(cfg.fitness_shaping in ("centered_rank", "zscore", "none"), "bad fitness_shaping")
     _check(cfg.policy in POLICIES, f"policy must be one of {POLICIES}, got {cfg.policy!r}")

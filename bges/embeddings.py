@@ -142,9 +142,10 @@ class Standardizer:
     """z ↦ (z − center) / scale per coordinate, fitted on a fixed reference set.
 
     ``center`` and ``scale`` have shape ``(k,)``: the reference set's mean and standard
-    deviation. A coordinate the reference does not vary in (std < 10·machine ε times the
-    largest one) keeps scale 1, as scikit-learn's ``StandardScaler`` does, so a constant
-    coordinate is only shifted, never blown up.
+    deviation (:meth:`fit`), or the observation statistics repeated over the observations of
+    Φ (:meth:`per_observation`). In :meth:`fit`, a coordinate the reference does not vary in
+    (std < 10·machine ε times the largest one) keeps scale 1, as scikit-learn's
+    ``StandardScaler`` does, so a constant coordinate is only shifted, never blown up.
     """
 
     center: np.ndarray
@@ -159,6 +160,20 @@ class Standardizer:
         std = ref.std(axis=0)
         tiny = 10 * np.finfo(np.float64).eps * max(float(std.max(initial=0.0)), 1.0)
         return cls(center=ref.mean(axis=0), scale=np.where(std < tiny, 1.0, std))
+
+    @classmethod
+    def per_observation(cls, mean: np.ndarray, std: np.ndarray, embed_dim: int) -> Standardizer:
+        """For embeddings made of whole observations (``states``, ``final_state``).
+
+        ``mean``, ``std``: ``(obs_dim,)``, repeated over the ``embed_dim / obs_dim``
+        observations s_t of Φ, so every state variable is standardised at every t.
+        """
+        reps, rest = divmod(int(embed_dim), np.shape(mean)[0])
+        if rest or reps < 1:
+            raise ValueError(
+                f"embedding size {embed_dim} is not a multiple of obs_dim {np.shape(mean)[0]}"
+            )
+        return cls(center=np.tile(mean, reps), scale=np.tile(std, reps))
 
     def __call__(self, z: np.ndarray) -> np.ndarray:
         """``z`` of shape ``(..., k)`` → float64 array of the same shape."""

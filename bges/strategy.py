@@ -16,7 +16,10 @@ The reference set ν is made of the embeddings of the previous ``num_prev`` poli
 of its unperturbed θ. Before any history exists (t = 0) it is the embedding of θ_0 itself
 (Alg. 7, "Initialize"). For imitation (β < 0) a fixed set of expert embeddings replaces it.
 With ``embedding_norm = "expert"`` every embedding is first standardised per coordinate by
-the expert set's mean and standard deviation (:func:`behaviour_space`).
+the expert set's mean and standard deviation; with ``"obs"`` (for the ``states`` and
+``final_state`` embeddings) each observation in it by the running observation mean and
+standard deviation the policy is normalised with, so every state variable counts in units
+of its own spread (:func:`behaviour_space`).
 
 With ``beta_schedule = "linear"`` β is annealed, β_t = β·max(0, 1 − t/``beta_decay_iters``):
 strong repulsion while the search is young, plain ES after ``beta_decay_iters``, so a
@@ -77,16 +80,29 @@ def _identity(z: np.ndarray) -> np.ndarray:
     return z
 
 
-def behaviour_space(cfg: Config, expert: np.ndarray | None) -> Callable[[np.ndarray], np.ndarray]:
-    """The map applied to every embedding ``(..., k)`` before the regulariser sees it.
+def behaviour_space(
+    cfg: Config,
+    expert: np.ndarray | None,
+    obs_stat: RunningStat | None = None,
+    embed_dim: int = 0,
+) -> Callable[[np.ndarray], np.ndarray]:
+    """The map applied to every embedding ``(..., k)`` (μ's and ν's) before the regulariser.
 
     ``embedding_norm = "expert"``: a :class:`~bges.embeddings.Standardizer` fitted on the
     expert set ``(m, k)``, so each coordinate of Φ counts in units of the expert's spread;
-    ``"none"``: the identity. Saved embeddings stay raw; replays apply this map again.
-    Only imitation runs standardise, so the reference set is then the (mapped) expert's.
+    ``"obs"``: each of the ``embed_dim`` / obs_dim observations in Φ standardised by
+    ``obs_stat``'s mean and std ``(obs_dim,)`` (the running statistics, whatever
+    ``obs_norm`` says; the identity before any data); ``"none"``: the identity. The
+    ``"obs"`` map moves with the statistics, so :class:`BGES` rebuilds it every iteration
+    and maps the stored (raw) reference set again. Saved embeddings stay raw; replays apply
+    this map again.
     """
     if cfg.embedding_norm == "none":
         return _identity
+    if cfg.embedding_norm == "obs":
+        if obs_stat is None:
+            raise ValueError("embedding_norm = 'obs' needs the running observation statistics")
+        return Standardizer.per_observation(*obs_stat.normalization(), embed_dim)
     if expert is None:
         raise ValueError("embedding_norm = 'expert' needs the expert's embeddings")
     return Standardizer.fit(expert)
@@ -170,9 +186,10 @@ class BGES:
         self.dropped_pairs_total = 0
         self.reference: deque[np.ndarray] = deque(maxlen=cfg.num_prev)
         self.expert = None if expert_embeddings is None else np.asarray(expert_embeddings)
-        self.to_space = behaviour_space(cfg, self.expert)
-        if self.expert is not None:
-            self.expert = self.to_space(self.expert)
+        # a fixed map, or None for "obs", whose map follows the observation statistics
+        self.fixed_space = None
+        if cfg.embedding_norm != "obs":
+            self.fixed_space = behaviour_space(cfg, self.expert)
         self.regularizer = None  # built on the first tell, when the embedding size is known
 
     # --- ask -------------------------------------------------------------------------
@@ -229,8 +246,11 @@ class BGES:
         wd_scores, wd_estimate = None, 0.0
         if self.beta_max != 0.0 and rewards.shape[0] > 0:
             self._ensure_regularizer(embed_dim)
-            x = self.to_space(embeddings.reshape(-1, embed_dim))  # μ: the n policies' Φ(τ_k)
-            nu = self._reference_set(res.eval_embeddings)
+            space = self.fixed_space
+            if space is None:  # the statistics this iteration's ask normalised with
+                space = behaviour_space(cfg, self.expert, self.obs_stat, embed_dim)
+            x = space(embeddings.reshape(-1, embed_dim))  # μ: the n policies' Φ(τ_k)
+            nu = space(self._reference_set(res.eval_embeddings))
             wd_estimate = float(self.regularizer.update(x, nu))  # step 4 (Alg. 1)
             wd_scores = self.regularizer.scores(x).reshape(-1, 2)  # step 5 (Eq. 5)
 

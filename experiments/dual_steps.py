@@ -47,6 +47,8 @@ def convergence(
     Raises ValueError for a run whose regulariser is not the WD (no dual to converge).
     """
     cfg = build_config(str(Path(run_dir) / "config.toml"))
+    if cfg.embedding_norm == "obs":  # its map changed every iteration with the statistics
+        raise ValueError(f"{run_dir}: embedding_norm = 'obs' runs cannot be replayed")
     if cfg.regularizer != "wd":
         raise ValueError(f"{run_dir} uses regularizer {cfg.regularizer!r}, which has no dual steps")
     data = read_embeddings(Path(run_dir))

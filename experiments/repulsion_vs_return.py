@@ -46,6 +46,8 @@ def _expert(spec: str) -> tuple[np.ndarray, float]:
 def correlations(run_dir: str, every: int) -> list[tuple[int, float, float, float]]:
     """Rows (t, corr(dist, R), corr(dist, |R − R̄_ref|), spearman(score, R)) every ``every``."""
     cfg = build_config(str(Path(run_dir) / "config.toml"))
+    if cfg.embedding_norm == "obs":  # its map changed every iteration with the statistics
+        raise ValueError(f"{run_dir}: embedding_norm = 'obs' runs cannot be replayed")
     data = read_embeddings(Path(run_dir))
     it, kind, rew = data["iteration"], data["kind"], data["reward"]
     emb = data["embedding"].astype(np.float64)
@@ -84,7 +86,12 @@ def main() -> None:
     parser.add_argument("run_dir")
     parser.add_argument("--every", type=int, default=10)
     args = parser.parse_args()
-    rows = correlations(args.run_dir, args.every)
+    if args.every < 1:
+        parser.error("--every must be positive")
+    try:
+        rows = correlations(args.run_dir, args.every)
+    except (OSError, ValueError) as err:
+        parser.error(str(err))
     print("iteration  corr(dist, R)  corr(dist, |R - R_ref|)  spearman(score, R)")
     for t, c1, c2, c3 in rows:
         print(f"{t:9d}  {c1:13.2f}  {c2:23.2f}  {c3:18.2f}")

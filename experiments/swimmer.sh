@@ -4,7 +4,9 @@
 # dual steps and with the reward-to-go embedding (constant and linear β), and BGES, Hellinger
 # and KL with β 0.25 → 0 instead of 0.5 → 0 (beta25, hellinger-beta25, kl-beta25), and at the
 # imitation config's step sizes σ = 0.01, η = 0.1 (App. B.3) instead of σ = η = 0.02 (b3steps
-# for BGES, es-b3steps, hellinger-b3steps, kl-b3steps for the baselines). One
+# for BGES, es-b3steps, hellinger-b3steps, kl-b3steps for the baselines), and with the
+# `states` embedding standardised by the running observation statistics (obsnorm for BGES,
+# hellinger-obsnorm, kl-obsnorm). One
 # bges-train run each, sequentially (each uses both cores); finished runs are skipped.
 # Usage: [VARIANTS="bges es"] experiments/swimmer.sh [SEEDS...] [-- SETS...]
 set -euo pipefail
@@ -28,6 +30,8 @@ for variant in "${variants[@]}"; do
             b3steps) args=("${b3steps[@]}") ;;
             es-b3steps) args=(--set algo=es "${b3steps[@]}") ;;
             *-b3steps) args=(--set "regularizer=${variant%-b3steps}" "${b3steps[@]}") ;;
+            obsnorm) args=(--set embedding_norm=obs) ;;
+            *-obsnorm) args=(--set "regularizer=${variant%-obsnorm}" --set embedding_norm=obs) ;;
             *) args=(--set "regularizer=$variant") ;;
         esac
         train swimmer "runs/swimmer/$variant-s$seed" "$seed" "${args[@]}"

@@ -82,6 +82,7 @@ def test_config_toml_round_trip_and_overrides(tmp_path):
         (["beta"], "key=value"),
         (["embedding_norm=zscore"], "embedding_norm must be one of"),
         (["embedding_norm=expert"], "embedding_norm = 'expert' needs an expert"),
+        (["embedding_norm=obs"], "embedding_norm = 'obs' needs an embedding made of obs"),
     ],
 )
 def test_bad_config_values_are_named(overrides, message):

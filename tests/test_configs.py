@@ -195,3 +195,14 @@ def test_imitation_with_expert_standardisation_runs_and_changes_the_update():
         assert all(np.isfinite(i.wd_estimate) and i.wd_mean != 0.0 for i in infos)
         thetas.append(strategy.theta)
     assert not np.array_equal(thetas[0], thetas[1])
+
+
+def test_swimmer_with_observation_standardisation_runs_and_changes_the_update():
+    """`--set embedding_norm=obs` on the Swimmer config (swimmer.sh's obsnorm variant)."""
+    thetas = []
+    for norm in ("none", "obs"):
+        sets = [*TINY, "num_perturbations=16", f"embedding_norm={norm}"]
+        strategy, infos = _run(build_config("swimmer", sets), None, iterations=3)
+        assert all(np.isfinite(i.wd_estimate) and i.wd_mean != 0.0 for i in infos)
+        thetas.append(strategy.theta)
+    assert not np.array_equal(thetas[0], thetas[1])

@@ -157,3 +157,15 @@ def test_trap_escape_a_straight_push_ends_in_front_of_the_trap():
     assert (pos[:, 0] > 5.0).all() and (pos[:, 0] < far).all()  # moved, but not past it
     _, still, _ = trap.escape(*_point_state(0.0), episodes=1)
     assert abs(still[0, 0]) < 0.5  # no thrust: stays at the start
+
+
+def test_replays_refuse_runs_whose_embedding_map_moved_with_the_observations(tmp_path):
+    _write_run(
+        tmp_path / "run",
+        lambda r, rng: rng.normal(size=8),
+        sets=("embedding=states", "embedding_norm=obs"),
+    )
+    scripts = [_load_script().correlations, _load_script("dual_steps").convergence]
+    for replay in scripts:
+        with pytest.raises(ValueError, match="embedding_norm = 'obs' runs cannot be replayed"):
+            replay(str(tmp_path / "run"), every=1)

@@ -116,3 +116,14 @@ def test_standardizer_gives_the_reference_zero_mean_unit_std():
     np.testing.assert_allclose(point, [*expected, 1.0])
     with pytest.raises(ValueError, match=r"\(m, k\) array"):
         Standardizer.fit(np.ones(3))
+
+
+def test_per_observation_standardizer_standardises_every_state_of_a_states_embedding():
+    rng = np.random.default_rng(2)
+    obs = rng.normal(size=(6, 3)) * [1.0, 10.0, 100.0]
+    traj = Trajectory(obs, np.zeros((5, 1)), np.zeros(5), np.zeros((6, 2)))
+    mean, std = np.array([0.5, -1.0, 20.0]), np.array([2.0, 10.0, 100.0])
+    z = Standardizer.per_observation(mean, std, 15)(get_embedding("states")(traj, 5))
+    np.testing.assert_allclose(z.reshape(5, 3), (obs[1:] - mean) / std, rtol=1e-6)
+    with pytest.raises(ValueError, match="not a multiple of obs_dim 3"):
+        Standardizer.per_observation(mean, std, 16)

@@ -8,6 +8,7 @@ from toy import evaluate_toy
 
 from bges.config import Config
 from bges.noise import NoiseTable
+from bges.policies import RunningStat
 from bges.strategy import BGES
 
 
@@ -106,6 +107,24 @@ def test_expert_standardisation_makes_imitation_blind_to_embedding_units():
     assert not np.allclose(thetas["none", 1000.0], thetas["none", 1.0], atol=1e-3)
     start = np.linalg.norm(target)
     assert np.linalg.norm(thetas["expert", 1000.0][:2] - target) < 0.6 * start
+
+
+def test_observation_standardisation_makes_repulsion_blind_to_state_units():
+    """embedding_norm = "obs": measuring one state variable in units 1000 times smaller (in
+    Φ and in the running observation statistics alike) leaves a repelled run unchanged;
+    without it that variable dominates the WD."""
+    noise = NoiseTable.from_seed(4, size=100_000, seed=0)
+    thetas = {}
+    for norm in ("obs", "none"):
+        for scale in (np.ones(2), np.array([1.0, 1000.0])):
+            s = BGES(_cfg(beta=0.5, embedding_norm=norm), 4, obs_dim=2, noise=noise)
+            s.obs_stat = RunningStat(100.0, np.array([0.2, -0.1]) * scale, 50.0 * scale**2)
+            embed = lambda t, scale=scale: (np.tanh(t[:2] + t[2:]) - [0.2, -0.1]) * scale  # noqa: E731
+            infos = _run(s, noise, lambda t: -float(np.sum(t**2)), embed, 5)
+            assert all(i.wd_mean != 0.0 for i in infos)
+            thetas[norm, scale[1]] = s.theta
+    np.testing.assert_allclose(thetas["obs", 1000.0], thetas["obs", 1.0], atol=1e-9)
+    assert not np.allclose(thetas["none", 1000.0], thetas["none", 1.0], atol=1e-3)
 
 
 def test_non_finite_pairs_are_dropped_and_counted():
