@@ -186,10 +186,13 @@ class BGES:
         self.dropped_pairs_total = 0
         self.reference: deque[np.ndarray] = deque(maxlen=cfg.num_prev)
         self.expert = None if expert_embeddings is None else np.asarray(expert_embeddings)
-        # a fixed map, or None for "obs", whose map follows the observation statistics
+        # a fixed map (the expert is mapped once), or None for "obs", whose map follows the
+        # observation statistics and is applied to the raw reference set every iteration
         self.fixed_space = None
         if cfg.embedding_norm != "obs":
             self.fixed_space = behaviour_space(cfg, self.expert)
+            if self.expert is not None:
+                self.expert = self.fixed_space(self.expert)
         self.regularizer = None  # built on the first tell, when the embedding size is known
 
     # --- ask -------------------------------------------------------------------------
@@ -246,11 +249,11 @@ class BGES:
         wd_scores, wd_estimate = None, 0.0
         if self.beta_max != 0.0 and rewards.shape[0] > 0:
             self._ensure_regularizer(embed_dim)
-            space = self.fixed_space
+            space, nu = self.fixed_space, self._reference_set(res.eval_embeddings)
             if space is None:  # the statistics this iteration's ask normalised with
                 space = behaviour_space(cfg, self.expert, self.obs_stat, embed_dim)
+                nu = space(nu)
             x = space(embeddings.reshape(-1, embed_dim))  # μ: the n policies' Φ(τ_k)
-            nu = space(self._reference_set(res.eval_embeddings))
             wd_estimate = float(self.regularizer.update(x, nu))  # step 4 (Alg. 1)
             wd_scores = self.regularizer.scores(x).reshape(-1, 2)  # step 5 (Eq. 5)
 
