@@ -1,32 +1,54 @@
 """Baseline behavioural regularisers for the paper's Fig. 6 comparison (App. A.1).
 
-Hellinger, Jensen–Shannon, KL and total variation between the distribution P of the
-perturbed policies' embeddings (samples x) and the reference distribution Q (samples y),
-behind the same interface as :class:`bges.wasserstein.WassersteinRegularizer`:
-``update(x, y) -> float``, ``scores(x) -> (n,)``, ``state_dict`` / ``load_state_dict``.
-:func:`make_regularizer` builds any of them, or the WD one, by name.
+Hellinger, Jensen–Shannon, KL and total variation, behind the same interface as
+:class:`bges.wasserstein.WassersteinRegularizer`: ``update(x, y) -> float``,
+``scores(x) -> (n,)``, ``state_dict`` / ``load_state_dict``. :func:`make_regularizer`
+builds any of them, or the WD one, by name.
 
-Estimator (and why)
--------------------
-These are f-divergences, D_f(P‖Q) = ∫ q f(p/q), so they need densities. We use Gaussian
-kernel density estimates p̂, q̂ on the inputs standardised as for the WD (pooled centre, one
-scalar scale = pooled RMS radius), with one bandwidth for both,
+What a score is (Alg. 7 step 5 with D instead of WD)
+----------------------------------------------------
+Each perturbed policy k is scored by the divergence between *its own* behaviour
+distribution and the reference's,
 
-    h = bandwidth · median pairwise distance of the pooled points · N^(−1/(d+4)),
+    score_k = D_f(P_k ‖ Q),   P_k = N(x_k, h² I),   Q = (1/m) Σ_j N(y_j, h² I),
 
-the median heuristic (the data's own distance scale, which already accounts for the
-dimension: squared distances grow ∝ d) shrunk by Scott's sample-size factor (≈ 1 in high
-dimension, ≈ Silverman's rule in 1-D). Normalising constants of the kernels cancel in the
-ratio r = p̂/q̂, which is computed in log space (ℓ = log r by log-sum-exp), so nothing
-underflows or overflows even in d = 1000 with values in the hundreds.
+i.e. its embedding x_k smoothed by the same Gaussian kernel as the kernel density estimate Q
+of the reference embeddings y_1 … y_m. A score depends on x_k and the reference alone (not
+on where the other perturbations landed), is 0 only where P_k = Q (a one-point reference
+at x_k) and grows as x_k leaves the reference's mass: a perturbation that goes back toward
+the previous policies scores less than one that stays, which scores less than one that goes
+further. ``update(x, y)`` fits Q to y and returns the mean score of the x_k, which by joint
+convexity of f-divergences bounds D_f(P̂ ‖ Q) of the whole population from above.
 
-The integral is estimated by importance sampling from the mixture M = ½P + ½Q, whose
-samples are exactly x ∪ y (weights 1/(2n), 1/(2m)):
+Bandwidth rule (from the reference alone)
+-----------------------------------------
+``h = bandwidth · median_{i<j} ‖y_i − y_j‖ · m^(−1/(d+4))``: the median heuristic (the
+reference's own distance scale, which already grows like √d) shrunk by Scott's sample-size
+factor (≈ 1 in high dimension, ≈ Silverman's rule in 1-D). When the reference has fewer than
+two distinct points (the first iteration of BGES, whose reference is θ_0's single
+embedding) the median distance from the x_k to the reference stands in; with a one-point
+reference every f-divergence between P_k and Q is an increasing function of ‖x_k − y‖ / h,
+so the ranking of the scores does not depend on that choice.
 
-    D_f ≈ ½ mean_k h(ℓ(x_k)) + ½ mean_j h(ℓ(y_j)),   h = (q/m) f(r) = 2 f(r) / (1 + r),
+Estimator
+---------
+D_f(P‖Q) = ∫ q f(p/q) is estimated by importance sampling from the mixture M = ½P + ½Q,
 
-with each generator normalised so that f(1) = f'(1) = 0 (adding c(r − 1) does not change
-D_f), which makes every per-point contribution ≥ 0 and exactly 0 where p̂ = q̂:
+    D_f ≈ ½ E_{z∼P_k} h(ℓ(z)) + ½ E_{z∼Q} h(ℓ(z)),   ℓ = log p_k − log q,
+    h(ℓ) = 2 f(e^ℓ) / (1 + e^ℓ),
+
+with S common standard-normal draws ξ_s (antithetic pairs, seeded by the update count):
+z = x_k + h ξ_s for P_k and z = y_i + h ξ_s for Q. Because P_k and the components of Q share
+the kernel width, ‖ξ‖² cancels from ℓ and only the projections ξ_s·(x_k − y_j) / h enter:
+
+    ℓ(x_k + hξ_s) = ξ_s·u_k − LSE_j(−‖u_k − v_j‖²/2 + ξ_s·v_j) + log m,
+    ℓ(y_i + hξ_s) = −‖u_k − v_i‖²/2 + ξ_s·u_k − LSE_j(−‖v_i − v_j‖²/2 + ξ_s·v_j) + log m,
+
+in units of h (u = (x − c)/h, v = (y − c)/h, c the reference mean), so the cost is one
+(S, d) projection of the points and (n, m, S) log-sum-exps, whatever d is, and nothing under-
+or overflows in d = 8000 or with values in the hundreds. The common draws make every score
+a smooth, deterministic function of x_k within an update. Each generator is normalised so
+that f(1) = f'(1) = 0, which makes every integrand ≥ 0 and 0 where p = q:
 
 =========  =====================================  ===========================================
 name       divergence                             h(ℓ)
@@ -37,19 +59,13 @@ kl         KL(P‖Q)                                2(σ(ℓ)·ℓ − tanh(ℓ/
 tv         TV = ½∫|p − q|  ∈ [0, 1]               |tanh(ℓ/2)|
 =========  =====================================  ===========================================
 
-Why the mixture and not E_P[f(r)/r] with the x samples alone: the latter misses the mass of
-Q where P has none (it reports ½ instead of 1 for the TV of disjoint sets) and its
-integrands grow like 1/r. With the mixture h is bounded for Hellinger, JS and TV (by 1,
-log 2, 1) and grows only like 2ℓ for KL, identical sets give exactly 0, and disjoint sets
-give the right limits. Each kernel density includes the evaluation point's own kernel
-(no leave-one-out), which is what makes identical sets give exactly 0.
+Sampling from the mixture (rather than from P_k alone) counts the mass of Q where P_k has
+none and keeps h bounded (by 1, log 2 and 1) for Hellinger, JS and TV; KL's grows like 2ℓ.
+So when x_k is far from every y_j (ℓ → ±∞ at the samples), Hellinger, JS and TV saturate at
+their maxima and stop telling a far perturbation from a farther one, while KL keeps growing
+with the squared distance in units of h: that saturation is the paper's argument for the WD.
 
-Per-policy score (Alg. 7 step 5 with D instead of WD): ``score_k = ½ h(ℓ(x_k)) +
-½ mean_j h(ℓ(y_j))``, the contribution of x_k plus the reference term, so the scores of the
-update's x average exactly to its estimate; larger = farther from the reference.
-
-When n or m exceed ``max_samples`` the kernel centres (and the reference term's points) are a
-random subset of that size; per-point scores are still computed for every x.
+When m exceeds ``max_samples`` the kernel centres of Q are a random subset of that size.
 """
 
 from __future__ import annotations
@@ -62,7 +78,6 @@ from numpy.typing import ArrayLike
 
 from bges.wasserstein import (
     WassersteinRegularizer,
-    pooled_standardization,
     squared_distances,
     validate_point_sets,
     validate_points,
@@ -93,7 +108,7 @@ _WD_ONLY_KEYWORDS = (
     "warm_start",
     "relative_gamma",
 )
-_CHUNK_ELEMENTS = 1 << 22
+_CHUNK_ELEMENTS = 1 << 21
 _LOG2 = math.log(2.0)
 
 
@@ -124,42 +139,37 @@ def divergence_integrand(log_ratio: ArrayLike, divergence: str) -> np.ndarray:
     raise ValueError(f"unknown divergence {divergence!r}; expected one of {DIVERGENCES}")
 
 
-def _log_kde(points: np.ndarray, centres: np.ndarray, bandwidth: float) -> np.ndarray:
-    """(len(points),) log of the mean Gaussian kernel exp(−‖z − c‖²/(2h²)) over the centres.
-
-    Unnormalised (the (2πh²)^(d/2) factor cancels in density ratios); row chunks bound memory.
-    """
-    out = np.empty(points.shape[0])
-    rows = max(1, _CHUNK_ELEMENTS // max(1, centres.shape[0]))
-    scale = -0.5 / bandwidth**2
-    for s in range(0, points.shape[0], rows):
-        logits = squared_distances(points[s : s + rows], centres) * scale
-        top = logits.max(1)
-        out[s : s + rows] = top + np.log(np.exp(logits - top[:, None]).mean(1))
-    return out
+def _logsumexp(a: np.ndarray, axis: int) -> np.ndarray:
+    top = a.max(axis=axis, keepdims=True)
+    return np.squeeze(top, axis) + np.log(np.exp(a - top).sum(axis=axis))
 
 
-def _median_distance(points: np.ndarray) -> float:
-    """Median Euclidean distance over distinct pairs (0 if fewer than two points)."""
-    if points.shape[0] < 2:
-        return 0.0
-    iu = np.triu_indices(points.shape[0], k=1)
-    return float(np.sqrt(np.median(squared_distances(points, points)[iu])))
+def _median_distance(a: np.ndarray, b: np.ndarray | None = None) -> float:
+    """Median Euclidean distance over distinct pairs of ``a`` (or over a × b); 0 if none."""
+    if b is None:
+        if a.shape[0] < 2:
+            return 0.0
+        sq = squared_distances(a, a)[np.triu_indices(a.shape[0], k=1)]
+    else:
+        sq = squared_distances(a, b).ravel()
+    return float(np.sqrt(np.median(sq)))
 
 
 class KDEDivergenceRegularizer:
-    """Kernel-density f-divergence between embedding distributions (Fig. 6 baselines).
+    """Per-policy f-divergence between a kernel-smoothed embedding and the reference KDE.
+
+    See the module docstring for the score, the bandwidth rule and the estimator.
 
     Args:
         input_dim: d, embedding dimension.
         divergence: one of :data:`DIVERGENCES`.
-        seed: seed of the subsampling used when n or m exceed ``max_samples``.
-        bandwidth: multiplier of the median-heuristic × Scott bandwidth (module docstring).
-        max_samples: most kernel centres kept per set.
+        seed: seed of the standard-normal draws and of the reference subsample.
+        bandwidth: multiplier of the median-heuristic × Scott bandwidth.
+        max_samples: most kernel centres kept for Q.
+        num_samples: S, common draws per point of the Monte Carlo estimate (even).
 
-    State: the standardised kernel centres of the last update (x_c (n_c, d), y_c (m_c, d)),
-    the standardisation (center (d,), scale), the kernel bandwidth h, the reference term and
-    the last estimate.
+    State: the reference's kernel centres in units of h (v (m, d)), their mean c (d,), the
+    kernel width h, the update count (it seeds the draws) and the last estimate.
     """
 
     def __init__(
@@ -169,7 +179,8 @@ class KDEDivergenceRegularizer:
         seed: int = 0,
         *,
         bandwidth: float = 1.0,
-        max_samples: int = 2000,
+        max_samples: int = 1000,
+        num_samples: int = 64,
     ) -> None:
         if int(input_dim) != input_dim or input_dim < 1:
             raise ValueError(f"input_dim must be a positive integer, got {input_dim!r}")
@@ -179,82 +190,114 @@ class KDEDivergenceRegularizer:
             raise ValueError(f"bandwidth must be a finite positive number, got {bandwidth!r}")
         if int(max_samples) != max_samples or max_samples < 1:
             raise ValueError(f"max_samples must be a positive integer, got {max_samples!r}")
+        if int(num_samples) != num_samples or num_samples < 2 or num_samples % 2:
+            raise ValueError(f"num_samples must be an even integer >= 2, got {num_samples!r}")
         self.input_dim = int(input_dim)
         self.divergence = divergence
         self.seed = int(seed)
         self.bandwidth = float(bandwidth)
         self.max_samples = int(max_samples)
+        self.num_samples = int(num_samples)
         self.num_updates = 0
         self.center = np.zeros(self.input_dim)
-        self.scale = 1.0
         self.kernel_width = 1.0
-        self.offset = 0.0
         self.last_value = 0.0
-        self._x_centres = np.zeros((0, self.input_dim))
-        self._y_centres = np.zeros((0, self.input_dim))
+        self._reference = np.zeros((0, self.input_dim))
+        self._derived: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._last: tuple[np.ndarray, np.ndarray] | None = None
 
-    def _log_ratio(self, z: np.ndarray) -> np.ndarray:
-        """ℓ = log p̂ − log q̂ at standardised points z (k, d)."""
-        return _log_kde(z, self._x_centres, self.kernel_width) - _log_kde(
-            z, self._y_centres, self.kernel_width
-        )
+    # -- the reference density Q ------------------------------------------------------------
+    def _draws(self) -> np.ndarray:
+        """(S, d) antithetic standard-normal draws of the current update."""
+        rng = np.random.default_rng([self.seed, self.num_updates - 1, 1])
+        half = rng.standard_normal((self.num_samples // 2, self.input_dim))
+        return np.concatenate([half, -half])
 
-    def _subsample(self, rng: np.random.Generator, z: np.ndarray) -> np.ndarray:
-        if z.shape[0] <= self.max_samples:
-            return z
-        return z[np.sort(rng.choice(z.shape[0], size=self.max_samples, replace=False))]
+    def _reference_terms(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Ξ (S, d), the projections ξ_s·v_j (m, S) and LQ (m, S) = log q at y_i + hξ_s
+        up to the terms that cancel (see the module docstring); computed once per update."""
+        if self._derived is None:
+            xi = self._draws()
+            v = self._reference
+            proj_v = v @ xi.T
+            lq = np.empty_like(proj_v)
+            rows = max(1, _CHUNK_ELEMENTS // (v.shape[0] * self.num_samples))
+            for s in range(0, v.shape[0], rows):
+                logits = -0.5 * squared_distances(v[s : s + rows], v)[:, :, None] + proj_v[None]
+                lq[s : s + rows] = _logsumexp(logits, axis=1)
+            self._derived = (xi, proj_v, lq)
+        return self._derived
 
     def update(self, x: ArrayLike, y: ArrayLike) -> float:
-        """Fit p̂ to x (perturbed policies, P) and q̂ to y (reference, Q); return D(P‖Q).
+        """Fit Q to the reference y; return the mean score of the perturbed policies x.
 
         Args:
             x: (n, d) embeddings of the perturbed policies.
             y: (m, d) reference embeddings.
 
         Returns:
-            The mixture-sampled estimate ``½ mean_k h(ℓ(x_k)) + ½ mean_j h(ℓ(y_j))`` (≥ 0).
+            ``mean_k D_f(P_k ‖ Q)`` (≥ 0), see the module docstring.
         """
         x, y = validate_point_sets(x, y)
         if x.shape[1] != self.input_dim:
             raise ValueError(f"expected embeddings of dimension {self.input_dim}, got {x.shape[1]}")
         rng = np.random.default_rng([self.seed, self.num_updates])
-        center, scale = pooled_standardization(x, y)
-        zx, zy = (x - center) / scale, (y - center) / scale
-        self._x_centres = self._subsample(rng, zx)
-        self._y_centres = self._subsample(rng, zy)
-        pooled = np.concatenate([self._x_centres, self._y_centres])
-        median = _median_distance(self._subsample(rng, pooled))
-        d = self.input_dim
-        width = self.bandwidth * median * pooled.shape[0] ** (-1.0 / (d + 4))
-        self.kernel_width = width if width > 1e-12 else 1.0  # identical points: any width
-        self.center, self.scale = center, scale
-        self.offset = 0.5 * float(
-            divergence_integrand(self._log_ratio(self._y_centres), self.divergence).mean()
-        )
+        if y.shape[0] > self.max_samples:
+            y = y[np.sort(rng.choice(y.shape[0], size=self.max_samples, replace=False))]
+        center = y.mean(0)
+        yc, xc = y - center, x - center
+        median = _median_distance(yc)
+        if not median > 1e-12 * max(1.0, float(np.abs(yc).max())):
+            median = _median_distance(xc, yc)  # fewer than two distinct reference points
+        m, d = y.shape
+        width = self.bandwidth * median * m ** (-1.0 / (d + 4))
+        self.kernel_width = width if width > 1e-12 else 1.0  # every point equal: any width
+        self.center = center
+        self._reference = yc / self.kernel_width
         self.num_updates += 1
-        self.last_value = float(self._scores_std(zx).mean())
+        self._derived = self._last = None
+        scores = self.scores(x)
+        self._last = (x.copy(), scores)
+        self.last_value = float(scores.mean())
         return self.last_value
 
-    def _scores_std(self, z: np.ndarray) -> np.ndarray:
-        return 0.5 * divergence_integrand(self._log_ratio(z), self.divergence) + self.offset
-
     def scores(self, x: ArrayLike) -> np.ndarray:
-        """Per-perturbed-policy scores ``½ h(ℓ(x_k)) + ½ mean_j h(ℓ(y_j))`` (≥ 0).
+        """Per-perturbed-policy scores ``D_f(P_k ‖ Q)`` (≥ 0; Alg. 7 step 5).
 
         Args:
             x: (n, d) embeddings.
 
         Returns:
-            (n,) scores; for the last update's x they average to its estimate. Larger =
-            farther from the reference (the densities disagree more at x_k).
+            (n,) scores: each depends on x_k and the reference alone and grows as x_k moves
+            away from the reference's mass.
         """
         if self.num_updates == 0:
             raise RuntimeError("call update(x, y) before scores(x)")
         x = validate_points(x, "x")
         if x.shape[1] != self.input_dim:
             raise ValueError(f"expected embeddings of dimension {self.input_dim}, got {x.shape[1]}")
-        return self._scores_std((x - self.center) / self.scale)
+        if self._last is not None and np.array_equal(x, self._last[0]):
+            return self._last[1].copy()
+        xi, proj_v, lq = self._reference_terms()
+        u = (x - self.center) / self.kernel_width
+        v = self._reference
+        proj_u = u @ xi.T  # (n, S)
+        dist = squared_distances(u, v)  # (n, m)
+        log_m = math.log(v.shape[0])
+        out = np.empty(x.shape[0])
+        rows = max(1, _CHUNK_ELEMENTS // (v.shape[0] * self.num_samples))
+        for s in range(0, x.shape[0], rows):
+            d_blk, pu = dist[s : s + rows], proj_u[s : s + rows]
+            # z = x_k + hξ_s (samples of P_k): log p_k − log q
+            ell_p = pu + log_m - _logsumexp(-0.5 * d_blk[:, :, None] + proj_v[None], axis=1)
+            # z = y_i + hξ_s (samples of Q)
+            ell_q = -0.5 * d_blk[:, :, None] + pu[:, None, :] - lq[None] + log_m
+            h_p = divergence_integrand(ell_p, self.divergence).mean(1)
+            h_q = divergence_integrand(ell_q, self.divergence).mean((1, 2))
+            out[s : s + rows] = 0.5 * (h_p + h_q)
+        return out
 
+    # -- checkpoints -------------------------------------------------------------------------
     def state_dict(self) -> dict[str, np.ndarray | float | int | str]:
         """Arrays and JSON-able scalars only; restoring continues bit-for-bit."""
         return {
@@ -263,14 +306,12 @@ class KDEDivergenceRegularizer:
             "seed": self.seed,
             "bandwidth": self.bandwidth,
             "max_samples": self.max_samples,
+            "num_samples": self.num_samples,
             "num_updates": self.num_updates,
             "center": self.center.copy(),
-            "scale": self.scale,
             "kernel_width": self.kernel_width,
-            "offset": self.offset,
             "last_value": self.last_value,
-            "x_centres": self._x_centres.copy(),
-            "y_centres": self._y_centres.copy(),
+            "reference": self._reference.copy(),
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -286,23 +327,23 @@ class KDEDivergenceRegularizer:
             raise ValueError(
                 f"state dict has input_dim={state['input_dim']!r}, expected {self.input_dim}"
             )
-        arrays = {}
-        for key in ("center", "x_centres", "y_centres"):
-            arr = np.asarray(state[key], dtype=np.float64)
-            if arr.shape[-1:] != (self.input_dim,):
-                raise ValueError(f"state dict entry {key!r} has shape {arr.shape}")
-            arrays[key] = arr.copy()
+        center = np.asarray(state["center"], dtype=np.float64)
+        reference = np.asarray(state["reference"], dtype=np.float64)
+        if center.shape != (self.input_dim,):
+            raise ValueError(f"state dict entry 'center' has shape {center.shape}")
+        if reference.size and reference.shape[-1:] != (self.input_dim,):
+            raise ValueError(f"state dict entry 'reference' has shape {reference.shape}")
         self.seed = int(state["seed"])
         self.bandwidth = float(state["bandwidth"])
         self.max_samples = int(state["max_samples"])
+        self.num_samples = int(state["num_samples"])
         self.num_updates = int(state["num_updates"])
-        self.center = arrays["center"]
-        self.scale = float(state["scale"])
+        self.center = center.copy()
         self.kernel_width = float(state["kernel_width"])
-        self.offset = float(state["offset"])
         self.last_value = float(state["last_value"])
-        self._x_centres = arrays["x_centres"].reshape(-1, self.input_dim)
-        self._y_centres = arrays["y_centres"].reshape(-1, self.input_dim)
+        self._reference = reference.reshape(-1, self.input_dim).copy()
+        self._derived = None
+        self._last = None
 
 
 class HellingerRegularizer(KDEDivergenceRegularizer):

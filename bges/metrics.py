@@ -34,6 +34,7 @@ METRIC_COLUMNS = (
     "wd_estimate",
     "grad_norm",
     "beta",
+    "wd_flat",
     "steps_per_s",
     "wall_s",
     "iteration_s",

@@ -153,6 +153,9 @@ class TellInfo:
     wd_estimate: float  # set-level estimate after the test-function update
     grad_norm: float
     beta: float  # β used for this update (changes with beta_schedule "linear" / "adaptive")
+    # 1 when every perturbed policy got the same behaviour score, so the β term carried no
+    # signal (for the WD: the dual update kept p = 0, λ1 ≡ 0); 0 otherwise and for ES
+    wd_flat: int
     timesteps: int
     dropped_pairs: int
     extra: dict = field(default_factory=dict)
@@ -284,6 +287,7 @@ class BGES:
             wd_estimate=wd_estimate,
             grad_norm=float(np.linalg.norm(grad)),
             beta=self.beta,
+            wd_flat=int(wd_scores is not None and bool(np.ptp(wd_scores) == 0.0)),
             timesteps=steps,
             dropped_pairs=dropped,
         )

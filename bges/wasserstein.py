@@ -63,7 +63,8 @@ Standardisation (inputs of any scale and dimension)
 ---------------------------------------------------
 All work happens in standardised units. With the pooled mean ``c`` of x ∪ y and the pooled
 RMS distance to it, ``s = sqrt(mean_i ‖z_i − c‖²)`` (one scalar; a floor guards identical
-sets and single points), the test functions see ``u = (x − c) / (s h)``, where the RBF
+sets and single points), taken from the update that fitted the current frame (see Warm
+start), the test functions see ``u = (x − c) / (s h)``, where the RBF
 length scale ``h = bandwidth · N^(−1/(d+4))`` (Scott's factor, N = n + m; ``bandwidth`` =
 0.5 by default) is relative to the RMS radius. Because that radius is measured in the full
 norm, squared distances of standardised points are O(1) whatever d is (d = 1000
@@ -85,19 +86,26 @@ otherwise each step uses a random block of ``batch_size`` × ``batch_size`` pair
 value is evaluated on the full product (in row chunks) when n·m ≤ 10⁸ and n·m·d ≤ 2·10⁹,
 otherwise on a random block of that many pairs.
 
-Warm start. :class:`WassersteinRegularizer` starts each update from the previous (p_μ, p_ν)
-(rescaled by a_old / a_new so that λ keeps its value in cost units), as in Alg. 7. On the
-same data it begins closer to the optimum and keeps improving. With fresh samples every
-iteration (a drifting policy, 15 iterations of 100 steps, γ = 0.05 × mean cost) it was not
-better than a cold start: mean error −1.0% warm vs −0.01% cold in d = 2, −1.1% vs −0.8%
-for d = 1000 reward-to-go vectors, because finite-sample potentials are sample-specific;
-``warm_start=False`` starts every update from 0.
+Warm start. :class:`WassersteinRegularizer` starts each update from the previous test
+functions (Alg. 7), kept the same functions of the embedding: the random features are
+evaluated in a :class:`Frame` (centre, radius and kernel width of the data it was fitted on)
+that is kept while the new data's pooled centre stays within ``FRAME_SHIFT`` = 0.5 radii of
+it and its radius within a factor ``FRAME_STRETCH`` = 1.5; only the cost scale a is then
+updated, and p·a_old/a_new keeps λ exact in cost units. When the data leaves the frame, a new
+one is fitted and p is re-fitted in it by least squares at the update's points, so λ1 and
+λ2 keep their values there. ``warm_start=False`` starts every update from 0.
+
+Which candidate is kept. After the ascent, the update keeps the best of its end point, its
+start and p = 0 (:attr:`WassersteinRegularizer.kept`). When p = 0 wins, λ1 ≡ 0 and every
+perturbed policy gets the same score (:attr:`WassersteinRegularizer.flat`): the WD term
+carries no signal that iteration, though the estimate (the p = 0 lower bound) is positive.
 """
 
 from __future__ import annotations
 
 import functools
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -106,6 +114,7 @@ from bges.features import RandomFeatures
 
 __all__ = [
     "COSTS",
+    "Frame",
     "WassersteinRegularizer",
     "cost_matrix",
     "dual_gradient",
@@ -128,6 +137,9 @@ _EVAL_PAIRS = 10**8  # the final value uses the full product when n·m ≤ this 
 _EVAL_BUDGET = 2e9  # ... and n·m·d ≤ this; otherwise a random block of pairs
 _FEATURE_DTYPE = np.float32  # hot loop precision; values are re-evaluated in float64
 _FEATURE_CACHE_ELEMENTS = 1 << 24  # keep all features when (n + m)·D is at most this
+FRAME_SHIFT = 0.5  # a frame is kept while the data's centre moves less than this many radii
+FRAME_STRETCH = 1.5  # ... and its RMS radius changes by less than this factor
+_TRANSFER_POINTS = 1000  # most points at which λ is carried into a new frame
 
 
 # --------------------------------------------------------------------------------------------
@@ -384,9 +396,39 @@ def _unit_features(input_dim: int, num_features: int, seed: int) -> RandomFeatur
     return RandomFeatures(input_dim, num_features, bandwidth=1.0, seed=seed)
 
 
-def _feature_inputs(x: np.ndarray, center: np.ndarray, input_scale: float) -> np.ndarray:
-    """Inputs of the unit-bandwidth feature map: u = (x − center) / (s·h)."""
-    return (x - center) / input_scale
+@dataclass(frozen=True)
+class Frame:
+    """Where the test functions' random features are evaluated: u = (x − center) / input_scale.
+
+    ``center`` (d,) and ``scale`` are the pooled mean and RMS radius of the points the frame
+    was fitted on; ``input_scale = scale · bandwidth · N^(−1/(d+4))`` (Scott's factor, N the
+    number of pooled points). λ = pᵀφ(u) is a fixed function of the embedding for as long as
+    the frame is kept, which is what lets Algorithm 1 warm-start across iterations.
+    """
+
+    center: np.ndarray
+    scale: float
+    input_scale: float
+
+    @classmethod
+    def fit(cls, center: np.ndarray, scale: float, num_points: int, bandwidth: float) -> Frame:
+        dim = center.shape[0]
+        return cls(center, scale, scale * bandwidth * num_points ** (-1.0 / (dim + 4)))
+
+    def holds(self, center: np.ndarray, scale: float) -> bool:
+        """Whether data with pooled mean ``center`` and RMS radius ``scale`` stays in the frame.
+
+        True while the data's centre lies within ``FRAME_SHIFT`` radii of the frame's and its
+        radius within a factor ``FRAME_STRETCH`` of it, so the kernel width stays matched to
+        the data.
+        """
+        shift = float(np.linalg.norm(center - self.center))
+        ratio = scale / self.scale
+        return shift <= FRAME_SHIFT * self.scale and 1 / FRAME_STRETCH <= ratio <= FRAME_STRETCH
+
+    def feature_inputs(self, x: np.ndarray) -> np.ndarray:
+        """Inputs of the unit-bandwidth feature map, (n, d)."""
+        return (x - self.center) / self.input_scale
 
 
 class _Problem:
@@ -403,22 +445,20 @@ class _Problem:
         x: np.ndarray,
         y: np.ndarray,
         *,
+        frame: Frame,
         features: RandomFeatures,
         cost: str,
         gamma: float,
-        bandwidth: float,
         max_pairs: int,
         rng: np.random.Generator,
         relative_gamma: bool = False,
     ) -> None:
-        n, m, d = x.shape[0], y.shape[0], x.shape[1]
+        n, m = x.shape[0], y.shape[0]
         self.n, self.m, self.cost, self.features = n, m, cost, features
-        center, scale = pooled_standardization(x, y)
-        self.center = center
-        self.input_scale = scale * bandwidth * (n + m) ** (-1.0 / (d + 4))
+        center, scale = frame.center, frame.scale
         self.zx, self.zy = (x - center) / scale, (y - center) / scale
-        self.ux = _feature_inputs(x, center, self.input_scale)
-        self.uy = _feature_inputs(y, center, self.input_scale)
+        self.ux = frame.feature_inputs(x)
+        self.uy = frame.feature_inputs(y)
         keep_features = (n + m) * features.num_features <= _FEATURE_CACHE_ELEMENTS
         self.full = n * m <= max_pairs and keep_features
         if self.full:
@@ -550,13 +590,13 @@ def _lambda(
     return out
 
 
-def _candidates(final: np.ndarray, start: np.ndarray) -> list[np.ndarray]:
-    """Distinct parameter vectors to evaluate after an ascent: end point, start, zero."""
-    out = [final]
+def _candidates(final: np.ndarray, start: np.ndarray) -> list[tuple[str, np.ndarray]]:
+    """Distinct named parameter vectors to evaluate after an ascent: end point, start, zero."""
+    out = [("ascent", final)]
     if not np.array_equal(start, final):
-        out.append(start)
+        out.append(("start", start))
     if start.any() and final.any():
-        out.append(np.zeros_like(final))
+        out.append(("zero", np.zeros_like(final)))
     return out
 
 
@@ -699,11 +739,11 @@ class WassersteinRegularizer:
         self._params = np.zeros(2 * self.num_features)  # (p_μ, p_ν)
         self._adam = _Adam(2 * self.num_features, float(beta1), float(beta2), float(eps))
         self.num_updates = 0
-        self.center = np.zeros(self.input_dim)
-        self.input_scale = 1.0
+        self.frame: Frame | None = None
         self.cost_scale = 1.0
         self.offset = 0.0
         self.last_value = 0.0
+        self.kept = "none"  # which candidate the last update kept: ascent, start or zero
         self._last_x: np.ndarray | None = None
         self._last_lambda1: np.ndarray | None = None
 
@@ -734,22 +774,26 @@ class WassersteinRegularizer:
         if x.shape[1] != self.input_dim:
             raise ValueError(f"expected embeddings of dimension {self.input_dim}, got {x.shape[1]}")
         rng = np.random.default_rng([self.seed, self.num_updates])
+        center, scale = pooled_standardization(x, y)
+        frame = self.frame
+        if frame is None or not frame.holds(center, scale):
+            frame = Frame.fit(center, scale, x.shape[0] + y.shape[0], self.bandwidth)
         prob = _Problem(
             x,
             y,
+            frame=frame,
             features=self._features,
             cost=self.cost,
             gamma=self.gamma,
-            bandwidth=self.bandwidth,
             max_pairs=self.max_pairs,
             rng=rng,
             relative_gamma=self.relative_gamma,
         )
-        if self.num_updates > 0 and prob.cost_scale > 0 and self.cost_scale > 0:
-            # keep λ in cost units when the standardisation moves: λ_std = λ_cost / a
-            self._params *= self.cost_scale / prob.cost_scale
         if not self.warm_start:
             self._params[:] = 0.0
+        elif self.num_updates > 0 and self._params.any():
+            self._carry_over(frame, prob.cost_scale, np.concatenate([x, y]), rng)
+        self.frame = frame
         self._adam.reset()  # the data changed: old moments would mis-scale the first steps
         start = self._params.copy()
         _ascend(prob, self._params, self._adam, self.steps, self.lr, self.batch_size, rng)
@@ -758,14 +802,15 @@ class WassersteinRegularizer:
         # keep the best of the ascent's end point, its start and p = 0: every candidate is a
         # lower bound, so the update never reports (or keeps) a worse one than it began with
         best = max(
-            ((_evaluate(prob, p, rows, cols), p) for p in _candidates(self._params, start)),
+            (
+                (_evaluate(prob, p, rows, cols), name, p)
+                for name, p in _candidates(self._params, start)
+            ),
             key=lambda item: item[0][0],
         )
-        (value, offset, lambda1), winner = best
+        (value, offset, lambda1), self.kept, winner = best
         if winner is not self._params:
             self._params[:] = winner
-        self.center = prob.center
-        self.input_scale = prob.input_scale
         self.cost_scale = prob.cost_scale
         self.offset = offset
         self.num_updates += 1
@@ -773,6 +818,54 @@ class WassersteinRegularizer:
         self._last_x = x.copy() if lambda1 is not None else None
         self._last_lambda1 = lambda1
         return self.last_value
+
+    def _carry_over(
+        self, frame: Frame, cost_scale: float, points: np.ndarray, rng: np.random.Generator
+    ) -> None:
+        """Keep λ1, λ2 the same functions (in cost units) for the warm start of an update.
+
+        λ = a·pᵀφ(u): when only the cost scale a moves, p·a_old/a_new is exact. When the data
+        has left the old frame, p is re-fitted in the new one by least squares (the minimum-
+        norm solution when there are fewer points than features), so that λ1 and λ2 keep their
+        values at ``points`` (this update's x ∪ y, at most ``_TRANSFER_POINTS`` of them).
+        """
+        ratio = self.cost_scale / cost_scale if cost_scale > 0 and self.cost_scale > 0 else 1.0
+        if frame is self.frame:
+            self._params *= ratio
+            return
+        if points.shape[0] > _TRANSFER_POINTS:
+            points = points[_sample(rng, points.shape[0], _TRANSFER_POINTS)]
+        size = self.num_features
+        old = self._features(self.frame.feature_inputs(points))
+        targets = ratio * (old @ self._params.reshape(2, size).T)  # (N, 2): λ1, λ2
+        new = self._features(frame.feature_inputs(points))
+        solution = np.linalg.lstsq(new, targets, rcond=None)[0]  # (D, 2)
+        self._params[:size] = solution[:, 0]
+        self._params[size:] = solution[:, 1]
+
+    @property
+    def flat(self) -> bool:
+        """True when λ1 ≡ 0 (p_μ = 0 was kept): every WD score ties, β has no effect."""
+        return not self.p_mu.any()
+
+    def lambda1(self, x: ArrayLike) -> np.ndarray:
+        """λ1(x) = a·p_μᵀφ(u), the test function on μ's side, (n,) in cost units."""
+        return self._test_function(x, self.p_mu)
+
+    def lambda2(self, y: ArrayLike) -> np.ndarray:
+        """λ2(y) = a·p_νᵀφ(u), the random-feature test function on ν's side, (m,) in cost units.
+
+        (Scores use its soft c-transform on ν's support instead; see the module docstring.)
+        """
+        return self._test_function(y, self.p_nu)
+
+    def _test_function(self, z: ArrayLike, p: np.ndarray) -> np.ndarray:
+        z = validate_points(z, "z")
+        if z.shape[1] != self.input_dim:
+            raise ValueError(f"expected embeddings of dimension {self.input_dim}, got {z.shape[1]}")
+        if self.frame is None:
+            return np.zeros(z.shape[0])
+        return self.cost_scale * (self._features(self.frame.feature_inputs(z)) @ p)
 
     def scores(self, x: ArrayLike) -> np.ndarray:
         """Per-perturbed-policy WD scores (Eq. 5 with the current λ1, λ2; Alg. 7 step 5).
@@ -801,7 +894,7 @@ class WassersteinRegularizer:
         ):
             lambda1 = self._last_lambda1
         else:
-            u = _feature_inputs(x, self.center, self.input_scale)
+            u = self.frame.feature_inputs(x)
             lambda1 = _lambda(None, u, np.arange(x.shape[0]), self.p_mu, self._features)
         return self.cost_scale * (lambda1 - self.offset)
 
@@ -813,6 +906,7 @@ class WassersteinRegularizer:
 
         The feature map is not stored; it is rebuilt from (seed, input_dim, num_features).
         """
+        frame = self.frame
         return {
             "kind": "wd",
             "input_dim": self.input_dim,
@@ -833,9 +927,12 @@ class WassersteinRegularizer:
             "p_mu": self.p_mu.copy(),
             "p_nu": self.p_nu.copy(),
             "num_updates": self.num_updates,
-            "center": self.center.copy(),
-            "input_scale": self.input_scale,
+            # the feature frame; frame_scale 0 = none yet
+            "center": np.zeros(self.input_dim) if frame is None else frame.center.copy(),
+            "frame_scale": 0.0 if frame is None else frame.scale,
+            "input_scale": 1.0 if frame is None else frame.input_scale,
             "cost_scale": self.cost_scale,
+            "kept": self.kept,
             "offset": self.offset,
             "last_value": self.last_value,
         }
@@ -879,9 +976,12 @@ class WassersteinRegularizer:
         self.relative_gamma = bool(state["relative_gamma"])
         self._params[:size] = arrays["p_mu"]
         self._params[size:] = arrays["p_nu"]
-        self.center = arrays["center"].copy()
         self.num_updates = int(state["num_updates"])
-        self.input_scale = float(state["input_scale"])
+        frame_scale = float(state["frame_scale"])
+        self.frame = None
+        if frame_scale > 0:
+            self.frame = Frame(arrays["center"].copy(), frame_scale, float(state["input_scale"]))
+        self.kept = str(state["kept"])
         self.cost_scale = float(state["cost_scale"])
         self.offset = float(state["offset"])
         self.last_value = float(state["last_value"])

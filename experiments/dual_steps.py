@@ -11,9 +11,17 @@ near-converged dual). Printed per measured iteration:
   so a larger value is a better-converged dual);
 * the Spearman correlation of the two sets of per-policy scores (Alg. 7 step 5). BGES ranks
   the scores (``fitness_shaping = "centered_rank"``), so only their order reaches θ: a
-  correlation near 1 means that more dual steps would not change the update.
+  correlation near 1 means that more dual steps would not change the update;
+* which candidate the update kept (ascent end, its start, or p = 0, which makes every score
+  tie; see :attr:`bges.wasserstein.WassersteinRegularizer.kept`).
 
-Usage: ``python experiments/dual_steps.py RUN_DIR [--every N] [--steps S] [--iterations T]``.
+``--grid 10,30,100,...`` asks instead whether the warm start pays: for each step count k it
+replays the warm chain with k steps per iteration and fits every measured iteration cold
+with k steps, and prints the median Spearman of both against the ``--steps`` fit, with the
+number of iterations where each kept p = 0.
+
+Usage: ``python experiments/dual_steps.py RUN_DIR [--every N] [--steps S] [--iterations T]
+[--grid K1,K2,...]``.
 """
 
 from __future__ import annotations
@@ -21,12 +29,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 from collections import deque
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
 from bges.cli import load_expert
-from bges.config import build_config
+from bges.config import Config, build_config
 from bges.metrics import read_embeddings
 from bges.strategy import behaviour_space, regularizer_for
 
@@ -36,32 +45,32 @@ def _ranks(a: np.ndarray) -> np.ndarray:
 
 
 def _spearman(a: np.ndarray, b: np.ndarray) -> float:
+    if np.ptp(a) == 0 or np.ptp(b) == 0:
+        return 0.0  # tied scores carry no order
     return float(np.corrcoef(_ranks(a), _ranks(b))[0, 1])
 
 
-def convergence(
-    run_dir: str, every: int = 5, steps: int = 2000, iterations: int | None = None
-) -> list[tuple[int, float, float, float]]:
-    """Rows (t, run's WD estimate, converged WD estimate, Spearman of the two score sets).
-
-    Raises ValueError for a run whose regulariser is not the WD (no dual to converge).
-    """
+def _load(run_dir: str) -> Config:
     cfg = build_config(str(Path(run_dir) / "config.toml"))
     if cfg.embedding_norm == "obs":  # its map changed every iteration with the statistics
         raise ValueError(f"{run_dir}: embedding_norm = 'obs' runs cannot be replayed")
     if cfg.regularizer != "wd":
         raise ValueError(f"{run_dir} uses regularizer {cfg.regularizer!r}, which has no dual steps")
+    return cfg
+
+
+def replay_inputs(
+    run_dir: str, cfg: Config, iterations: int | None = None
+) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
+    """(t, μ's support x (n, k), ν's support y (m, k)) of each iteration, as training saw them."""
     data = read_embeddings(Path(run_dir))
     it, kind, emb = data["iteration"], data["kind"], data["embedding"]
     expert = load_expert(cfg.expert)  # the (m, k) float32 set training uses, or None
     space = behaviour_space(cfg, expert)  # embedding_norm, as in training
     emb = space(emb)
     expert = None if expert is None else space(expert)
-    chain = regularizer_for(cfg, emb.shape[1])
-    converged_cfg = dataclasses.replace(cfg, dual_steps=steps)
     history: deque[np.ndarray] = deque(maxlen=cfg.num_prev)
     last = int(it.max()) if iterations is None else min(int(it.max()), iterations - 1)
-    rows = []
     for t in range(last + 1):
         now = it == t
         plus, minus = emb[now & (kind == "+")], emb[now & (kind == "-")]
@@ -71,12 +80,69 @@ def convergence(
             y = expert
         else:
             y = np.concatenate(list(history)) if history else center
+        yield t, x, y
+        history.append(np.concatenate([x, center]))
+
+
+def convergence(
+    run_dir: str, every: int = 5, steps: int = 2000, iterations: int | None = None
+) -> list[tuple[int, float, float, float, str]]:
+    """Rows (t, run's WD estimate, converged WD estimate, Spearman of the two score sets,
+    candidate the run's update kept).
+
+    Raises ValueError for a run whose regulariser is not the WD (no dual to converge).
+    """
+    cfg = _load(run_dir)
+    converged_cfg = dataclasses.replace(cfg, dual_steps=steps)
+    chain = None
+    rows = []
+    for t, x, y in replay_inputs(run_dir, cfg, iterations):
+        chain = chain or regularizer_for(cfg, x.shape[1])
         estimate = chain.update(x, y)
         if t % every == 0:
-            fresh = regularizer_for(converged_cfg, emb.shape[1])
+            fresh = regularizer_for(converged_cfg, x.shape[1])
             converged = fresh.update(x, y)
-            rows.append((t, estimate, converged, _spearman(chain.scores(x), fresh.scores(x))))
-        history.append(np.concatenate([x, center]))
+            rho = _spearman(chain.scores(x), fresh.scores(x))
+            rows.append((t, estimate, converged, rho, chain.kept))
+    return rows
+
+
+def warm_versus_cold(
+    run_dir: str,
+    grid: list[int],
+    every: int = 5,
+    steps: int = 2000,
+    iterations: int | None = None,
+) -> list[tuple[int, float, float, int, int]]:
+    """Rows (k, median Spearman warm, median Spearman cold, p = 0 kept warm, ... cold).
+
+    Spearman is against a ``steps``-step cold fit on the same μ, ν, at every ``every``-th
+    iteration; the warm chain runs k steps at every iteration, as a run with dual_steps = k.
+    """
+    cfg = _load(run_dir)
+    inputs = list(replay_inputs(run_dir, cfg, iterations))
+    dim = inputs[0][1].shape[1]
+    reference = {}
+    for t, x, y in inputs[::every]:
+        fresh = regularizer_for(dataclasses.replace(cfg, dual_steps=steps), dim)
+        fresh.update(x, y)
+        reference[t] = fresh.scores(x)
+    rows = []
+    for k in grid:
+        k_cfg = dataclasses.replace(cfg, dual_steps=k)
+        chain = regularizer_for(k_cfg, dim)
+        warm, cold, zero_warm, zero_cold = [], [], 0, 0
+        for t, x, y in inputs:
+            chain.update(x, y)
+            if t not in reference:
+                continue
+            zero_warm += chain.kept == "zero"
+            warm.append(_spearman(chain.scores(x), reference[t]))
+            fresh = regularizer_for(k_cfg, dim)
+            fresh.update(x, y)
+            zero_cold += fresh.kept == "zero"
+            cold.append(_spearman(fresh.scores(x), reference[t]))
+        rows.append((k, float(np.median(warm)), float(np.median(cold)), zero_warm, zero_cold))
     return rows
 
 
@@ -86,17 +152,35 @@ def main() -> None:
     parser.add_argument("--every", type=int, default=5, help="measure every N iterations")
     parser.add_argument("--steps", type=int, default=2000, help="cold dual steps of the reference")
     parser.add_argument("--iterations", type=int, default=None, help="only the first T")
+    parser.add_argument("--grid", default="", help="comma-separated step counts: warm vs cold")
     args = parser.parse_args()
     if args.every < 1 or args.steps < 1:
         parser.error("--every and --steps must be positive")
     try:
-        rows = convergence(args.run_dir, args.every, args.steps, args.iterations)
+        grid = [int(k) for k in args.grid.split(",") if k.strip()]
+    except ValueError:
+        parser.error(f"--grid expects comma-separated integers, got {args.grid!r}")
+    if any(k < 0 for k in grid):
+        parser.error("--grid step counts must be >= 0")
+    try:
+        if grid:
+            rows = warm_versus_cold(args.run_dir, grid, args.every, args.steps, args.iterations)
+        else:
+            rows = convergence(args.run_dir, args.every, args.steps, args.iterations)
     except (OSError, ValueError) as err:
         parser.error(str(err))
-    print(f"iteration  WD (run's chain)  WD ({args.steps} cold steps)  spearman(scores)")
-    for t, est, conv, rho in rows:
-        print(f"{t:9d}  {est:17.4g}  {conv:21.4g}  {rho:16.2f}")
+    if grid:
+        print(
+            f"steps  spearman warm  spearman cold  p=0 kept warm  p=0 kept cold  (vs {args.steps})"
+        )
+        for k, warm, cold, zw, zc in rows:
+            print(f"{k:5d}  {warm:13.2f}  {cold:13.2f}  {zw:13d}  {zc:13d}")
+        return
+    print(f"iteration  WD (run's chain)  WD ({args.steps} cold steps)  spearman(scores)  kept")
+    for t, est, conv, rho, kept in rows:
+        print(f"{t:9d}  {est:17.4g}  {conv:21.4g}  {rho:16.2f}  {kept}")
     print(f"median     {'':17s}  {'':21s}  {np.median([r[3] for r in rows]):16.2f}")
+    print(f"p = 0 kept in {sum(r[4] == 'zero' for r in rows)} of {len(rows)} measured iterations")
 
 
 if __name__ == "__main__":

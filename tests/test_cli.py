@@ -96,6 +96,17 @@ def test_train_resume_extend_and_eval(ray_session, capsys, tmp_path):
     assert result["checkpoint"].endswith("ckpt-000003") and len(result["returns"]) == 2
 
 
+def test_iterations_whose_behaviour_scores_tie_are_logged(ray_session, capsys, tmp_path):
+    """No dual steps: λ1 stays 0, every WD score ties; the metrics, train.log and the summary
+    say so for every iteration."""
+    run = tmp_path / "run"
+    assert train_main([*TINY, "--set", "dual_steps=0", "--out", str(run)]) == 0
+    summary = json.loads((run / "summary.json").read_text())
+    assert pq.read_table(run / "metrics.parquet").column("wd_flat").to_pylist() == [1, 1]
+    assert summary["wd_flat_iterations"] == 2
+    assert (run / "train.log").read_text().count("every behaviour score tied") == 2
+
+
 def test_eval_saves_an_expert_file_that_training_accepts(ray_session, capsys, tmp_path):
     run, expert = tmp_path / "run", tmp_path / "expert.npz"
     assert train_main([*TINY, "--set", "iterations=1", "--out", str(run)]) == 0

@@ -37,18 +37,19 @@ def _normal_cdf(t: float) -> float:
     return 0.5 * (1.0 + math.erf(t / math.sqrt(2.0)))
 
 
-def _closed_form_unit_shift() -> dict[str, float]:
-    """Divergences between N(0, 1) and N(1, 1) (JS by quadrature)."""
-    z = np.linspace(-12.0, 13.0, 200_001)
+def _closed_form_shift(t: float) -> dict[str, float]:
+    """Divergences between N(0, 1) and N(t, 1) (JS by quadrature)."""
+    z = np.linspace(-12.0, 12.0 + t, 200_001)
     p = np.exp(-0.5 * z**2) / math.sqrt(2 * math.pi)
-    q = np.exp(-0.5 * (z - 1.0) ** 2) / math.sqrt(2 * math.pi)
+    q = np.exp(-0.5 * (z - t) ** 2) / math.sqrt(2 * math.pi)
     m = 0.5 * (p + q)
     dz = z[1] - z[0]
-    js = 0.5 * float(np.sum(p * np.log(p / m)) * dz + np.sum(q * np.log(q / m)) * dz)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        js = 0.5 * float(np.nansum(p * np.log(p / m)) * dz + np.nansum(q * np.log(q / m)) * dz)
     return {
-        "kl": 0.5,
-        "hellinger": 1.0 - math.exp(-1.0 / 8.0),
-        "tv": 2.0 * _normal_cdf(0.5) - 1.0,
+        "kl": 0.5 * t * t,
+        "hellinger": 1.0 - math.exp(-t * t / 8.0),
+        "tv": 2.0 * _normal_cdf(0.5 * t) - 1.0,
         "js": js,
     }
 
@@ -87,11 +88,15 @@ def test_integrand_matches_its_generator_and_is_safe(name):
 
 
 @pytest.mark.parametrize("name", DIVERGENCES)
-def test_identical_sets_give_zero(name):
+def test_a_policy_on_a_one_point_reference_scores_zero(name):
+    """P_k = Q exactly when the reference is one point at x_k (or every point is equal)."""
     x = np.random.default_rng(0).standard_normal((50, 3))
     reg = make_regularizer(name, 3)
-    assert reg.update(x, x) == 0.0
-    np.testing.assert_array_equal(reg.scores(x), np.zeros(50))
+    reg.update(x, x[7:8])
+    assert reg.scores(x)[7] == 0.0
+    assert (np.delete(reg.scores(x), 7) > 0).all()
+    same = np.full((4, 3), 2.5)
+    assert reg.update(same, same[:3]) == 0.0
 
 
 @pytest.mark.parametrize("name", DIVERGENCES)
@@ -112,11 +117,14 @@ def test_divergence_grows_with_shift_and_respects_its_range(name, d):
 
 
 @pytest.mark.parametrize("name", DIVERGENCES)
-def test_one_dimensional_estimates_match_closed_forms(name):
-    rng = np.random.default_rng(3)
-    x, y = rng.standard_normal((500, 1)), rng.standard_normal((500, 1)) + 1.0
-    estimate = make_regularizer(name, 1, bandwidth=0.5).update(x, y)
-    assert estimate == pytest.approx(_closed_form_unit_shift()[name], rel=0.1)
+def test_scores_on_a_one_point_reference_match_closed_forms(name):
+    """With one reference point, score_k = D_f(N(x_k, h²) ‖ N(y, h²)), known in closed form."""
+    shifts = np.array([0.5, 1.0, 2.0, 4.0])
+    x = np.stack([shifts, np.zeros(4)], axis=1)
+    reg = make_regularizer(name, 2, num_samples=8192)
+    reg.update(x, np.zeros((1, 2)))
+    for shift, score in zip(shifts / reg.kernel_width, reg.scores(x), strict=True):
+        assert score == pytest.approx(_closed_form_shift(shift)[name], rel=0.03, abs=2e-3)
 
 
 @pytest.mark.filterwarnings("error")
@@ -215,13 +223,95 @@ def test_registry_rejects_unknown_names_and_keywords():
         make_regularizer("js", 3).update(np.zeros((4, 2)), np.zeros((4, 2)))
 
 
-def test_hellinger_js_and_tv_scores_rank_points_alike_kl_does_not():
-    """Their integrands are increasing functions of |log p/q|, so under rank shaping the
-    three give the same ES update (Swimmer runs with them are identical); KL is not even."""
-    ell = np.random.default_rng(0).normal(scale=3.0, size=400)
-    ell = ell[np.abs(ell) > 1e-3]
-    ranks = {n: centered_ranks(divergence_integrand(ell, n)) for n in ("hellinger", "js", "tv")}
-    np.testing.assert_array_equal(ranks["js"], ranks["hellinger"])
-    np.testing.assert_array_equal(ranks["tv"], ranks["hellinger"])
-    kl = centered_ranks(divergence_integrand(ell, "kl"))
-    assert not np.array_equal(kl, ranks["hellinger"])
+# ---------------------------------------------------------------------------------------------
+# what a per-policy score depends on (Alg. 7 step 5)
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", DIVERGENCES)
+def test_a_score_depends_on_the_policy_and_the_reference_alone(name):
+    rng = np.random.default_rng(8)
+    ref = rng.standard_normal((60, 3))
+    x = rng.standard_normal((30, 3)) + 1.0
+    crowd = np.concatenate([x[:1], rng.standard_normal((29, 3)) + 4.0])  # others elsewhere
+    a, b = make_regularizer(name, 3), make_regularizer(name, 3)
+    a.update(x, ref)
+    b.update(crowd, ref)
+    assert a.scores(x)[0] == b.scores(crowd)[0]
+
+
+@pytest.mark.parametrize("name", DIVERGENCES)
+def test_mirror_image_members_score_alike_and_farther_ones_more(name):
+    """A reference symmetric about x = 0 and a population drifted to the right: a member and
+    its mirror image score alike (up to the Monte Carlo error), members farther out more."""
+    rng = np.random.default_rng(0)
+    half = rng.normal([2.0, 0.0], 0.5, (40, 2))
+    ref = np.concatenate([half, half * [-1.0, 1.0]])
+    members = np.array([[2.5, 1.0], [-2.5, 1.0], [4.5, 1.0], [-4.5, 1.0]])
+    x = np.concatenate([members, rng.normal([2.5, 0.0], 0.5, (36, 2))])
+    reg = make_regularizer(name, 2)
+    reg.update(x, ref)
+    near, near_mirror, far, far_mirror = reg.scores(x)[:4]
+    assert near_mirror == pytest.approx(near, rel=0.05)
+    assert far_mirror == pytest.approx(far, rel=0.05)
+    assert min(far, far_mirror) > 1.2 * max(near, near_mirror)
+
+
+@pytest.mark.parametrize("name", (*DIVERGENCES, "wd"))
+def test_going_back_to_the_reference_scores_less_than_staying_or_going_further(name):
+    """The population (200 policies) sits 2 units from the reference: a member back at the
+    reference's centre scores least, one that went 1 unit further out scores most."""
+    rng = np.random.default_rng(1)
+    ref = rng.normal(0.0, 1.0, (80, 2))
+    population = rng.normal([2.0, 0.0], 0.5, (197, 2))
+    x = np.concatenate([[[0.0, 0.0], [2.0, 0.0], [3.0, 0.0]], population])
+    reg = make_regularizer(name, 2, gamma=0.1, steps=300)
+    reg.update(x, ref)
+    back, stayed, further = reg.scores(x)[:3]
+    assert back < stayed < further
+
+
+@pytest.mark.parametrize("name", (*DIVERGENCES, "wd"))
+def test_far_apart_supports_in_high_dimension_saturate_all_but_kl_and_wd(name):
+    """d = 400, a population 30 kernel widths from the reference: Hellinger, JS and TV sit at
+    their maxima and no longer tell a far policy from a farther one (their scores tie, so
+    they give ES no signal); KL keeps growing with the squared distance and the WD with the
+    transport cost, which is the paper's argument for the WD (App. A.1)."""
+    d = 400
+    rng = np.random.default_rng(2)
+    ref = rng.standard_normal((100, d))
+    direction = np.ones(d) / math.sqrt(d)
+    offsets = np.array([900.0, 1000.0, 1200.0, 1500.0])
+    x = np.concatenate(
+        [offsets[:, None] * direction, 1000.0 * direction + rng.standard_normal((36, d))]
+    )
+    reg = make_regularizer(name, d, steps=300)
+    reg.update(x, ref)
+    scores = reg.scores(x)[:4]
+    if name in UPPER_BOUND and math.isfinite(UPPER_BOUND[name]):
+        np.testing.assert_allclose(scores, UPPER_BOUND[name], rtol=1e-12)
+    else:
+        assert (np.diff(scores) > 0).all(), scores
+
+
+def test_hellinger_js_and_tv_rank_alike_only_on_a_one_point_reference():
+    """Against one reference point every f-divergence between P_k and Q is an increasing
+    function of ‖x_k − y‖ / h, so under rank shaping Hellinger, JS, TV (and KL) give the same
+    ES update. Against a spread-out reference they weigh the two sides of the mixture
+    differently and their rankings part (so their runs differ)."""
+    rng = np.random.default_rng(3)
+    x = rng.permutation(np.linspace(0.1, 3.0, 30))[:, None]
+    refs = {
+        "point": np.zeros((1, 1)),
+        "clouds": np.concatenate([rng.normal(-2, 0.3, (30, 1)), rng.normal(2, 1.0, (30, 1))]),
+    }
+    ranks = {}
+    for reference, ref in refs.items():
+        for name in DIVERGENCES:
+            reg = make_regularizer(name, 1, num_samples=4096)
+            reg.update(x, ref)
+            ranks[reference, name] = centered_ranks(reg.scores(x))
+    for name in ("js", "tv", "kl"):
+        np.testing.assert_array_equal(ranks["point", name], ranks["point", "hellinger"])
+    assert not np.array_equal(ranks["clouds", "tv"], ranks["clouds", "hellinger"])
+    assert not np.array_equal(ranks["clouds", "js"], ranks["clouds", "tv"])

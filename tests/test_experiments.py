@@ -85,8 +85,22 @@ def test_dual_steps_replay_matches_a_cold_fit_where_they_are_the_same_computatio
     _write_run(tmp_path / "run", lambda r, rng: rng.normal(size=5), iterations=3, pairs=10)
     rows = _load_script("dual_steps").convergence(str(tmp_path / "run"), every=1, steps=20)
     assert [row[0] for row in rows] == [0, 1, 2]
-    t0, est, conv, rho = rows[0]
-    assert est == conv and rho == pytest.approx(1.0)
+    t0, est, conv, rho, kept = rows[0]
+    assert est == conv and rho == pytest.approx(1.0) and kept == "ascent"
+
+
+def test_dual_steps_grid_compares_warm_and_cold_chains(tmp_path):
+    """A cold fit with as many steps as the reference is the reference (Spearman 1); the warm
+    chain and the cold fits of a 1-step grid point fall short of it."""
+    _write_run(
+        tmp_path / "run", lambda r, rng: rng.normal(size=5) + r / 50.0, iterations=6, pairs=10
+    )
+    script = _load_script("dual_steps")
+    rows = script.warm_versus_cold(str(tmp_path / "run"), [1, 200], every=2, steps=200)
+    assert [row[0] for row in rows] == [1, 200]
+    (_, warm1, cold1, _, _), (_, _, cold200, _, _) = rows
+    assert cold200 == pytest.approx(1.0)
+    assert warm1 < 0.99 and cold1 < 0.99
 
 
 def test_dual_steps_finds_an_under_converged_chain(tmp_path):
@@ -100,7 +114,7 @@ def test_dual_steps_finds_an_under_converged_chain(tmp_path):
         sets=("dual_steps=1",),
     )
     rows = _load_script("dual_steps").convergence(str(tmp_path / "run"), every=1, steps=400)
-    est, conv, rho = np.array(rows).T[1:]
+    est, conv, rho = np.array([row[1:4] for row in rows]).T
     assert (conv > est).all()
     assert np.median(rho) < 0.95
 
@@ -125,7 +139,8 @@ def test_replays_see_embeddings_as_training_does_with_expert_standardisation(tmp
             _load_script("dual_steps").convergence(str(run), every=2, steps=40),
             [row[3] for row in _load_script().correlations(str(run), every=2)],
         )
-    np.testing.assert_allclose(rows["thousand"][0], rows["one"][0], rtol=1e-5)
+    numbers = {name: [row[:4] for row in rows[name][0]] for name in rows}
+    np.testing.assert_allclose(numbers["thousand"], numbers["one"], rtol=1e-5)
     np.testing.assert_allclose(rows["thousand"][1], rows["one"][1], atol=1e-9)
 
 

@@ -70,10 +70,40 @@ def test_repulsion_pushes_the_embedding_away_from_the_reference():
     s = BGES(_cfg(beta=1.0, lr=0.05), 4, obs_dim=1, noise=noise)
     _run(s, noise, lambda t: 0.0, lambda t: t[:2], 30)
     assert np.linalg.norm(s.theta[:2]) > 0.5
-    # with β = 0 and a flat reward nothing systematic happens
-    s0 = BGES(_cfg(beta=0.0, lr=0.05), 4, obs_dim=1, noise=noise)
-    _run(s0, noise, lambda t: 0.0, lambda t: t[:2], 30)
-    assert np.linalg.norm(s0.theta[:2]) < 0.05
+
+
+def test_beta_zero_ignores_the_behaviour_and_beta_positive_does_not():
+    """β = 0 is vanilla ES: the run does not depend on the embedding (nor builds a
+    regulariser); with β = 0.5 the same two embeddings give two different runs."""
+    noise = NoiseTable.from_seed(4, size=100_000, seed=0)
+
+    def reward(t):
+        return -float(np.sum((t - 0.3) ** 2))
+
+    thetas = {}
+    for beta in (0.0, 0.5):
+        for name, embed in (("head", lambda t: t[:2]), ("tail", lambda t: 5.0 * t[2:] ** 2)):
+            s = BGES(_cfg(beta=beta), 4, obs_dim=1, noise=noise)
+            infos = _run(s, noise, reward, embed, 10)
+            thetas[beta, name] = s.theta
+            assert (s.regularizer is None) == (beta == 0.0)
+            assert beta != 0.0 or all(info.wd_flat == 0 for info in infos)
+    assert np.linalg.norm(thetas[0.0, "head"]) > 0.1  # ES moved θ toward the optimum
+    np.testing.assert_array_equal(thetas[0.0, "head"], thetas[0.0, "tail"])
+    assert not np.allclose(thetas[0.5, "head"], thetas[0.5, "tail"], atol=1e-6)
+
+
+def test_an_iteration_whose_behaviour_scores_all_tie_is_counted():
+    """With no dual steps λ1 stays 0: every WD score ties, β does nothing, and each
+    iteration's wd_flat says so; with dual steps (γ small against the costs) the scores
+    carry signal."""
+    noise = NoiseTable.from_seed(4, size=100_000, seed=0)
+    for steps, flat in ((0, 1), (50, 0)):
+        cfg = _cfg(beta=0.5, dual_steps=steps, gamma=0.05, relative_gamma=True)
+        s = BGES(cfg, 4, obs_dim=1, noise=noise)
+        infos = _run(s, noise, lambda t: -float(np.sum(t**2)), lambda t: t[:2], 4)
+        assert [info.wd_flat for info in infos] == [flat] * 4
+        assert all(info.wd_estimate > 0 for info in infos[1:])
 
 
 def test_attraction_pulls_the_embedding_toward_a_target_set():

@@ -10,6 +10,7 @@ import pytest
 
 from bges.features import RandomFeatures
 from bges.wasserstein import (
+    Frame,
     WassersteinRegularizer,
     cost_matrix,
     dual_gradient,
@@ -304,6 +305,52 @@ def test_warm_start_begins_closer_to_the_optimum():
     assert cold.update(x, y) == pytest.approx(first, rel=1e-12)  # no memory without warm start
 
 
+def test_a_warm_start_keeps_the_test_functions_the_same_functions():
+    """An update with zero steps on new data in the same region leaves λ1, λ2 unchanged at
+    fixed points (the feature frame is kept); after the data moves out of the frame they keep
+    their values at the update's own points (p re-fitted in the new frame)."""
+    rng = np.random.default_rng(12)
+    x, y = rng.standard_normal((80, 5)), rng.standard_normal((160, 5)) + 0.5
+    reg = WassersteinRegularizer(5, gamma=0.5, num_features=300, steps=200)
+    reg.update(x, y)
+    probe = 1.5 * rng.standard_normal((30, 5))
+    before = reg.lambda1(probe), reg.lambda2(probe)
+    assert np.abs(before[0]).max() > 1.0
+    reg.steps = 0
+    for x_new in (x + 0.05, 1.1 * x):  # the pooled centre and radius move, within the frame
+        frame = reg.frame
+        reg.update(x_new, y + 0.05)
+        assert reg.frame is frame and reg.kept == "ascent"
+        np.testing.assert_allclose(reg.lambda1(probe), before[0], rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(reg.lambda2(probe), before[1], rtol=1e-9, atol=1e-9)
+    # data that left the frame: the carry-over into a new frame (the start of the ascent;
+    # with zero steps the update itself then keeps p = 0, which beats it on these points)
+    moved_x, moved_y = 1.7 * x, 1.7 * y
+    points = np.concatenate([moved_x, moved_y])
+    at_points = reg.lambda1(points), reg.lambda2(points)
+    center, scale = pooled_standardization(moved_x, moved_y)
+    assert not reg.frame.holds(center, scale)
+    new_frame = Frame.fit(center, scale, points.shape[0], reg.bandwidth)
+    reg._carry_over(new_frame, 2.0 * reg.cost_scale, points, np.random.default_rng(0))
+    reg.frame, reg.cost_scale = new_frame, 2.0 * reg.cost_scale
+    np.testing.assert_allclose(reg.lambda1(points), at_points[0], rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(reg.lambda2(points), at_points[1], rtol=1e-6, atol=1e-6)
+
+
+def test_an_update_that_keeps_p_zero_is_flagged_flat():
+    """Test functions fitted on one sample can score a fresh sample worse than p = 0; the
+    update then keeps p = 0, every WD score ties and the regulariser says so."""
+    rng = np.random.default_rng(0)
+    reg = WassersteinRegularizer(5, gamma=0.5, num_features=300, steps=200)
+    reg.update(rng.normal(0, 1, (80, 5)), rng.normal(0.5, 1, (160, 5)))
+    assert not reg.flat and reg.kept == "ascent"
+    reg.steps = 0
+    x = rng.normal(0.1, 1, (80, 5))
+    value = reg.update(x, rng.normal(0.55, 1, (160, 5)))
+    assert reg.kept == "zero" and reg.flat
+    assert value > 0 and np.ptp(reg.scores(x)) == 0.0
+
+
 def test_scores_average_to_the_estimate_and_rank_distance():
     rng = np.random.default_rng(9)
     ref = rng.standard_normal((160, 4))
@@ -330,6 +377,7 @@ def test_state_dict_round_trip_continues_bit_for_bit():
     data = [
         (rng.standard_normal((40, 5)), rng.standard_normal((60, 5)) + 0.3 * k) for k in range(3)
     ]
+    data.append((data[2][0] + 6.0, data[2][1] + 6.0))  # leaves the feature frame
     a = WassersteinRegularizer(5, gamma=0.3, num_features=200, steps=30, seed=4, max_pairs=1000)
     a.update(*data[0])
     state = a.state_dict()

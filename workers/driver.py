@@ -119,6 +119,7 @@ def train(
         "eval_return": None,
         "worker_failures": 0,
         "dropped_pairs": 0,
+        "wd_flat_iterations": 0,
         "rollouts_per_node": {},
     }
     log.info("run %s: iterations %d..%d", run_dir, start_iteration, cfg.iterations - 1)
@@ -142,6 +143,7 @@ def train(
                     "wd_estimate": info.wd_estimate,
                     "grad_norm": info.grad_norm,
                     "beta": info.beta,
+                    "wd_flat": info.wd_flat,
                     "steps_per_s": info.timesteps / out["iteration_s"],
                     "wall_s": prev_wall + time.perf_counter() - wall0,
                     "iteration_s": out["iteration_s"],
@@ -157,6 +159,12 @@ def train(
                         it,
                         out["worker_failures"],
                     )
+                if info.wd_flat:
+                    log.warning(
+                        "iteration %d: every behaviour score tied (the WD dual kept p = 0, "
+                        "λ1 ≡ 0): the β term had no effect",
+                        it,
+                    )
                 if info.dropped_pairs:
                     log.warning(
                         "iteration %d: dropped %d pair(s) with a non-finite return",
@@ -169,6 +177,7 @@ def train(
                     )
                 summary["worker_failures"] += out["worker_failures"]
                 summary["dropped_pairs"] += info.dropped_pairs
+                summary["wd_flat_iterations"] += info.wd_flat
                 done = it + 1
                 if done % cfg.checkpoint_every == 0 or done == cfg.iterations:
                     save_checkpoint(
