@@ -12,7 +12,13 @@ import numpy as np
 
 
 class Adam:
-    """Adam (Kingma & Ba 2015) in ascent form."""
+    """Adam (Kingma & Ba 2015, Algorithm 1) in ascent form, the one Adam of the package.
+
+    ``θ ← θ + lr · m̂ / (sqrt(v̂) + eps)`` with bias-corrected moments m̂ = m / (1 − β1^t),
+    v̂ = v / (1 − β2^t), as in optax's ``adam``. The ES update uses it with a fixed ``lr``;
+    the WD dual (Algorithm 1 of the paper) passes a per-step ``lr`` and :meth:`reset` s the
+    moments at every update.
+    """
 
     def __init__(
         self,
@@ -28,13 +34,21 @@ class Adam:
         self.v = np.zeros(num_params)
         self.t = 0
 
-    def step(self, theta: np.ndarray, grad: np.ndarray) -> np.ndarray:
-        g = grad - self.l2 * theta
+    def reset(self) -> None:
+        """Forget the moments and the step count."""
+        self.m = np.zeros_like(self.m)
+        self.v = np.zeros_like(self.v)
+        self.t = 0
+
+    def step(self, theta: np.ndarray, grad: np.ndarray, lr: float | None = None) -> np.ndarray:
+        """The parameters after one ascent step along ``grad``, shape ``(P,)`` (a new array)."""
+        g = grad - self.l2 * theta if self.l2 else grad
         self.t += 1
         self.m = self.beta1 * self.m + (1.0 - self.beta1) * g
-        self.v = self.beta2 * self.v + (1.0 - self.beta2) * g * g
-        a = self.lr * np.sqrt(1.0 - self.beta2**self.t) / (1.0 - self.beta1**self.t)
-        return theta + a * self.m / (np.sqrt(self.v) + self.eps)
+        self.v = self.beta2 * self.v + (1.0 - self.beta2) * (g * g)
+        m_hat = self.m / (1.0 - self.beta1**self.t)
+        v_hat = self.v / (1.0 - self.beta2**self.t)
+        return theta + (self.lr if lr is None else lr) * m_hat / (np.sqrt(v_hat) + self.eps)
 
     def state_dict(self) -> dict:
         return {"m": self.m.copy(), "v": self.v.copy(), "t": self.t}

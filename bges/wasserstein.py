@@ -111,6 +111,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from bges.features import RandomFeatures
+from bges.optim import Adam
 
 __all__ = [
     "COSTS",
@@ -499,38 +500,10 @@ def _sample(rng: np.random.Generator, size: int, k: int) -> np.ndarray:
     return np.sort(rng.choice(size, size=k, replace=False))
 
 
-class _Adam:
-    """Adam ascent state on the stacked coefficients (p_μ, p_ν) ∈ R^{2D}."""
-
-    def __init__(self, size: int, beta1: float, beta2: float, eps: float) -> None:
-        self.m = np.zeros(size)
-        self.v = np.zeros(size)
-        self.t = 0
-        self.beta1, self.beta2, self.eps = beta1, beta2, eps
-
-    def reset(self) -> None:
-        """Forget the moments (start of an update: the data, hence the gradients, changed)."""
-        self.m[:] = 0.0
-        self.v[:] = 0.0
-        self.t = 0
-
-    def step(self, params: np.ndarray, grad: np.ndarray, lr: float) -> None:
-        """One ascent step ``params += lr · m̂ / (sqrt(v̂) + eps)`` in place."""
-        self.t += 1
-        b1, b2 = self.beta1, self.beta2
-        self.m *= b1
-        self.m += (1.0 - b1) * grad
-        self.v *= b2
-        self.v += (1.0 - b2) * (grad * grad)
-        denom = np.sqrt(self.v / (1.0 - b2**self.t))
-        denom += self.eps
-        params += (lr / (1.0 - b1**self.t)) * (self.m / denom)
-
-
 def _ascend(
     prob: _Problem,
     params: np.ndarray,
-    adam: _Adam,
+    adam: Adam,
     steps: int,
     lr: float,
     batch_size: int,
@@ -569,7 +542,8 @@ def _ascend(
         grad[:num_features] = fx.T @ (1.0 / n - rows_w).astype(_FEATURE_DTYPE)
         grad[num_features:] = fy.T @ (cols_w - 1.0 / m).astype(_FEATURE_DTYPE)
         cos_k = 0.5 * (1.0 + math.cos(math.pi * k / steps))
-        adam.step(params, grad, lr * cos_k * math.sqrt(min(1.0, gamma_k / _GAMMA_REF)))
+        step = lr * cos_k * math.sqrt(min(1.0, gamma_k / _GAMMA_REF))
+        params[:] = adam.step(params, grad, step)
 
 
 def _lambda(
@@ -737,7 +711,7 @@ class WassersteinRegularizer:
         self.relative_gamma = bool(relative_gamma)
         self._features = _unit_features(self.input_dim, self.num_features, self.seed)
         self._params = np.zeros(2 * self.num_features)  # (p_μ, p_ν)
-        self._adam = _Adam(2 * self.num_features, float(beta1), float(beta2), float(eps))
+        self._adam = Adam(2 * self.num_features, lr, float(beta1), float(beta2), float(eps))
         self.num_updates = 0
         self.frame: Frame | None = None
         self.cost_scale = 1.0
@@ -969,8 +943,8 @@ class WassersteinRegularizer:
         self.lr = float(state["lr"])
         self.max_pairs = int(state["max_pairs"])
         self.batch_size = int(state["batch_size"])
-        self._adam = _Adam(
-            2 * size, float(state["beta1"]), float(state["beta2"]), float(state["eps"])
+        self._adam = Adam(
+            2 * size, self.lr, float(state["beta1"]), float(state["beta2"]), float(state["eps"])
         )
         self.warm_start = bool(state["warm_start"])
         self.relative_gamma = bool(state["relative_gamma"])
