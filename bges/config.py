@@ -21,13 +21,14 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
+from bges.geometry import COSTS  # noqa: E402
+from bges.regularizers import REGULARIZERS  # noqa: E402
+
 PACKAGE_DIR = Path(__file__).resolve().parent  # shipped configs and experts live here
 ALGOS = ("bges", "es")
-REGULARIZERS = ("wd", "hellinger", "js", "kl", "tv")
 OPTIMIZERS = ("adam", "sgd")
 BETA_SCHEDULES = ("constant", "linear", "adaptive")
 POLICIES = ("linear", "mlp")
-COSTS = ("sqeuclidean", "l1", "l2")
 EMBEDDING_NORMS = ("none", "expert", "obs")
 OBSERVATION_EMBEDDINGS = ("states", "final_state")  # vectors made of whole observations
 

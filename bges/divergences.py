@@ -76,16 +76,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from bges.wasserstein import (
-    WassersteinRegularizer,
-    squared_distances,
-    validate_point_sets,
-    validate_points,
-)
+from bges.geometry import squared_distances, validate_point_sets, validate_points
 
 __all__ = [
     "DIVERGENCES",
-    "REGULARIZERS",
     "HellingerRegularizer",
     "JensenShannonRegularizer",
     "KDEDivergenceRegularizer",
@@ -96,18 +90,6 @@ __all__ = [
 ]
 
 DIVERGENCES = ("hellinger", "js", "kl", "tv")
-REGULARIZERS = ("wd", *DIVERGENCES)
-# keywords of the WD regularizer that have no meaning for a density-ratio divergence;
-# make_regularizer drops them so that one configuration can build every regulariser.
-_WD_ONLY_KEYWORDS = (
-    "gamma",
-    "cost",
-    "num_features",
-    "steps",
-    "lr",
-    "warm_start",
-    "relative_gamma",
-)
 _CHUNK_ELEMENTS = 1 << 21
 _LOG2 = math.log(2.0)
 
@@ -205,6 +187,13 @@ class KDEDivergenceRegularizer:
         self._reference = np.zeros((0, self.input_dim))
         self._derived: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._last: tuple[np.ndarray, np.ndarray] | None = None
+
+    @classmethod
+    def from_config(cls, cfg: Any, input_dim: int) -> KDEDivergenceRegularizer:
+        """The regulariser of a run config, seeded by the run seed (no other key applies)."""
+        if cls is KDEDivergenceRegularizer:
+            return cls(input_dim, cfg.regularizer, seed=cfg.seed)
+        return cls(input_dim, seed=cfg.seed)
 
     # -- the reference density Q ------------------------------------------------------------
     def _draws(self) -> np.ndarray:
@@ -374,33 +363,8 @@ class TVRegularizer(KDEDivergenceRegularizer):
         super().__init__(input_dim, "tv", seed, **kwargs)
 
 
-_CLASSES = {
-    "hellinger": HellingerRegularizer,
-    "js": JensenShannonRegularizer,
-    "kl": KLRegularizer,
-    "tv": TVRegularizer,
-}
+def make_regularizer(name: str, input_dim: int, **kwargs: Any):
+    """:func:`bges.regularizers.make_regularizer`, importable from here too."""
+    from bges.regularizers import make_regularizer as make
 
-
-def make_regularizer(
-    name: str, input_dim: int, **kwargs: Any
-) -> WassersteinRegularizer | KDEDivergenceRegularizer:
-    """Build a behavioural regulariser by name.
-
-    Args:
-        name: ``"wd"`` (:class:`~bges.wasserstein.WassersteinRegularizer`) or one of
-            ``"hellinger"``, ``"js"``, ``"kl"``, ``"tv"`` (:class:`KDEDivergenceRegularizer`).
-        input_dim: embedding dimension d.
-        **kwargs: constructor keywords. For the divergences the WD-only keywords
-            (gamma, cost, num_features, steps, lr, warm_start, relative_gamma) are dropped, so one
-            configuration can build every regulariser; any other unknown keyword raises.
-
-    Raises:
-        ValueError: unknown name (the message lists the valid ones).
-    """
-    if name == "wd":
-        return WassersteinRegularizer(input_dim, **kwargs)
-    if name not in _CLASSES:
-        raise ValueError(f"unknown regularizer {name!r}; expected one of {REGULARIZERS}")
-    kept = {k: v for k, v in kwargs.items() if k not in _WD_ONLY_KEYWORDS}
-    return _CLASSES[name](input_dim, **kept)
+    return make(name, input_dim, **kwargs)

@@ -48,32 +48,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bges.config import Config
-from bges.divergences import KDEDivergenceRegularizer, make_regularizer
 from bges.embeddings import Standardizer
 from bges.es import antithetic_gradient, bges_fitness
 from bges.noise import NoiseTable
 from bges.optim import make_optimizer
 from bges.policies import RunningStat
-from bges.wasserstein import WassersteinRegularizer
-
-
-def regularizer_for(
-    cfg: Config, embed_dim: int
-) -> WassersteinRegularizer | KDEDivergenceRegularizer:
-    """The behavioural regulariser (WD or a Fig. 6 divergence) a run of ``cfg`` uses.
-
-    ``embed_dim``: k, the size of one embedding Φ(τ). Same construction as in :class:`BGES`.
-    """
-    return make_regularizer(
-        cfg.regularizer,
-        embed_dim,
-        gamma=cfg.gamma,
-        relative_gamma=cfg.relative_gamma,
-        cost=cfg.cost,
-        num_features=cfg.num_features,
-        steps=cfg.dual_steps,
-        seed=cfg.seed,
-    )
+from bges.regularizers import Regularizer, regularizer_for
 
 
 def _identity(z: np.ndarray) -> np.ndarray:
@@ -196,7 +176,7 @@ class BGES:
             self.fixed_space = behaviour_space(cfg, self.expert)
             if self.expert is not None:
                 self.expert = self.fixed_space(self.expert)
-        self.regularizer = None  # built on the first tell, when the embedding size is known
+        self.regularizer: Regularizer | None = None  # built once the embedding size is known
 
     # --- ask -------------------------------------------------------------------------
     def ask(self) -> Ask:

@@ -37,7 +37,8 @@ import numpy as np
 from bges.cli import load_expert
 from bges.config import Config, build_config
 from bges.metrics import read_embeddings
-from bges.strategy import behaviour_space, regularizer_for
+from bges.regularizers import regularizer_for
+from bges.strategy import behaviour_space
 
 
 def _ranks(a: np.ndarray) -> np.ndarray:

@@ -29,7 +29,8 @@ import numpy as np
 
 from bges.config import build_config, resolve_expert_path
 from bges.metrics import read_embeddings
-from bges.strategy import behaviour_space, regularizer_for
+from bges.regularizers import regularizer_for
+from bges.strategy import behaviour_space
 
 
 def _ranks(a: np.ndarray) -> np.ndarray:

@@ -19,6 +19,7 @@ from bges.divergences import (
     make_regularizer,
 )
 from bges.es import centered_ranks
+from bges.regularizers import REGULARIZERS, Regularizer, regularizer_for
 from bges.wasserstein import WassersteinRegularizer
 
 pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")
@@ -193,8 +194,12 @@ def test_state_dict_round_trip_continues_identically(name):
 # ---------------------------------------------------------------------------------------------
 
 
-def test_registry_builds_every_regularizer_with_one_configuration():
-    config = {"gamma": 0.5, "cost": "sqeuclidean", "num_features": 64, "steps": 5, "seed": 3}
+def test_registry_builds_every_regularizer_from_one_run_config():
+    """regularizer_for reads the keys each regulariser uses from one config; the registry's
+    names are the ones config validation accepts."""
+    from bges.config import REGULARIZERS as CONFIG_NAMES
+    from bges.config import Config
+
     expected = {
         "wd": WassersteinRegularizer,
         "hellinger": HellingerRegularizer,
@@ -202,13 +207,16 @@ def test_registry_builds_every_regularizer_with_one_configuration():
         "kl": KLRegularizer,
         "tv": TVRegularizer,
     }
+    assert tuple(expected) == REGULARIZERS == CONFIG_NAMES
     x = np.random.default_rng(7).standard_normal((20, 2))
     for name, cls in expected.items():
-        reg = make_regularizer(name, 2, **config)
-        assert type(reg) is cls
+        cfg = Config(regularizer=name, gamma=0.5, num_features=64, dual_steps=5, seed=3)
+        reg = regularizer_for(cfg, 2)
+        assert type(reg) is cls and isinstance(reg, Regularizer)
         assert reg.seed == 3
         assert np.isfinite(reg.update(x, x + 1.0))
-    assert make_regularizer("wd", 2, **config).num_features == 64
+    wd = regularizer_for(Config(num_features=64, dual_steps=5), 2)
+    assert (wd.num_features, wd.steps) == (64, 5)
     assert isinstance(make_regularizer("tv", 2), KDEDivergenceRegularizer)
 
 
@@ -217,6 +225,8 @@ def test_registry_rejects_unknown_names_and_keywords():
         make_regularizer("mmd", 3)
     with pytest.raises(TypeError):
         make_regularizer("kl", 3, bandwith=1.0)  # typo: not silently dropped
+    with pytest.raises(TypeError):
+        make_regularizer("kl", 3, gamma=1.0)  # a WD keyword: not silently dropped either
     with pytest.raises(ValueError, match="unknown divergence"):
         KDEDivergenceRegularizer(3, divergence="chi2")
     with pytest.raises(ValueError, match="dimension"):
@@ -265,7 +275,7 @@ def test_going_back_to_the_reference_scores_less_than_staying_or_going_further(n
     ref = rng.normal(0.0, 1.0, (80, 2))
     population = rng.normal([2.0, 0.0], 0.5, (197, 2))
     x = np.concatenate([[[0.0, 0.0], [2.0, 0.0], [3.0, 0.0]], population])
-    reg = make_regularizer(name, 2, gamma=0.1, steps=300)
+    reg = make_regularizer(name, 2, **({"gamma": 0.1, "steps": 300} if name == "wd" else {}))
     reg.update(x, ref)
     back, stayed, further = reg.scores(x)[:3]
     assert back < stayed < further
@@ -285,7 +295,7 @@ def test_far_apart_supports_in_high_dimension_saturate_all_but_kl_and_wd(name):
     x = np.concatenate(
         [offsets[:, None] * direction, 1000.0 * direction + rng.standard_normal((36, d))]
     )
-    reg = make_regularizer(name, d, steps=300)
+    reg = make_regularizer(name, d, **({"steps": 300} if name == "wd" else {}))
     reg.update(x, ref)
     scores = reg.scores(x)[:4]
     if name in UPPER_BOUND and math.isfinite(UPPER_BOUND[name]):
