@@ -1,7 +1,21 @@
-"""bges: Behavior-Guided Evolution Strategies (Pacchiano et al., ICML 2020).
+"""bges: Behavior-Guided Reinforcement Learning (Pacchiano et al., ICML 2020) on Ray.
 
-The algorithm lives here as plain NumPy with no Ray import; ``workers`` holds the Ray
-actors that move data.
+``import bges`` registers the package's environments with gymnasium (``bges/Point-v0``,
+``bges/Quadruped-v0``) and gives the two library entry points:
+
+- :func:`bges.train` — train a policy on Ray, as ``bges-train`` does;
+- :func:`bges.load_policy` — a trained policy from a run directory, callable on
+  observations.
+
+The algorithm itself is plain NumPy with no Ray import (:class:`bges.strategy.BGES`, an
+ask/tell object); ``workers`` holds the Ray actors that move data. The stable public API is
+listed in ``docs/api.md``.
 """
 
-__version__ = "0.1.0"
+from bges import envs as _envs  # noqa: F401  (registers the environments with gymnasium)
+from bges.trained import TrainedPolicy, load_policy
+from bges.training import train
+
+__version__ = "0.2.0"
+
+__all__ = ["TrainedPolicy", "__version__", "load_policy", "train"]

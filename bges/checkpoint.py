@@ -53,9 +53,17 @@ def checkpoint_dir(run_dir: Path, iteration: int) -> Path:
     return Path(run_dir) / "checkpoints" / f"ckpt-{iteration:06d}"
 
 
-def save_checkpoint(run_dir: Path, iteration: int, state: dict, meta: dict) -> Path:
-    """Atomically write ``state`` (nested arrays/values) and ``meta`` (JSON) for an iteration."""
-    final = checkpoint_dir(run_dir, iteration)
+def best_dir(run_dir: Path) -> Path:
+    """Where the policy with the best eval return so far is kept (``bges-eval --best``)."""
+    return Path(run_dir) / "checkpoints" / "best"
+
+
+def _write(final: Path, iteration: int, state: dict, meta: dict) -> Path:
+    """Write a checkpoint directory into a temporary sibling, then rename it into place.
+
+    A reader sees the old directory or the new one: when ``final`` exists it is renamed
+    aside first and removed only once the new one is in place.
+    """
     final.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=".tmp-", dir=final.parent))
     try:
@@ -70,13 +78,29 @@ def save_checkpoint(run_dir: Path, iteration: int, state: dict, meta: dict) -> P
             json.dump(doc, f, indent=1)
             f.flush()
             os.fsync(f.fileno())
-        if final.exists():  # same iteration written again (e.g. final == periodic)
-            shutil.rmtree(final)
+        old = None
+        if final.exists():  # same iteration written again (e.g. final == periodic), or best
+            old = Path(tempfile.mkdtemp(prefix=".old-", dir=final.parent))
+            os.replace(final, old / final.name)
         os.replace(tmp, final)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return final
+
+
+def save_checkpoint(run_dir: Path, iteration: int, state: dict, meta: dict) -> Path:
+    """Atomically write ``state`` (nested arrays/values) and ``meta`` (JSON) for an iteration."""
+    return _write(checkpoint_dir(run_dir, iteration), iteration, state, meta)
+
+
+def save_best(run_dir: Path, iteration: int, policy: dict, eval_return: float, meta: dict) -> Path:
+    """Atomically keep ``policy`` (``theta`` (P,) and packed ``obs_stat``) as the run's best:
+    the unperturbed policy of ``iteration``, whose eval return was ``eval_return``."""
+    state = {**policy, "eval_return": float(eval_return)}
+    return _write(best_dir(run_dir), iteration, state, meta)
 
 
 def latest_checkpoint(run_dir: Path) -> Path:

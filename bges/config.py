@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,12 +22,14 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
+from bges.es import SHAPINGS  # noqa: E402
 from bges.geometry import COSTS  # noqa: E402
+from bges.optim import OPTIMIZERS  # noqa: E402
 from bges.regularizers import REGULARIZERS  # noqa: E402
+from bges.wasserstein import WARM_STARTS  # noqa: E402
 
 PACKAGE_DIR = Path(__file__).resolve().parent  # shipped configs and experts live here
 ALGOS = ("bges", "es")
-OPTIMIZERS = ("adam", "sgd")
 BETA_SCHEDULES = ("constant", "linear", "adaptive")
 POLICIES = ("linear", "mlp")
 EMBEDDING_NORMS = ("none", "expert", "obs")
@@ -37,50 +40,106 @@ class ConfigError(ValueError):
     """A configuration problem, reported to the user as one line."""
 
 
+def _key(default: Any, doc: str, *, factory: bool = False) -> Any:
+    """A config field with its meaning; ``doc`` is the one description of the key (``bges-train
+    --list-keys`` and ``docs/configuration.md`` are made from it)."""
+    if factory:
+        return dataclasses.field(default_factory=default, metadata={"doc": doc})
+    return dataclasses.field(default=default, metadata={"doc": doc})
+
+
 @dataclass(frozen=True)
 class Config:
-    """Hyper-parameters of a run; names follow the paper (Alg. 7, B.2) where it has them."""
+    """Hyper-parameters of a run; names follow the paper (Alg. 7, B.2) where it has them.
 
-    env: str = "Swimmer-v5"
-    algo: str = "bges"  # "es" = vanilla ES (β = 0) at the same budget
-    beta: float = 0.5  # β of Alg. 7: > 0 repels from previous policies, < 0 attracts
-    beta_schedule: str = "constant"  # "linear": β → 0 over beta_decay_iters; "adaptive"
-    beta_decay_iters: int = 100  # linear: β_t = β·max(0, 1 − t / beta_decay_iters)
-    beta_patience: int = 10  # adaptive: iterations without a new best eval return
-    beta_step: float = 0.05  # adaptive: change of β per adjustment
-    sigma: float = 0.02  # σ, noise standard deviation
-    lr: float = 0.02  # η, step size of the optimizer
-    optimizer: str = "adam"
-    l2: float = 0.005  # L2 weight decay coefficient
-    num_perturbations: int = 80  # n perturbed policies per iteration (antithetic pairs: n/2)
-    horizon: int = 1000  # H
-    iterations: int = 50  # T
-    embedding: str = "reward_to_go"  # a BEM name or "module:function"
-    regularizer: str = "wd"
-    gamma: float = 1.0  # γ of WD_γ in cost units (paper: 1); see relative_gamma
-    relative_gamma: bool = False  # True: γ is a fraction of the mean pairwise cost
-    cost: str = "sqeuclidean"
-    num_features: int = 1000  # D random features of λ1, λ2
-    dual_steps: int = 100  # warm-started Alg. 1 steps per iteration
-    num_prev: int = 2  # reference set: embeddings of the previous k policies
-    expert: str = ""  # imitation: .npz of expert embeddings used as the reference set
-    # "expert": standardise Φ by the expert set's mean and std; "obs": by the running
-    # observation mean and std (states / final_state embeddings only)
-    embedding_norm: str = "none"
-    init: str = ""  # warm start: run dir or checkpoint whose θ and obs statistics start this run
-    fitness_shaping: str = "centered_rank"
-    policy: str = "linear"
-    hidden_sizes: tuple[int, ...] = (64, 64)
-    policy_bias: bool = False  # linear policy: add a bias term
-    obs_norm: bool = True
-    num_workers: int = 2
-    cpus_per_worker: float = 1.0
-    chunk_pairs: int = 0  # antithetic pairs per worker task; 0 = automatic
-    seed: int = 0
-    noise_size: int = 25_000_000
-    checkpoint_every: int = 10
-    save_embeddings: bool = True  # write embeddings.parquet/ (n·k floats per iteration)
-    eval_episodes: int = 1
+    The defaults are the recommended BGES setup of the Swimmer experiment (Fig. 6; see
+    ``results/swimmer``); the shipped configs in ``bges/configs`` set what differs.
+    """
+
+    env: str = _key(
+        "Swimmer-v5",
+        "gymnasium id; `bges/Point-v0`, `bges/Quadruped-v0` are registered by `import bges`; "
+        "`module:EnvId` imports `module` first",
+    )
+    env_kwargs: dict = _key(
+        dict, "keyword arguments for `gymnasium.make` (a TOML table)", factory=True
+    )
+    algo: str = _key("bges", "`bges`, or `es`: vanilla ES (β = 0) at the same budget")
+    beta: float = _key(
+        0.5, "β ∈ [−1, 1] of Alg. 7: > 0 repels from the reference set, < 0 attracts"
+    )
+    beta_schedule: str = _key(
+        "linear",
+        "`constant`; `linear`: β_t = β·max(0, 1 − t/`beta_decay_iters`); `adaptive`: β ∈ [0, β] "
+        "up by `beta_step` after `beta_patience` iterations without a new best eval return, "
+        "down at each new best (NSRA-ES style)",
+    )
+    beta_decay_iters: int = _key(100, "`linear`: iterations over which β falls to 0")
+    beta_patience: int = _key(10, "`adaptive`: iterations without a new best before β rises")
+    beta_step: float = _key(0.05, "`adaptive`: change of β per adjustment")
+    sigma: float = _key(0.02, "σ, standard deviation of the parameter noise")
+    lr: float = _key(0.02, "η, step size of the optimizer")
+    optimizer: str = _key("adam", "`adam` or `sgd` (momentum 0.9)")
+    l2: float = _key(0.005, "L2 weight decay coefficient")
+    num_perturbations: int = _key(
+        80, "n perturbed policies per iteration (n/2 antithetic pairs; App. A.1 uses 80)"
+    )
+    horizon: int = _key(1000, "H, the episode length limit")
+    iterations: int = _key(100, "T, iterations of the run")
+    embedding: str = _key(
+        "states",
+        "behavioural embedding Φ(τ): `states` (s_1 … s_H), `final_state`, `reward_to_go`, "
+        "`actions`, `positions` (the body's (x, y) at t = 1 … H), `x_displacement`, or "
+        "`module:function` taking `(Trajectory, horizon)`",
+    )
+    regularizer: str = _key("wd", "`wd`, or a Fig. 6 baseline: `hellinger`, `js`, `kl`, `tv`")
+    gamma: float = _key(
+        1.0, "γ of WD_γ, in cost units (a fraction of the mean pairwise cost with `relative_gamma`)"
+    )
+    relative_gamma: bool = _key(False, "γ in units of the mean pairwise cost")
+    cost: str = _key("sqeuclidean", "ground cost of the WD: `sqeuclidean`, `l1`, `l2`")
+    num_features: int = _key(1000, "D random features of λ1, λ2 (B.2: 1000)")
+    dual_steps: int = _key(1000, "warm-started Alg. 1 steps per iteration (B.2: 100)")
+    dual_warm_start: str = _key(
+        "function",
+        "how Alg. 1 starts each iteration: `function` (the previous λ1, λ2 as the same "
+        "functions of the embedding), `relative` (the previous coefficients in a frame refitted "
+        "to the new data: λ moves with the data), `none` (from 0)",
+    )
+    num_prev: int = _key(2, "reference set: embeddings of the previous k policies (B.2: 2)")
+    expert: str = _key(
+        "", "imitation (β < 0): `.npz` path or shipped name whose `embeddings` (m, k) are ν"
+    )
+    embedding_norm: str = _key(
+        "none",
+        "`expert`: standardise every coordinate of Φ by the expert set's mean and std (needs "
+        "`expert`); `obs`: each observation in a `states` / `final_state` embedding by the "
+        "running observation mean and std (runs that the replay scripts cannot replay)",
+    )
+    init: str = _key(
+        "",
+        "warm start: a run directory (its latest checkpoint) or a checkpoint directory whose θ "
+        "and observation statistics start this run",
+    )
+    fitness_shaping: str = _key(
+        "centered_rank", "`centered_rank`, `zscore` or `none` (raw R_k − R_t and WD_k)"
+    )
+    policy: str = _key("linear", "`linear` or `mlp` (tanh)")
+    hidden_sizes: tuple[int, ...] = _key((64, 64), "`mlp`: hidden layer sizes")
+    policy_bias: bool = _key(False, "`linear`: add a bias term")
+    obs_norm: bool = _key(True, "running observation normalisation, merged exactly from workers")
+    num_workers: int | str = _key(
+        "auto", "rollout worker actors; `auto`: the CPUs Ray reports ÷ `cpus_per_worker`"
+    )
+    cpus_per_worker: float = _key(1.0, "CPUs each rollout worker reserves")
+    chunk_pairs: int = _key(0, "antithetic pairs per worker task; 0 = automatic")
+    seed: int = _key(0, "seed of every random draw of the run")
+    noise_size: int = _key(25_000_000, "float32 entries of the shared noise table")
+    checkpoint_every: int = _key(10, "iterations between checkpoints (and at the end)")
+    save_embeddings: bool = _key(
+        False, "write `embeddings.parquet/` (n·k floats per iteration; ≈ 3 MB on Swimmer states)"
+    )
+    eval_episodes: int = _key(1, "episodes of the unperturbed θ_t per iteration (eval_return)")
 
     @property
     def num_pairs(self) -> int:
@@ -90,6 +149,16 @@ class Config:
     def effective_beta(self) -> float:
         return 0.0 if self.algo == "es" else self.beta
 
+    def worker_count(self, cpus: float | None = None) -> int:
+        """Rollout workers: ``num_workers``, or for ``"auto"`` ``cpus`` (default: this
+        machine's) ÷ ``cpus_per_worker``, at least 1."""
+        if self.num_workers != "auto":
+            return int(self.num_workers)
+        if cpus is None:
+            cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
+            cpus = cpus or os.cpu_count() or 1
+        return max(1, int(cpus // self.cpus_per_worker))
+
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["hidden_sizes"] = list(self.hidden_sizes)
@@ -97,6 +166,12 @@ class Config:
 
 
 FIELDS = {f.name: f for f in dataclasses.fields(Config)}
+
+
+def key_docs() -> list[tuple[str, str, str]]:
+    """(key, default as TOML, meaning) of every config key, in declaration order."""
+    defaults = Config().to_dict()
+    return [(name, _toml_value(defaults[name]), f.metadata["doc"]) for name, f in FIELDS.items()]
 
 
 def _check(cond: bool, message: str) -> None:
@@ -129,7 +204,10 @@ def validate(cfg: Config) -> Config:
     )
     _check(cfg.horizon >= 1, f"horizon must be >= 1, got {cfg.horizon}")
     _check(cfg.iterations >= 1, f"iterations must be >= 1, got {cfg.iterations}")
-    _check(cfg.optimizer in OPTIMIZERS, f"optimizer must be one of {OPTIMIZERS}")
+    _check(
+        cfg.optimizer in OPTIMIZERS,
+        f"optimizer must be one of {OPTIMIZERS}, got {cfg.optimizer!r}",
+    )
     _check(
         cfg.regularizer in REGULARIZERS,
         f"unknown regularizer {cfg.regularizer!r}; expected one of {', '.join(REGULARIZERS)}",
@@ -138,6 +216,10 @@ def validate(cfg: Config) -> Config:
     _check(cfg.gamma > 0, f"gamma must be > 0, got {cfg.gamma}")
     _check(cfg.num_features >= 1, f"num_features must be >= 1, got {cfg.num_features}")
     _check(cfg.dual_steps >= 0, f"dual_steps must be >= 0, got {cfg.dual_steps}")
+    _check(
+        cfg.dual_warm_start in WARM_STARTS,
+        f"dual_warm_start must be one of {WARM_STARTS}, got {cfg.dual_warm_start!r}",
+    )
     _check(cfg.num_prev >= 1, f"num_prev must be >= 1, got {cfg.num_prev}")
     _check(
         cfg.embedding_norm in EMBEDDING_NORMS,
@@ -152,10 +234,20 @@ def validate(cfg: Config) -> Config:
         f"embedding_norm = 'obs' needs an embedding made of observations "
         f"({' or '.join(OBSERVATION_EMBEDDINGS)}), got {cfg.embedding!r}",
     )
-    _check(cfg.fitness_shaping in ("centered_rank", "zscore", "none"), "bad fitness_shaping")
+    _check(
+        cfg.fitness_shaping in SHAPINGS,
+        f"fitness_shaping must be one of {SHAPINGS}, got {cfg.fitness_shaping!r}",
+    )
     _check(cfg.policy in POLICIES, f"policy must be one of {POLICIES}, got {cfg.policy!r}")
     _check(all(h >= 1 for h in cfg.hidden_sizes), "hidden_sizes must be positive")
-    _check(cfg.num_workers >= 1, f"num_workers must be >= 1, got {cfg.num_workers}")
+    _check(
+        cfg.num_workers == "auto" or (isinstance(cfg.num_workers, int) and cfg.num_workers >= 1),
+        f'num_workers must be >= 1 or "auto", got {cfg.num_workers!r}',
+    )
+    _check(
+        all(isinstance(k, str) for k in cfg.env_kwargs),
+        "env_kwargs must be a table of keyword arguments",
+    )
     _check(cfg.cpus_per_worker > 0, f"cpus_per_worker must be > 0, got {cfg.cpus_per_worker}")
     _check(cfg.chunk_pairs >= 0, f"chunk_pairs must be >= 0, got {cfg.chunk_pairs}")
     _check(cfg.noise_size >= 1000, f"noise_size must be >= 1000, got {cfg.noise_size}")
@@ -171,11 +263,16 @@ def validate(cfg: Config) -> Config:
     return cfg
 
 
+_TOML_TYPES = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}
+
+
 def _coerce(name: str, value: Any) -> Any:
-    """Convert a TOML value to the field's type, or raise ConfigError."""
-    default = FIELDS[name].default
-    if default is dataclasses.MISSING:  # pragma: no cover - every field has a default
-        default = FIELDS[name].default_factory()
+    """Convert a TOML value to the field's type, or raise ConfigError naming what it expects."""
+    default = Config().to_dict()[name]
+    if name == "num_workers":
+        if value == "auto" or (isinstance(value, int) and not isinstance(value, bool)):
+            return value
+        raise ConfigError(f'config key {name!r} expects an integer or "auto", got {value!r}')
     if isinstance(default, bool):
         if isinstance(value, bool):
             return value
@@ -190,12 +287,22 @@ def _coerce(name: str, value: Any) -> Any:
     elif isinstance(default, str):
         if isinstance(value, str):
             return value
-    elif isinstance(default, tuple):
+    elif isinstance(default, list):  # hidden_sizes
         if isinstance(value, list | tuple) and all(
             isinstance(v, int) and not isinstance(v, bool) for v in value
         ):
             return tuple(value)
-    raise ConfigError(f"config key {name!r} expects {type(default).__name__}, got {value!r}")
+        raise ConfigError(
+            f"config key {name!r} expects a list of integers such as [64, 64], got {value!r}"
+        )
+    elif isinstance(default, dict):  # env_kwargs
+        if isinstance(value, dict):
+            return dict(value)
+        raise ConfigError(
+            f"config key {name!r} expects a table such as {{goal = [20.0, 0.0]}}, got {value!r}"
+        )
+    expected = _TOML_TYPES[type(default)]
+    raise ConfigError(f"config key {name!r} expects {expected}, got {value!r}")
 
 
 def from_mapping(values: dict[str, Any], base: Config | None = None) -> Config:
@@ -274,16 +381,20 @@ def build_config(config: str | None = None, overrides: list[str] | None = None) 
     return validate(cfg)
 
 
+def _toml_value(value: Any) -> str:
+    """One value as a TOML literal (bool, number, string, list or inline table)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, dict):
+        items = ", ".join(f"{json.dumps(str(k))} = {_toml_value(v)}" for k, v in value.items())
+        return "{" + items + "}" if items else "{}"
+    return repr(value)
+
+
 def to_toml(cfg: Config) -> str:
     """The resolved config as TOML (written to the run directory)."""
-    lines = []
-    for key, value in cfg.to_dict().items():
-        if isinstance(value, bool):
-            lines.append(f"{key} = {'true' if value else 'false'}")
-        elif isinstance(value, str):
-            lines.append(f"{key} = {json.dumps(value)}")
-        elif isinstance(value, list):
-            lines.append(f"{key} = [{', '.join(str(v) for v in value)}]")
-        else:
-            lines.append(f"{key} = {value!r}")
-    return "\n".join(lines) + "\n"
+    return "".join(f"{key} = {_toml_value(value)}\n" for key, value in cfg.to_dict().items())

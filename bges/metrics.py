@@ -1,48 +1,50 @@
 """Run-directory outputs: ``metrics.parquet``, ``embeddings.parquet/`` and TensorBoard events.
 
-- ``metrics.parquet``: one row per iteration; rewritten atomically (temp file + rename)
-  after every iteration, so it is always a complete, readable file.
+- ``metrics.parquet``: one row per iteration, the columns of :data:`METRIC_COLUMNS`
+  (:mod:`bges.records` documents each); rewritten atomically (temp file + rename) after
+  every iteration, so it is always a complete, readable file.
 - ``embeddings.parquet/``: a Parquet dataset directory with one part file per iteration
   (``pyarrow.parquet.read_table("embeddings.parquet")`` reads it as one table), columns
   ``iteration``, ``kind`` (``"+"``, ``"-"`` or ``"center"``), ``pair``, ``reward``,
   ``embedding`` (list<float32>). Not written when the config has ``save_embeddings = false``.
-- ``tb/``: TensorBoard event files written with tensorboard's own event writer.
+- ``tb/``: TensorBoard event files, one scalar per metrics column against timesteps,
+  written with TensorBoard's framework-free ``tensorboard.summary.Writer``.
 
-On resume everything past the checkpoint's iteration is dropped first, so the outputs of
-a resumed run equal those of an uninterrupted one.
+Iterations are numbered from 1 (:mod:`bges.records`). On resume from ``ckpt-N`` everything
+after iteration N is dropped first and the TensorBoard events are written again from the
+kept rows, so the outputs of a resumed run equal those of an uninterrupted one and every
+step appears once.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
-import time
+import shutil
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
-from tensorboard.compat.proto import event_pb2, summary_pb2
-from tensorboard.summary.writer.event_file_writer import EventFileWriter
+from tensorboard.summary import Writer
 
-METRIC_COLUMNS = (
-    "iteration",
-    "timesteps_total",
-    "eval_return",
-    "reward_mean",
-    "reward_max",
-    "wd_mean",
-    "wd_estimate",
-    "grad_norm",
-    "beta",
-    "wd_flat",
-    "steps_per_s",
-    "wall_s",
-    "iteration_s",
-    "rollout_s",
-    "update_s",
-    "dropped_pairs",
-    "worker_failures",
-)
+from bges.records import METRIC_COLUMNS, IterationResult, ServiceStats
+
+__all__ = ["METRIC_COLUMNS", "RunLog", "metrics_row", "read_embeddings", "read_metrics"]
+
+# columns that are not a TensorBoard scalar: the index and the x-axis
+_NOT_SCALARS = ("iteration", "timesteps_total")
+
+
+def metrics_row(result: IterationResult, service: ServiceStats) -> dict:
+    """One ``metrics.parquet`` row: the fields of both records, in column order."""
+    return {**dataclasses.asdict(result), **dataclasses.asdict(service)}
+
+
+def read_metrics(run_dir: Path) -> dict[str, np.ndarray]:
+    """The columns of a run's ``metrics.parquet`` as arrays."""
+    table = pq.read_table(Path(run_dir) / "metrics.parquet")
+    return {name: table.column(name).to_numpy() for name in table.column_names}
 
 
 def read_embeddings(run_dir: Path) -> dict[str, np.ndarray]:
@@ -70,7 +72,11 @@ def read_embeddings(run_dir: Path) -> dict[str, np.ndarray]:
 
 
 class RunLog:
-    """Writes the per-iteration outputs of one run directory."""
+    """Writes the per-iteration outputs of one run directory.
+
+    ``resume_iteration``: the iteration of the checkpoint a resumed run continues from
+    (rows after it are dropped); None for a new run.
+    """
 
     def __init__(
         self, run_dir: Path, resume_iteration: int | None = None, save_embeddings: bool = True
@@ -78,42 +84,56 @@ class RunLog:
         self.run_dir = Path(run_dir)
         self.metrics_path = self.run_dir / "metrics.parquet"
         self.emb_dir = self.run_dir / "embeddings.parquet"
-        if save_embeddings:
-            self.emb_dir.mkdir(parents=True, exist_ok=True)
+        self.tb_dir = self.run_dir / "tb"
+        self.save_embeddings = save_embeddings
         self.rows: list[dict] = []
+        self.tb: Writer | None = None
         if resume_iteration is not None:
-            self._truncate(resume_iteration)
-        self.tb = EventFileWriter(str(self.run_dir / "tb"), flush_secs=5)
+            self.truncate(resume_iteration)
 
-    def _truncate(self, iteration: int) -> None:
-        """Keep only iterations < ``iteration`` (those the checkpoint already includes)."""
+    def truncate(self, iteration: int) -> None:
+        """Keep only iterations ≤ ``iteration`` (those a checkpoint of it includes)."""
         if self.metrics_path.exists():
             table = pq.read_table(self.metrics_path)
-            self.rows = [r for r in table.to_pylist() if r["iteration"] < iteration]
+            self.rows = [r for r in table.to_pylist() if r["iteration"] <= iteration]
         for part in self.emb_dir.glob("part-*.parquet"):
-            if int(part.stem.split("-")[1]) >= iteration:
+            if int(part.stem.split("-")[1]) > iteration:
                 part.unlink()
+        if self.tb is not None:
+            self.tb.close()
+        shutil.rmtree(self.tb_dir, ignore_errors=True)
+        self.tb = None
+        self._write_metrics()
+        for row in self.rows:  # TensorBoard again, each kept step once
+            self._scalars(row)
 
     def log(self, row: dict, embeddings: dict | None = None) -> None:
-        """Append one iteration: ``row`` has the METRIC_COLUMNS; ``embeddings`` its Φ(τ)'s."""
+        """Append one iteration: ``row`` (:func:`metrics_row`); ``embeddings`` its Φ(τ)'s."""
         self.rows.append({k: row[k] for k in METRIC_COLUMNS})
+        self._write_metrics()
+        self._scalars(row)
+        if embeddings is not None and self.save_embeddings:
+            self._write_embeddings(int(row["iteration"]), embeddings)
+
+    def _write_metrics(self) -> None:
+        if not self.rows:
+            return
         tmp = self.metrics_path.with_suffix(".parquet.tmp")
         pq.write_table(pa.Table.from_pylist(self.rows), tmp)
         os.replace(tmp, self.metrics_path)
-        step = int(row["timesteps_total"])
-        for key in METRIC_COLUMNS[2:]:
-            self._scalar(key, float(row[key]), step)
-        if embeddings is not None:
-            self._write_embeddings(int(row["iteration"]), embeddings)
 
-    def _scalar(self, tag: str, value: float, step: int) -> None:
-        summary = summary_pb2.Summary(
-            value=[summary_pb2.Summary.Value(tag=tag, simple_value=value)]
-        )
-        self.tb.add_event(event_pb2.Event(wall_time=time.time(), step=step, summary=summary))
+    def _scalars(self, row: dict) -> None:
+        if self.tb is None:
+            self.tb = Writer(str(self.tb_dir))
+        step = int(row["timesteps_total"])
+        for key in METRIC_COLUMNS:
+            if key not in _NOT_SCALARS and row.get(key) is not None:
+                self.tb.add_scalar(key, float(row[key]), step)
+        self.tb.flush()
 
     def _write_embeddings(self, iteration: int, emb: dict) -> None:
         """``emb``: ``embeddings`` (pairs, 2, k), ``rewards`` (pairs, 2), ``eval_*``."""
+        self.emb_dir.mkdir(parents=True, exist_ok=True)
         pairs = emb["embeddings"].shape[0]
         vectors = [*emb["embeddings"][:, 0], *emb["embeddings"][:, 1], *emb["eval_embeddings"]]
         n_eval = emb["eval_embeddings"].shape[0]
@@ -138,5 +158,6 @@ class RunLog:
         os.replace(tmp, part)
 
     def close(self) -> None:
-        self.tb.flush()
-        self.tb.close()
+        if self.tb is not None:
+            self.tb.close()
+            self.tb = None

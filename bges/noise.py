@@ -12,8 +12,14 @@ import numpy as np
 DEFAULT_SIZE = 25_000_000  # 100 MB of float32; the ES-starter used 250M (1 GB)
 
 
-def make_noise(size: int = DEFAULT_SIZE, seed: int = 123) -> np.ndarray:
-    """Return the noise block, shape ``(size,)``, float32, N(0, 1), deterministic in ``seed``."""
+def noise_seed(run_seed: int) -> list[int]:
+    """The seed of a run's noise table: its own stream of the run seed (as the service uses)."""
+    return [int(run_seed), 0xB6E5]
+
+
+def make_noise(size: int = DEFAULT_SIZE, seed=123) -> np.ndarray:
+    """The noise block, shape ``(size,)``, float32, N(0, 1), deterministic in ``seed`` (an int
+    or a sequence of ints, as ``numpy.random.default_rng`` takes)."""
     if size < 1:
         raise ValueError(f"noise table size must be >= 1, got {size}")
     rng = np.random.default_rng(seed)
@@ -35,8 +41,9 @@ class NoiseTable:
         self.dim = int(dim)
 
     @classmethod
-    def from_seed(cls, dim: int, size: int = DEFAULT_SIZE, seed: int = 123) -> NoiseTable:
-        return cls(make_noise(size, seed), dim)
+    def from_seed(cls, dim: int, size: int = DEFAULT_SIZE, seed: int = 0) -> NoiseTable:
+        """The table of a run with seed ``seed`` (the service's, see :func:`noise_seed`)."""
+        return cls(make_noise(size, noise_seed(seed)), dim)
 
     @property
     def size(self) -> int:

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+OPTIMIZERS = ("adam", "sgd")
+
 
 class Adam:
     """Adam (Kingma & Ba 2015, Algorithm 1) in ascent form, the one Adam of the package.

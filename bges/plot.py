@@ -133,13 +133,13 @@ def _draw_walls(ax, env) -> None:
 
 
 def plot_trajectories(ax, runs: list[tuple[Path, dict, dict]], episodes: int = 3) -> None:
-    from bges.evaluate import policy_from_state
-    from bges.rollout import build_policy, make_env, rollout
+    from bges.rollout import build_policy, rollout, run_env
+    from bges.trained import policy_from_state
 
     env = None
     for i, (run_dir, cfg_dict, _) in enumerate(runs):
         cfg = from_mapping(cfg_dict)
-        env = env or make_env(cfg.env, cfg.horizon)
+        env = env or run_env(cfg)
         _, state, _ = load_checkpoint(latest_checkpoint(run_dir))
         policy = build_policy(cfg)
         theta, mean, std = policy_from_state(state, cfg)

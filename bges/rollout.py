@@ -1,7 +1,7 @@
 """Rollouts of (perturbed) policies in gymnasium environments, without Ray.
 
-The Ray rollout worker calls these same functions; a whole iteration can also be evaluated
-in one process with :func:`evaluate_ask`. A rollout returns only what the master needs —
+The Ray rollout worker calls these same functions; a whole iteration can also be rolled out
+in one process with :func:`rollout_ask`. A rollout returns only what the master needs —
 return, length, the embedded trajectory Φ(τ) and the partial observation statistics —
 never the raw trajectory.
 """
@@ -22,28 +22,52 @@ from bges.strategy import Ask, Results
 Policy = LinearPolicy | MLPPolicy
 
 
-def make_env(env_id: str, horizon: int) -> gym.Env:
-    """``gymnasium.make`` with a time limit of ``horizon``; registers the bges envs first."""
-    import bges.envs  # noqa: F401  (registers bges/Point-v0 and bges/Quadruped-v0)
+def make_env(env_id: str, horizon: int, env_kwargs: dict | None = None) -> gym.Env:
+    """``gymnasium.make(env_id, max_episode_steps=horizon, **env_kwargs)``.
 
-    return gym.make(env_id, max_episode_steps=horizon)
+    ``import bges`` has registered the bges envs; a ``module:EnvId`` id imports ``module``.
+    """
+    import bges.envs  # noqa: F401  (registers the bges environments)
+
+    return gym.make(env_id, max_episode_steps=horizon, **(env_kwargs or {}))
 
 
-def env_spaces(env_id: str) -> tuple[int, int, np.ndarray, np.ndarray]:
-    """(obs_dim, act_dim, action low, action high) of an env id; raises gymnasium's errors."""
-    env = make_env(env_id, 1)
+def run_env(cfg) -> gym.Env:
+    """The env of a run config: its id, horizon and ``env_kwargs``."""
+    return make_env(cfg.env, cfg.horizon, cfg.env_kwargs)
+
+
+def env_spaces(
+    env_id: str, env_kwargs: dict | None = None
+) -> tuple[int, int, np.ndarray, np.ndarray]:
+    """(obs_dim, act_dim, action low, action high) of an env; raises gymnasium's errors.
+
+    Raises:
+        ValueError: the action space is not continuous (a ``gymnasium.spaces.Box``).
+    """
+    env = make_env(env_id, 1, env_kwargs)
     try:
-        obs_dim = int(np.prod(env.observation_space.shape))
         space = env.action_space
+        if not isinstance(space, gym.spaces.Box):
+            raise ValueError(
+                f"env {env_id!r} has a {type(space).__name__} action space; bges supports "
+                "continuous (Box) action spaces only"
+            )
+        obs_dim = int(np.prod(env.observation_space.shape))
         return obs_dim, int(np.prod(space.shape)), space.low, space.high
     finally:
         env.close()
 
 
-def build_policy(cfg, env_id: str | None = None) -> Policy:
+def build_policy(cfg) -> Policy:
     """The policy of a run config (``cfg.policy``, ``cfg.hidden_sizes``) for its env."""
-    obs_dim, act_dim, low, high = env_spaces(env_id or cfg.env)
+    obs_dim, act_dim, low, high = env_spaces(cfg.env, cfg.env_kwargs)
     return make_policy(cfg.policy, obs_dim, act_dim, low, high, cfg.hidden_sizes, cfg.policy_bias)
+
+
+def initial_theta(policy: Policy, seed: int) -> np.ndarray:
+    """θ_0 of a run with seed ``seed`` (its own stream of the seed, as the service uses)."""
+    return policy.initial_params(np.random.default_rng([int(seed), 0x7E7A]))
 
 
 @dataclass(frozen=True)
@@ -102,7 +126,7 @@ def rollout(
     return Rollout(total, t, emb, stat.to_array())
 
 
-def evaluate_pairs(
+def rollout_pairs(
     env: gym.Env,
     policy: Policy,
     noise: NoiseTable,
@@ -143,7 +167,7 @@ def evaluate_pairs(
     }
 
 
-def evaluate_center(
+def rollout_center(
     env: gym.Env, policy: Policy, ask: Ask, horizon: int, embedding: EmbeddingFn
 ) -> dict[str, np.ndarray]:
     """Roll out θ_t itself once per eval seed: R_t and the embedding of the current policy."""
@@ -158,7 +182,7 @@ def evaluate_center(
     }
 
 
-def evaluate_ask(
+def rollout_ask(
     env: gym.Env,
     policy: Policy,
     noise: NoiseTable,
@@ -167,6 +191,6 @@ def evaluate_ask(
     embedding: EmbeddingFn,
 ) -> Results:
     """A whole iteration's rollouts in this process (the no-Ray path of ask/tell)."""
-    pairs = evaluate_pairs(env, policy, noise, ask, np.arange(ask.num_pairs), horizon, embedding)
-    center = evaluate_center(env, policy, ask, horizon, embedding)
+    pairs = rollout_pairs(env, policy, noise, ask, np.arange(ask.num_pairs), horizon, embedding)
+    center = rollout_center(env, policy, ask, horizon, embedding)
     return Results(**pairs, **center)

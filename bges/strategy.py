@@ -3,33 +3,33 @@
 One iteration, following Alg. 7 step by step::
 
     ask = strategy.ask()        # 1. ε_1 … ε_n as noise-table indices (antithetic ± pairs)
-    results = evaluate(ask)     # 2–3. roll out θ_t ± σε_k, embed each trajectory (BEM Φ);
+    results = rollout_ask(...)  # 2–3. roll out θ_t ± σε_k, embed each trajectory (BEM Φ);
                                 #      also roll out θ_t itself (R_t and its embedding)
-    info = strategy.tell(results)
+    result = strategy.tell(ask, results)
                                 # 4. update λ1, λ2 by Alg. 1 with μ = this iteration's
                                 #    perturbed embeddings and ν = the reference set
                                 # 5. score each perturbed policy: WD_k (Eq. 5, current λ's)
                                 # 6. θ_{t+1} = θ_t + η ∇, ∇ = (1/nσ) Σ_k [(1−β) R̃_k + β W̃D_k] ε_k
 
-The reference set ν is made of the embeddings of the previous ``num_prev`` policies
-(default 2, B.2): for each earlier iteration, the embeddings of its perturbed policies and
-of its unperturbed θ. Before any history exists (t = 0) it is the embedding of θ_0 itself
-(Alg. 7, "Initialize"). For imitation (β < 0) a fixed set of expert embeddings replaces it.
+(:func:`bges.rollout.rollout_ask` does steps 2–3 in this process; the service does them
+on Ray workers.) The reference set ν is made of the embeddings of the previous ``num_prev``
+policies (default 2, B.2): for each earlier iteration, the embeddings of its perturbed
+policies and of its unperturbed θ. Before any history exists (t = 0) it is the embedding of
+θ_0 itself (Alg. 7, "Initialize"). For imitation (β < 0) a fixed set of expert embeddings
+replaces it.
+
+The roles of μ and ν depart from step 4 as printed, which fits λ1, λ2 between iteration
+t − 1's perturbations (μ) and iteration t's (ν) and then scores WD(P_{π_t^k}, P_{π_t}): the
+scores are λ1 at each perturbed policy's embedding, so λ1 must be the potential of the
+measure the perturbations live in (μ = this iteration's), and ν the set the repulsion (or
+attraction) is measured against — the previous policies of B.2 ("we used the previous 2
+policies") or the expert. Then score_k grows with the cost of transporting x_k to ν.
+
 With ``embedding_norm = "expert"`` every embedding is first standardised per coordinate by
 the expert set's mean and standard deviation; with ``"obs"`` (for the ``states`` and
 ``final_state`` embeddings) each observation in it by the running observation mean and
-standard deviation the policy is normalised with, so every state variable counts in units
-of its own spread (:func:`behaviour_space`).
-
-With ``beta_schedule = "linear"`` β is annealed, β_t = β·max(0, 1 − t/``beta_decay_iters``):
-strong repulsion while the search is young, plain ES after ``beta_decay_iters``, so a
-policy that has left a trap is no longer pushed on by the repulsion.
-
-With ``beta_schedule = "adaptive"`` β moves within [0, cfg.beta] in the spirit of NSRA-ES
-(Conti et al. 2018): it starts at 0 (plain ES), rises by ``beta_step`` each time the eval
-return R_t has not set a new best for ``beta_patience`` iterations (stuck: explore), and
-falls by ``beta_step`` at every new best (progress: exploit). The test functions are
-updated every iteration either way, so they are warm when β turns positive.
+standard deviation the policy is normalised with (:func:`behaviour_space`). β follows
+``beta_schedule`` (:mod:`bges.schedules`).
 
 Rewards and WD scores are shaped separately (centered ranks by default, see
 :func:`bges.es.bges_fitness`) so that β trades two terms of the same scale. A perturbation
@@ -43,7 +43,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -53,7 +53,9 @@ from bges.es import antithetic_gradient, bges_fitness
 from bges.noise import NoiseTable
 from bges.optim import make_optimizer
 from bges.policies import RunningStat
+from bges.records import IterationResult
 from bges.regularizers import Regularizer, regularizer_for
+from bges.schedules import make_beta_schedule
 
 
 def _identity(z: np.ndarray) -> np.ndarray:
@@ -90,7 +92,7 @@ def behaviour_space(
 
 @dataclass(frozen=True)
 class Ask:
-    """What the evaluators need for one iteration; no noise vectors, only indices."""
+    """What the rollout workers need for one iteration; no noise vectors, only indices."""
 
     iteration: int
     theta: np.ndarray  # (P,) float64, θ_t
@@ -108,7 +110,7 @@ class Ask:
 
 @dataclass
 class Results:
-    """What the evaluators return for one :class:`Ask`, in pair order.
+    """What the rollouts return for one :class:`Ask`, in pair order.
 
     ``obs_stats`` holds one packed :class:`RunningStat` per rollout (``(pairs, 2, 2d+1)``);
     they are merged in pair order so the result does not depend on arrival order.
@@ -121,24 +123,6 @@ class Results:
     eval_rewards: np.ndarray  # (eval_episodes,) returns of θ_t
     eval_lengths: np.ndarray  # (eval_episodes,)
     eval_embeddings: np.ndarray  # (eval_episodes, k)
-
-
-@dataclass
-class TellInfo:
-    iteration: int
-    eval_return: float
-    reward_mean: float
-    reward_max: float
-    wd_mean: float  # mean WD score of the perturbed policies against ν (0 for ES)
-    wd_estimate: float  # set-level estimate after the test-function update
-    grad_norm: float
-    beta: float  # β used for this update (changes with beta_schedule "linear" / "adaptive")
-    # 1 when every perturbed policy got the same behaviour score, so the β term carried no
-    # signal (for the WD: the dual update kept p = 0, λ1 ≡ 0); 0 otherwise and for ES
-    wd_flat: int
-    timesteps: int
-    dropped_pairs: int
-    extra: dict = field(default_factory=dict)
 
 
 class BGES:
@@ -156,10 +140,7 @@ class BGES:
         self.cfg = cfg
         self.noise = noise
         self.beta_max = cfg.effective_beta
-        self.adaptive = cfg.beta_schedule == "adaptive" and self.beta_max > 0
-        self.beta = 0.0 if self.adaptive else self.beta_max
-        self.best_return = -np.inf
-        self.stagnation = 0
+        self.schedule = make_beta_schedule(cfg)
         self.rng = np.random.default_rng(cfg.seed)
         self.theta = np.zeros(num_params) if theta0 is None else np.array(theta0, np.float64)
         self.optimizer = make_optimizer(cfg.optimizer, num_params, cfg.lr, cfg.l2)
@@ -213,7 +194,7 @@ class BGES:
         if self.regularizer is None:
             self.regularizer = regularizer_for(self.cfg, embed_dim)
 
-    def tell(self, ask: Ask, res: Results) -> TellInfo:
+    def tell(self, ask: Ask, res: Results) -> IterationResult:
         """Steps 4–6 of Alg. 7 for the results of ``ask``; returns the iteration's metrics."""
         cfg = self.cfg
         if ask.iteration != self.iteration:
@@ -225,10 +206,7 @@ class BGES:
         embeddings = res.embeddings[finite]
         eval_return = float(np.mean(res.eval_rewards))
 
-        if self.adaptive:
-            self._adapt_beta(eval_return)
-        elif cfg.beta_schedule == "linear":
-            self.beta = self.beta_max * max(0.0, 1.0 - self.iteration / cfg.beta_decay_iters)
+        beta = self.schedule.step(self.iteration, eval_return)
         wd_scores, wd_estimate = None, 0.0
         if self.beta_max != 0.0 and rewards.shape[0] > 0:
             self._ensure_regularizer(embed_dim)
@@ -242,7 +220,7 @@ class BGES:
 
         grad = np.zeros_like(self.theta)
         if rewards.shape[0] > 0:  # step 6
-            fitness = bges_fitness(rewards, wd_scores, self.beta, cfg.fitness_shaping, eval_return)
+            fitness = bges_fitness(rewards, wd_scores, beta, cfg.fitness_shaping, eval_return)
             eps = self.noise.rows(ask.indices[finite])
             grad = antithetic_gradient(fitness, eps, cfg.sigma)
             self.theta = self.optimizer.step(self.theta, grad)
@@ -258,31 +236,24 @@ class BGES:
         self.timesteps_total += steps
         self.dropped_pairs_total += dropped
         self.iteration += 1
-        return TellInfo(
-            iteration=ask.iteration,
+        return IterationResult(
+            iteration=ask.iteration + 1,
+            timesteps_total=self.timesteps_total,
+            timesteps=steps,
             eval_return=eval_return,
             reward_mean=float(rewards.mean()) if rewards.size else float("nan"),
             reward_max=float(rewards.max()) if rewards.size else float("nan"),
-            wd_mean=float(wd_scores.mean()) if wd_scores is not None else 0.0,
             wd_estimate=wd_estimate,
-            grad_norm=float(np.linalg.norm(grad)),
-            beta=self.beta,
             wd_flat=int(wd_scores is not None and bool(np.ptp(wd_scores) == 0.0)),
-            timesteps=steps,
+            grad_norm=float(np.linalg.norm(grad)),
+            beta=beta,
             dropped_pairs=dropped,
         )
 
-    def _adapt_beta(self, eval_return: float) -> None:
-        """Adaptive β: down at a new best R_t, up after ``beta_patience`` iterations without."""
-        cfg = self.cfg
-        if eval_return > self.best_return:
-            self.best_return, self.stagnation = eval_return, 0
-            self.beta = max(0.0, self.beta - cfg.beta_step)
-        else:
-            self.stagnation += 1
-            if self.stagnation >= cfg.beta_patience:
-                self.beta = min(self.beta_max, self.beta + cfg.beta_step)
-                self.stagnation = 0
+    @property
+    def beta(self) -> float:
+        """β of the last update (see :mod:`bges.schedules`)."""
+        return self.schedule.beta
 
     # --- checkpoint state ------------------------------------------------------------
     def state_dict(self) -> dict:
@@ -298,9 +269,7 @@ class BGES:
             "reference": [r.copy() for r in self.reference],
             "regularizer": None if self.regularizer is None else self.regularizer.state_dict(),
             "embed_dim": None,
-            "beta": self.beta,
-            "best_return": float(self.best_return),
-            "stagnation": self.stagnation,
+            **self.schedule.state_dict(),  # beta, best_return, stagnation
         }
         if self.regularizer is not None:
             state["embed_dim"] = int(self.regularizer.input_dim)
@@ -311,9 +280,7 @@ class BGES:
         self.iteration = int(state["iteration"])
         self.timesteps_total = int(state["timesteps_total"])
         self.dropped_pairs_total = int(state["dropped_pairs_total"])
-        self.beta = float(state.get("beta", self.beta))  # absent before adaptive β
-        self.best_return = float(state.get("best_return", -np.inf))
-        self.stagnation = int(state.get("stagnation", 0))
+        self.schedule.load_state_dict(state)
         self.rng.bit_generator.state = state["rng"]
         self.optimizer.load_state_dict(state["optimizer"])
         self.obs_stat = RunningStat.from_array(np.asarray(state["obs_stat"]))

@@ -9,13 +9,21 @@ each perturbed policy (Eq. 5, Alg. 7 step 5). The dual itself, its standardisati
 one-shot estimator :func:`estimate_wd` live in :mod:`bges.dual`; costs and frames in
 :mod:`bges.geometry` (all re-exported here under their historical names).
 
-Warm start (Alg. 7). Each update starts from the previous test functions, kept the same
-functions of the embedding: the frame is kept while the new data's pooled centre stays within
-``FRAME_SHIFT`` = 0.5 radii of it and its radius within a factor ``FRAME_STRETCH`` = 1.5; only
-the cost scale a then moves, and p·a_old/a_new keeps λ exact in cost units. When the data
-leaves the frame, a new one is fitted and p is re-fitted in it by least squares at the
-update's points, so λ1 and λ2 keep their values there. ``warm_start=False`` starts every
-update from 0.
+Warm start (Alg. 7), three ways (``warm_start``):
+
+- ``"function"`` (default): each update starts from the previous test functions, kept the
+  same functions of the embedding. The frame is kept while the new data's pooled centre
+  stays within ``FRAME_SHIFT`` = 0.5 radii of it and its radius within a factor
+  ``FRAME_STRETCH`` = 1.5; only the cost scale a then moves, and p·a_old/a_new keeps λ
+  exact in cost units. When the data leaves the frame, a new one is fitted and p is
+  re-fitted in it by least squares at the update's points, so λ1 and λ2 keep their values
+  there.
+- ``"relative"``: every update fits a new frame to its own data and keeps p (times
+  a_old/a_new), so λ keeps its values at corresponding points of the data's frame — the
+  potential moves with the pooled centre and radius. This is how bges warm-started before
+  0.2; it is not the same function of the embedding, but on the Point maze it is the variant
+  that escapes the trap most often (``results/point``).
+- ``"none"``: every update starts from p = 0.
 
 Which candidate is kept. After the ascent, the update keeps the best of its end point, its
 start and p = 0 (:attr:`WassersteinRegularizer.kept`). When p = 0 wins, λ1 ≡ 0 and every
@@ -29,6 +37,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
+from threadpoolctl import threadpool_limits
 
 from bges.dual import (
     BANDWIDTH,
@@ -64,6 +73,7 @@ __all__ = [
     "COSTS",
     "FRAME_SHIFT",
     "FRAME_STRETCH",
+    "WARM_STARTS",
     "Frame",
     "WassersteinRegularizer",
     "cost_matrix",
@@ -78,6 +88,20 @@ __all__ = [
 ]
 
 _TRANSFER_POINTS = 1000  # most points at which λ is carried into a new frame
+WARM_STARTS = ("function", "relative", "none")
+
+
+def _warm_start_mode(value: str | bool | int) -> str:
+    """``"function"``, ``"relative"`` or ``"none"``. True / False mean ``"function"`` /
+    ``"none"``; the integers 1 / 0 of checkpoints written before 0.2, whose warm start was the
+    relative one, mean ``"relative"`` / ``"none"``."""
+    if isinstance(value, bool):
+        return "function" if value else "none"
+    if isinstance(value, int | np.integer):
+        return "relative" if value else "none"
+    if value not in WARM_STARTS:
+        raise ValueError(f"warm_start must be one of {WARM_STARTS}, got {value!r}")
+    return str(value)
 
 
 class WassersteinRegularizer:
@@ -102,7 +126,8 @@ class WassersteinRegularizer:
         beta1, beta2, eps: Adam constants.
         max_pairs: largest n·m optimised on the full product; beyond it, minibatches.
         batch_size: rows and columns of a minibatch block.
-        warm_start: start each update from the previous (p_μ, p_ν) (default, Alg. 7) or from 0.
+        warm_start: ``"function"`` (default), ``"relative"`` or ``"none"`` (see the module
+            docstring); True and False mean ``"function"`` and ``"none"``.
         relative_gamma: if True, ``gamma`` is in standardised units, i.e. a fraction of each
             update's mean pairwise cost a (WD_{γ·a} is estimated); scale-free, e.g. for
             reward-to-go embeddings in the hundreds, where γ = 1 in cost units is ≈ 1e-6 a.
@@ -129,7 +154,7 @@ class WassersteinRegularizer:
         eps: float = 1e-8,
         max_pairs: int = MAX_PAIRS,
         batch_size: int = BATCH_SIZE,
-        warm_start: bool = True,
+        warm_start: str | bool = "function",
         relative_gamma: bool = False,
     ) -> None:
         if int(input_dim) != input_dim or input_dim < 1:
@@ -155,7 +180,7 @@ class WassersteinRegularizer:
         self.lr = float(lr)
         self.max_pairs = int(max_pairs)
         self.batch_size = int(batch_size)
-        self.warm_start = bool(warm_start)
+        self.warm_start = _warm_start_mode(warm_start)
         self.relative_gamma = bool(relative_gamma)
         self._features = unit_features(self.input_dim, self.num_features, self.seed)
         self._params = np.zeros(2 * self.num_features)  # (p_μ, p_ν)
@@ -181,6 +206,7 @@ class WassersteinRegularizer:
             num_features=cfg.num_features,
             steps=cfg.dual_steps,
             seed=cfg.seed,
+            warm_start=cfg.dual_warm_start,
         )
 
     # -- parameters ------------------------------------------------------------------------
@@ -212,7 +238,8 @@ class WassersteinRegularizer:
         rng = np.random.default_rng([self.seed, self.num_updates])
         center, scale = pooled_standardization(x, y)
         frame = self.frame
-        if frame is None or not frame.holds(center, scale):
+        relative = self.warm_start == "relative"
+        if frame is None or relative or not frame.holds(center, scale):
             frame = Frame.fit(center, scale, x.shape[0] + y.shape[0], self.bandwidth)
         prob = DualProblem(
             x,
@@ -225,8 +252,10 @@ class WassersteinRegularizer:
             rng=rng,
             relative_gamma=self.relative_gamma,
         )
-        if not self.warm_start:
+        if self.warm_start == "none":
             self._params[:] = 0.0
+        elif relative and self.num_updates > 0 and prob.cost_scale > 0 and self.cost_scale > 0:
+            self._params *= self.cost_scale / prob.cost_scale  # same values, new frame
         elif self.num_updates > 0 and self._params.any():
             self._carry_over(frame, prob.cost_scale, np.concatenate([x, y]), rng)
         self.frame = frame
@@ -261,7 +290,8 @@ class WassersteinRegularizer:
         old = self._features(self.frame.feature_inputs(points))
         targets = ratio * (old @ self._params.reshape(2, size).T)  # (N, 2): λ1, λ2
         new = self._features(frame.feature_inputs(points))
-        solution = np.linalg.lstsq(new, targets, rcond=None)[0]  # (D, 2)
+        with threadpool_limits(1):  # LAPACK's result must not depend on the thread count
+            solution = np.linalg.lstsq(new, targets, rcond=None)[0]  # (D, 2)
         self._params[:size] = solution[:, 0]
         self._params[size:] = solution[:, 1]
 
@@ -344,7 +374,7 @@ class WassersteinRegularizer:
             "eps": self._adam.eps,
             "max_pairs": self.max_pairs,
             "batch_size": self.batch_size,
-            "warm_start": int(self.warm_start),
+            "warm_start": self.warm_start,
             "relative_gamma": int(self.relative_gamma),
             "p_mu": self.p_mu.copy(),
             "p_nu": self.p_nu.copy(),
@@ -394,7 +424,7 @@ class WassersteinRegularizer:
         self._adam = Adam(
             2 * size, self.lr, float(state["beta1"]), float(state["beta2"]), float(state["eps"])
         )
-        self.warm_start = bool(state["warm_start"])
+        self.warm_start = _warm_start_mode(state["warm_start"])
         self.relative_gamma = bool(state["relative_gamma"])
         self._params[:size] = arrays["p_mu"]
         self._params[size:] = arrays["p_nu"]

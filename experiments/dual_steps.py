@@ -15,10 +15,11 @@ near-converged dual). Printed per measured iteration:
 * which candidate the update kept (ascent end, its start, or p = 0, which makes every score
   tie; see :attr:`bges.wasserstein.WassersteinRegularizer.kept`).
 
-``--grid 10,30,100,...`` asks instead whether the warm start pays: for each step count k it
-replays the warm chain with k steps per iteration and fits every measured iteration cold
-with k steps, and prints the median Spearman of both against the ``--steps`` fit, with the
-number of iterations where each kept p = 0.
+``--grid 10,30,100,...`` asks instead whether the warm start pays: for each step count k and
+each warm start (``function``, ``relative``, ``none`` = cold; see
+:mod:`bges.wasserstein`) it replays a chain with k steps per iteration and prints the median
+Spearman against the ``--steps`` fit, with the number of measured iterations whose update
+kept p = 0.
 
 Usage: ``python experiments/dual_steps.py RUN_DIR [--every N] [--steps S] [--iterations T]
 [--grid K1,K2,...]``.
@@ -34,11 +35,12 @@ from pathlib import Path
 
 import numpy as np
 
-from bges.cli import load_expert
 from bges.config import Config, build_config
 from bges.metrics import read_embeddings
 from bges.regularizers import regularizer_for
 from bges.strategy import behaviour_space
+from bges.training import load_expert
+from bges.wasserstein import WARM_STARTS
 
 
 def _ranks(a: np.ndarray) -> np.ndarray:
@@ -114,11 +116,12 @@ def warm_versus_cold(
     every: int = 5,
     steps: int = 2000,
     iterations: int | None = None,
-) -> list[tuple[int, float, float, int, int]]:
-    """Rows (k, median Spearman warm, median Spearman cold, p = 0 kept warm, ... cold).
+) -> list[tuple[int, dict[str, float], dict[str, int]]]:
+    """Rows (k, {warm start: median Spearman}, {warm start: iterations that kept p = 0}).
 
-    Spearman is against a ``steps``-step cold fit on the same μ, ν, at every ``every``-th
-    iteration; the warm chain runs k steps at every iteration, as a run with dual_steps = k.
+    For each warm start of :data:`bges.wasserstein.WARM_STARTS` a chain runs k steps at
+    every iteration, as a run with dual_steps = k would (``"none"`` is a cold fit). Spearman
+    is against a ``steps``-step cold fit on the same μ, ν, at every ``every``-th iteration.
     """
     cfg = _load(run_dir)
     inputs = list(replay_inputs(run_dir, cfg, iterations))
@@ -130,20 +133,18 @@ def warm_versus_cold(
         reference[t] = fresh.scores(x)
     rows = []
     for k in grid:
-        k_cfg = dataclasses.replace(cfg, dual_steps=k)
-        chain = regularizer_for(k_cfg, dim)
-        warm, cold, zero_warm, zero_cold = [], [], 0, 0
-        for t, x, y in inputs:
-            chain.update(x, y)
-            if t not in reference:
-                continue
-            zero_warm += chain.kept == "zero"
-            warm.append(_spearman(chain.scores(x), reference[t]))
-            fresh = regularizer_for(k_cfg, dim)
-            fresh.update(x, y)
-            zero_cold += fresh.kept == "zero"
-            cold.append(_spearman(fresh.scores(x), reference[t]))
-        rows.append((k, float(np.median(warm)), float(np.median(cold)), zero_warm, zero_cold))
+        rho, zero = {}, {}
+        for mode in WARM_STARTS:
+            k_cfg = dataclasses.replace(cfg, dual_steps=k, dual_warm_start=mode)
+            chain = regularizer_for(k_cfg, dim)
+            values, zero[mode] = [], 0
+            for t, x, y in inputs:
+                chain.update(x, y)
+                if t in reference:
+                    zero[mode] += chain.kept == "zero"
+                    values.append(_spearman(chain.scores(x), reference[t]))
+            rho[mode] = float(np.median(values))
+        rows.append((k, rho, zero))
     return rows
 
 
@@ -171,11 +172,12 @@ def main() -> None:
     except (OSError, ValueError) as err:
         parser.error(str(err))
     if grid:
-        print(
-            f"steps  spearman warm  spearman cold  p=0 kept warm  p=0 kept cold  (vs {args.steps})"
-        )
-        for k, warm, cold, zw, zc in rows:
-            print(f"{k:5d}  {warm:13.2f}  {cold:13.2f}  {zw:13d}  {zc:13d}")
+        print(f"median Spearman of the scores against a {args.steps}-step cold fit")
+        header = "  ".join(f"{m:>9}" for m in WARM_STARTS)
+        print(f"steps  {header}   p = 0 kept ({', '.join(WARM_STARTS)})")
+        for k, rho, zero in rows:
+            cells = "  ".join(f"{rho[m]:9.2f}" for m in WARM_STARTS)
+            print(f"{k:5d}  {cells}   {', '.join(str(zero[m]) for m in WARM_STARTS)}")
         return
     print(f"iteration  WD (run's chain)  WD ({args.steps} cold steps)  spearman(scores)  kept")
     for t, est, conv, rho, kept in rows:

@@ -22,8 +22,8 @@ import numpy as np
 from bges.checkpoint import latest_checkpoint, load_checkpoint
 from bges.config import build_config
 from bges.envs import wall_boxes
-from bges.evaluate import evaluate_state
 from bges.rollout import make_env
+from bges.trained import run_episodes
 
 FIRST_SEED = 10_000
 
@@ -50,7 +50,7 @@ def trap_far_x(env_id: str) -> float:
 
 def escape(cfg, state: dict, episodes: int) -> tuple[np.ndarray, np.ndarray, float]:
     """(returns ``(episodes,)``, final positions ``(episodes, 2)``, far x of the trap)."""
-    returns, positions = evaluate_state(cfg, state, episodes, FIRST_SEED, final_position)
+    returns, positions = run_episodes(cfg, state, episodes, FIRST_SEED, final_position)
     return returns, positions.astype(np.float64), trap_far_x(cfg.env)
 
 

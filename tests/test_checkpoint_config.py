@@ -77,12 +77,19 @@ def test_config_toml_round_trip_and_overrides(tmp_path):
         (["embedding=velocity"], "unknown embedding"),
         (["regularizer=mmd"], "unknown regularizer"),
         (["learning_rate=0.1"], "unknown config key 'learning_rate'"),
-        (["iterations=ten"], "expects int"),
+        (["iterations=ten"], "'iterations' expects an integer, got 'ten'"),
+        (["hidden_sizes=[1.5]"], "expects a list of integers such as"),
+        (["env_kwargs=3"], "'env_kwargs' expects a table"),
+        (["num_workers=many"], 'expects an integer or "auto"'),
+        (["dual_warm_start=hot"], "dual_warm_start must be one of"),
         (["num_perturbations=7"], "even number"),
         (["beta"], "key=value"),
         (["embedding_norm=zscore"], "embedding_norm must be one of"),
         (["embedding_norm=expert"], "embedding_norm = 'expert' needs an expert"),
-        (["embedding_norm=obs"], "embedding_norm = 'obs' needs an embedding made of obs"),
+        (
+            ["embedding_norm=obs", "embedding=reward_to_go"],
+            "embedding_norm = .obs. needs an embedding made of obs",
+        ),
     ],
 )
 def test_bad_config_values_are_named(overrides, message):

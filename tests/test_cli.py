@@ -13,7 +13,9 @@ import pytest
 from bges.cli import eval_main, train_main
 
 TINY = [
-    "--set", "horizon=30", "--set", "num_perturbations=4", "--set", "iterations=2",
+    "--set", "embedding=reward_to_go", "--set", "save_embeddings=true",
+    "--set", "beta_schedule=constant", "--set", "horizon=30",
+    "--set", "num_perturbations=4", "--set", "iterations=2",
     "--set", "noise_size=50000", "--set", "num_features=50", "--set", "dual_steps=5",
     "--set", "checkpoint_every=1", "--no-progress",
 ]  # fmt: skip
@@ -111,6 +113,7 @@ def test_eval_saves_an_expert_file_that_training_accepts(ray_session, capsys, tm
     run, expert = tmp_path / "run", tmp_path / "expert.npz"
     assert train_main([*TINY, "--set", "iterations=1", "--out", str(run)]) == 0
     assert eval_main([str(run), "--episodes", "3", "--save-expert", str(expert)]) == 0
+    capsys.readouterr()
     import numpy as np
 
     with np.load(expert) as npz:
@@ -168,6 +171,7 @@ def test_plot_curves_trajectories_and_table(ray_session, capsys, tmp_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
     rows = table.read_text().splitlines()
     assert len(rows) == 3 and "| 0, 1 |" in rows[2]  # one group, both seeds
+    capsys.readouterr()
     _one_line_error(capsys, plot_main([str(tmp_path), "-o", str(png)]), "not a run directory")
 
 
@@ -185,7 +189,7 @@ def test_plot_groups_es_runs_whatever_their_bges_only_settings():
         run(1, algo="es"),
         run(0, embedding="states", save_embeddings=False),
         run(1, embedding="states"),
-        run(0),
+        run(0, embedding="reward_to_go"),
     ]
     groups = group_runs(runs)
     assert {k: len(v) for k, v in groups.items()} == {

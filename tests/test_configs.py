@@ -5,12 +5,12 @@ import dataclasses
 import numpy as np
 import pytest
 
-from bges.cli import embedding_dim, load_expert
 from bges.config import PACKAGE_DIR, build_config, shipped_configs
 from bges.embeddings import get_embedding
 from bges.noise import NoiseTable, make_noise
-from bges.rollout import build_policy, evaluate_ask, make_env, rollout
+from bges.rollout import build_policy, rollout, rollout_ask, run_env
 from bges.strategy import BGES
+from bges.training import embedding_dim, load_expert
 
 TINY = ["num_perturbations=4", "horizon=20", "num_features=50", "dual_steps=5"]
 
@@ -30,15 +30,15 @@ def test_shipped_config_runs_two_iterations(name, algo):
         assert expert.shape[1] == embedding_dim(cfg)
     strategy, infos = _run(cfg, expert, iterations=2)
     for it, info in enumerate(infos):
-        assert info.iteration == it and np.isfinite(info.eval_return)
-        assert (info.wd_mean != 0.0) == (algo == "bges" and cfg.beta != 0.0)
+        assert info.iteration == it + 1 and np.isfinite(info.eval_return)
+        assert (info.wd_estimate != 0.0) == (algo == "bges" and cfg.beta != 0.0)
     assert not np.array_equal(strategy.theta, np.zeros_like(strategy.theta))
 
 
 def _run(cfg, expert, iterations: int):
     """``iterations`` ask/tell steps of ``cfg`` in this process; the strategy and its infos."""
     policy = build_policy(cfg)
-    env = make_env(cfg.env, cfg.horizon)
+    env = run_env(cfg)
     noise = NoiseTable(make_noise(100_000, seed=0), policy.num_params)
     strategy = BGES(cfg, policy.num_params, policy.obs_dim, noise, expert_embeddings=expert)
     embedding = get_embedding(cfg.embedding)
@@ -46,7 +46,7 @@ def _run(cfg, expert, iterations: int):
     try:
         for _ in range(iterations):
             ask = strategy.ask()
-            res = evaluate_ask(env, policy, noise, ask, cfg.horizon, embedding)
+            res = rollout_ask(env, policy, noise, ask, cfg.horizon, embedding)
             infos.append(strategy.tell(ask, res))
     finally:
         env.close()
@@ -74,7 +74,7 @@ def test_shipped_expert_reproduces_its_returns_above_360():
         theta, mean, std = npz["theta"], npz["obs_mean"], npz["obs_std"]
         returns, embeddings = npz["returns"], npz["embeddings"]
     cfg = build_config("imitation")
-    env, policy = make_env(cfg.env, cfg.horizon), build_policy(cfg)
+    env, policy = run_env(cfg), build_policy(cfg)
     emb = get_embedding("reward_to_go")
     seeds = (10_000, 10_007)  # bges-eval's env seeds are 10000, 10001, …: episodes 0 and 7
     try:
@@ -96,7 +96,7 @@ def test_states_expert_is_the_same_expert_embedded_as_states():
         embeddings = npz["embeddings"]
     cfg = build_config("imitation-states")
     assert embeddings.shape == (20, embedding_dim(cfg)) == (20, 8 * cfg.horizon)
-    env, policy = make_env(cfg.env, cfg.horizon), build_policy(cfg)
+    env, policy = run_env(cfg), build_policy(cfg)
     try:  # episode 7 (env seed 10007, as above), rolled out again
         run = rollout(env, policy, theta, mean, std, cfg.horizon, 10_007, get_embedding("states"))
     finally:
@@ -107,7 +107,7 @@ def test_states_expert_is_the_same_expert_embedded_as_states():
 def test_positions_embedding_is_the_simulated_path_of_the_body():
     """On Point the observation starts with qpos (x, y, rot): ``positions`` is that (x, y)."""
     cfg = build_config("point")
-    env, policy = make_env(cfg.env, cfg.horizon), build_policy(cfg)
+    env, policy = run_env(cfg), build_policy(cfg)
     theta = np.random.default_rng(0).normal(0, 0.5, policy.num_params)
     mean, std = np.zeros(policy.obs_dim), np.ones(policy.obs_dim)
     try:
@@ -192,7 +192,7 @@ def test_imitation_with_expert_standardisation_runs_and_changes_the_update():
     for norm in ("none", "expert"):
         cfg = build_config("imitation", [*tiny, f"embedding_norm={norm}"])
         strategy, infos = _run(cfg, load_expert(cfg.expert), iterations=2)
-        assert all(np.isfinite(i.wd_estimate) and i.wd_mean != 0.0 for i in infos)
+        assert all(np.isfinite(i.wd_estimate) and i.wd_estimate != 0.0 for i in infos)
         thetas.append(strategy.theta)
     assert not np.array_equal(thetas[0], thetas[1])
 
@@ -203,6 +203,6 @@ def test_swimmer_with_observation_standardisation_runs_and_changes_the_update():
     for norm in ("none", "obs"):
         sets = [*TINY, "num_perturbations=16", f"embedding_norm={norm}"]
         strategy, infos = _run(build_config("swimmer", sets), None, iterations=3)
-        assert all(np.isfinite(i.wd_estimate) and i.wd_mean != 0.0 for i in infos)
+        assert all(np.isfinite(i.wd_estimate) and i.wd_estimate != 0.0 for i in infos)
         thetas.append(strategy.theta)
     assert not np.array_equal(thetas[0], thetas[1])

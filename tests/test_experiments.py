@@ -90,17 +90,18 @@ def test_dual_steps_replay_matches_a_cold_fit_where_they_are_the_same_computatio
 
 
 def test_dual_steps_grid_compares_warm_and_cold_chains(tmp_path):
-    """A cold fit with as many steps as the reference is the reference (Spearman 1); the warm
-    chain and the cold fits of a 1-step grid point fall short of it."""
+    """A cold fit with as many steps as the reference is the reference (Spearman 1); every
+    chain of a 1-step grid point falls short of it."""
     _write_run(
         tmp_path / "run", lambda r, rng: rng.normal(size=5) + r / 50.0, iterations=6, pairs=10
     )
     script = _load_script("dual_steps")
     rows = script.warm_versus_cold(str(tmp_path / "run"), [1, 200], every=2, steps=200)
     assert [row[0] for row in rows] == [1, 200]
-    (_, warm1, cold1, _, _), (_, _, cold200, _, _) = rows
-    assert cold200 == pytest.approx(1.0)
-    assert warm1 < 0.99 and cold1 < 0.99
+    (_, one, _), (_, full, _) = rows
+    assert set(one) == {"function", "relative", "none"}
+    assert full["none"] == pytest.approx(1.0)
+    assert max(one.values()) < 0.99
 
 
 def test_dual_steps_finds_an_under_converged_chain(tmp_path):

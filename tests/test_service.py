@@ -16,6 +16,9 @@ from bges.metrics import METRIC_COLUMNS
 
 SWIMMER = dict(
     env="Swimmer-v5",
+    embedding="reward_to_go",
+    beta_schedule="constant",
+    save_embeddings=True,
     horizon=40,
     num_perturbations=8,
     iterations=3,
@@ -45,10 +48,10 @@ def test_train_writes_metrics_embeddings_tensorboard_and_checkpoints(ray_session
     assert summary["iteration"] == 3
     metrics = _columns(run / "metrics.parquet")
     assert list(metrics) == list(METRIC_COLUMNS)
-    assert metrics["iteration"].tolist() == [0, 1, 2]
+    assert metrics["iteration"].tolist() == [1, 2, 3]
     assert (np.diff(metrics["timesteps_total"]) > 0).all()
     assert (metrics["steps_per_s"] > 0).all() and np.isfinite(metrics["eval_return"]).all()
-    assert np.abs(metrics["wd_mean"]).sum() > 0  # BGES computed WD scores
+    assert np.abs(metrics["wd_estimate"]).sum() > 0  # BGES computed WD scores
     emb = _columns(run / "embeddings.parquet")
     assert len(emb["iteration"]) == 3 * (8 + 1)  # 8 perturbed + 1 centre rollout per iteration
     assert len(emb["embedding"][0]) == 40  # reward-to-go, horizon 40
@@ -56,12 +59,16 @@ def test_train_writes_metrics_embeddings_tensorboard_and_checkpoints(ray_session
 
     acc = EventAccumulator(str(run / "tb"))
     acc.Reload()
-    assert "eval_return" in acc.Tags()["scalars"]
-    assert len(acc.Scalars("wd_mean")) == 3
+    assert "eval_return" in acc.Tags()["tensors"]
+    assert [e.step for e in acc.Tensors("wd_estimate")] == metrics["timesteps_total"].tolist()
     assert sorted(p.name for p in (run / "checkpoints").iterdir()) == [
+        "best",
         "ckpt-000002",
         "ckpt-000003",
     ]
+    best, state, _ = load_checkpoint(run / "checkpoints" / "best")
+    assert state["eval_return"] == metrics["eval_return"].max() == summary["best_eval_return"]
+    assert best == metrics["iteration"][np.argmax(metrics["eval_return"])]
     assert (run / "config.toml").is_file()
     # the two workers are separate processes
     pids = {loc["pid"] for loc in summary["worker_locations"]}
@@ -82,10 +89,15 @@ def test_resumed_run_reproduces_an_uninterrupted_run_bit_for_bit(ray_session, tm
     train(cfg, part, state=state, start_iteration=iteration, progress=False)
     a = _columns(full / "metrics.parquet")
     b = _columns(part / "metrics.parquet")
-    assert b["iteration"].tolist() == [0, 1, 2, 3]
+    assert b["iteration"].tolist() == [1, 2, 3, 4]
     np.testing.assert_array_equal(a["eval_return"], b["eval_return"])
     np.testing.assert_array_equal(a["reward_mean"], b["reward_mean"])
-    np.testing.assert_array_equal(a["wd_mean"], b["wd_mean"])
+    np.testing.assert_array_equal(a["wd_estimate"], b["wd_estimate"])
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(part / "tb"))
+    acc.Reload()  # each step once, though iterations 1–2 were logged before the resume
+    assert [e.step for e in acc.Tensors("eval_return")] == b["timesteps_total"].tolist()
     _, sa, _ = load_checkpoint(latest_checkpoint(full))
     _, sb, _ = load_checkpoint(latest_checkpoint(part))
     np.testing.assert_array_equal(sa["theta"], sb["theta"])
@@ -99,27 +111,31 @@ def test_killed_worker_is_restarted_and_its_work_redispatched(ray_session):
 
     cfg = Config(**{**SWIMMER, "horizon": 1000, "num_perturbations": 40, "chunk_pairs": 1})
     reference = Master.remote(cfg)
-    expected = ray.get(reference.run_iteration.remote())["info"]
-    expected_theta = ray.get(reference.theta.remote())
-    ray.kill(reference)
+    try:
+        expected = ray.get(reference.run_iteration.remote()).result
+        expected_theta = ray.get(reference.theta.remote())
+    finally:
+        ray.kill(reference)
 
     master = Master.remote(cfg)
-    victim = ray.get(master.worker_locations.remote())[0]["pid"]
-    ref = master.run_iteration.remote()
-    time.sleep(0.8)  # mid-iteration: 40 rollouts of 1000 steps take a few seconds
-    os.kill(victim, signal.SIGKILL)
-    out = ray.get(ref, timeout=120)
-    assert out["worker_failures"] >= 1
-    assert ray.get(master.failures_total.remote()) == out["worker_failures"]
-    new_pids = {loc["pid"] for loc in ray.get(master.worker_locations.remote())}
-    assert victim not in new_pids and len(new_pids) == 2  # Ray restarted the process
-    # re-dispatched rollouts are the same rollouts: the iteration is unchanged
-    assert out["info"].eval_return == expected.eval_return
-    assert out["info"].reward_mean == expected.reward_mean
-    np.testing.assert_array_equal(ray.get(master.theta.remote()), expected_theta)
-    # the next iteration runs on the restarted worker
-    assert ray.get(master.run_iteration.remote(), timeout=60)["info"].iteration == 1
-    ray.kill(master)
+    try:
+        victim = ray.get(master.worker_locations.remote())[0]["pid"]
+        ref = master.run_iteration.remote()
+        time.sleep(0.8)  # mid-iteration: 40 rollouts of 1000 steps take a few seconds
+        os.kill(victim, signal.SIGKILL)
+        out = ray.get(ref, timeout=120)
+        assert out.worker_failures >= 1
+        assert ray.get(master.failures_total.remote()) == out.worker_failures
+        new_pids = {loc["pid"] for loc in ray.get(master.worker_locations.remote())}
+        assert victim not in new_pids and len(new_pids) == 2  # Ray restarted the process
+        # re-dispatched rollouts are the same rollouts: the iteration is unchanged
+        assert out.result.eval_return == expected.eval_return
+        assert out.result.reward_mean == expected.reward_mean
+        np.testing.assert_array_equal(ray.get(master.theta.remote()), expected_theta)
+        # the next iteration runs on the restarted worker
+        assert ray.get(master.run_iteration.remote(), timeout=60).result.iteration == 2
+    finally:
+        ray.kill(master)
 
 
 def test_nan_returns_drop_pairs_and_training_goes_on(ray_session, tmp_path):
@@ -134,7 +150,7 @@ def test_nan_returns_drop_pairs_and_training_goes_on(ray_session, tmp_path):
     metrics = _columns(tmp_path / "nan" / "metrics.parquet")
     assert summary["dropped_pairs"] == metrics["dropped_pairs"].sum() > 0
     assert (metrics["dropped_pairs"] < 8).all()  # only odd-seeded pairs are dropped
-    assert metrics["iteration"].tolist() == [0, 1, 2]
+    assert metrics["iteration"].tolist() == [1, 2, 3]
     assert "dropped" in (tmp_path / "nan" / "train.log").read_text()
 
 

@@ -4,7 +4,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from toy import evaluate_toy
+from toy import rollout_toy
 
 from bges.config import Config
 from bges.noise import NoiseTable
@@ -24,6 +24,7 @@ def _cfg(**kw) -> Config:
         seed=3,
         embedding="final_state",
         obs_norm=False,
+        beta_schedule="constant",
     )
     base.update(kw)
     return Config(**base)
@@ -33,7 +34,7 @@ def _run(strategy, noise, reward_fn, embed_fn, iterations):
     infos = []
     for _ in range(iterations):
         ask = strategy.ask()
-        infos.append(strategy.tell(ask, evaluate_toy(ask, noise, reward_fn, embed_fn)))
+        infos.append(strategy.tell(ask, rollout_toy(ask, noise, reward_fn, embed_fn)))
     return infos
 
 
@@ -151,7 +152,7 @@ def test_observation_standardisation_makes_repulsion_blind_to_state_units():
             s.obs_stat = RunningStat(100.0, np.array([0.2, -0.1]) * scale, 50.0 * scale**2)
             embed = lambda t, scale=scale: (np.tanh(t[:2] + t[2:]) - [0.2, -0.1]) * scale  # noqa: E731
             infos = _run(s, noise, lambda t: -float(np.sum(t**2)), embed, 5)
-            assert all(i.wd_mean != 0.0 for i in infos)
+            assert all(i.wd_estimate != 0.0 for i in infos)
             thetas[norm, scale[1]] = s.theta
     np.testing.assert_allclose(thetas["obs", 1000.0], thetas["obs", 1.0], atol=1e-9)
     assert not np.allclose(thetas["none", 1000.0], thetas["none", 1.0], atol=1e-3)
@@ -161,7 +162,7 @@ def test_non_finite_pairs_are_dropped_and_counted():
     noise = NoiseTable.from_seed(3, size=10_000, seed=0)
     s = BGES(_cfg(algo="es", num_perturbations=10), 3, obs_dim=1, noise=noise)
     ask = s.ask()
-    res = evaluate_toy(ask, noise, lambda t: float(np.sum(t)), lambda t: t[:2])
+    res = rollout_toy(ask, noise, lambda t: float(np.sum(t)), lambda t: t[:2])
     res.rewards[1, 0] = np.nan
     res.rewards[3, 1] = np.inf
     info = s.tell(ask, res)
@@ -189,9 +190,9 @@ def test_tell_rejects_results_of_another_iteration():
     noise = NoiseTable.from_seed(3, size=10_000, seed=0)
     s = BGES(dataclasses.replace(_cfg(), algo="es"), 3, obs_dim=1, noise=noise)
     ask = s.ask()
-    s.tell(ask, evaluate_toy(ask, noise, lambda t: 0.0, lambda t: t[:2]))
+    s.tell(ask, rollout_toy(ask, noise, lambda t: 0.0, lambda t: t[:2]))
     with pytest.raises(ValueError, match="iteration 0"):
-        s.tell(ask, evaluate_toy(ask, noise, lambda t: 0.0, lambda t: t[:2]))
+        s.tell(ask, rollout_toy(ask, noise, lambda t: 0.0, lambda t: t[:2]))
 
 
 def test_adaptive_beta_rises_when_stuck_and_falls_on_progress():
@@ -202,9 +203,9 @@ def test_adaptive_beta_rises_when_stuck_and_falls_on_progress():
     betas = [round(i.beta, 9) for i in infos]
     assert betas[0] == 0.0  # starts as plain ES
     assert betas == sorted(betas) and betas[-1] == 0.3  # rises to its bound, no further
-    assert all(i.wd_mean != 0.0 for i in infos)  # test functions kept warm at β = 0
+    assert all(i.wd_estimate != 0.0 for i in infos)  # test functions kept warm at β = 0
     # progress (a new best return every iteration) brings β back down
-    s.best_return = -np.inf
+    s.schedule.best_return = -np.inf
     down = _run(s, noise, lambda t: float(np.sum(t)) + 100.0 * s.iteration, lambda t: t[:2], 4)
     assert [round(i.beta, 9) for i in down] == [0.2, 0.1, 0.0, 0.0]
 
@@ -220,7 +221,7 @@ def test_linear_beta_schedule_anneals_to_plain_es():
     es.load_state_dict(s.state_dict())
     a = _run(s, noise, lambda t: float(np.sum(t)), lambda t: t[:2], 1)[0]
     b = _run(es, noise, lambda t: float(np.sum(t)), lambda t: t[:2], 1)[0]
-    assert a.beta == 0.0 and a.wd_mean != 0.0  # test functions still updated
+    assert a.beta == 0.0 and a.wd_estimate != 0.0  # test functions still updated
     np.testing.assert_array_equal(s.theta, es.theta)
     assert a.grad_norm == b.grad_norm
 
@@ -232,7 +233,7 @@ def test_adaptive_beta_state_survives_a_checkpoint():
     _run(a, noise, lambda t: 0.0, lambda t: t[:2], 3)
     b = BGES(cfg, 4, obs_dim=1, noise=noise)
     b.load_state_dict(a.state_dict())
-    assert (b.beta, b.best_return, b.stagnation) == (a.beta, a.best_return, a.stagnation)
+    assert b.schedule.state_dict() == a.schedule.state_dict()
     ia = _run(a, noise, lambda t: 0.0, lambda t: t[:2], 2)
     ib = _run(b, noise, lambda t: 0.0, lambda t: t[:2], 2)
     assert [i.beta for i in ia] == [i.beta for i in ib]

@@ -1,4 +1,4 @@
-"""Toy problems for the ask/tell strategy: evaluate an Ask without any environment."""
+"""Toy problems for the ask/tell strategy: roll out an Ask without any environment."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import numpy as np
 from bges.strategy import Ask, Results
 
 
-def evaluate_toy(ask: Ask, noise, reward_fn, embed_fn) -> Results:
-    """Evaluate θ ± σε_k with ``reward_fn(θ) -> float`` and ``embed_fn(θ) -> (k,)``."""
+def rollout_toy(ask: Ask, noise, reward_fn, embed_fn) -> Results:
+    """Roll out θ ± σε_k with ``reward_fn(θ) -> float`` and ``embed_fn(θ) -> (k,)``."""
     eps = noise.rows(ask.indices).astype(np.float64)
     thetas = np.stack([ask.theta + ask.sigma * eps, ask.theta - ask.sigma * eps], axis=1)
     rewards = np.array([[reward_fn(t) for t in pair] for pair in thetas])

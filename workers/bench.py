@@ -20,14 +20,14 @@ import numpy as np
 import ray
 
 from bges.config import Config
-from bges.rollout import build_policy, make_env
+from bges.rollout import build_policy, run_env
 from workers.driver import connect
 from workers.master import Master
 
 
 def bare_steps_per_s(cfg: Config, seconds: float = 2.0) -> float:
     """Steps/s of a plain gymnasium loop with the run's policy (random small θ)."""
-    env = make_env(cfg.env, cfg.horizon)
+    env = run_env(cfg)
     policy = build_policy(cfg)
     policy.set_params(0.1 * np.random.default_rng(0).standard_normal(policy.num_params))
     mean, std = np.zeros(policy.obs_dim), np.ones(policy.obs_dim)
@@ -46,9 +46,23 @@ def bare_steps_per_s(cfg: Config, seconds: float = 2.0) -> float:
     return steps / elapsed
 
 
+# The setting the published figures were measured at (README, Performance): Swimmer-v5,
+# 80 perturbations, horizon 1000, 2 workers, reward-to-go embedding, 100 dual steps.
+# ``bges-bench --set`` overrides apply on top.
+SERVICE_SETTINGS = (
+    "embedding=reward_to_go",
+    "dual_steps=100",
+    "beta_schedule=constant",
+    "save_embeddings=true",
+    "num_workers=2",
+)
+
+
 def bench_service(cfg: Config, iterations: int = 4) -> dict:
     """Run ``iterations`` timed BGES iterations (after one warm-up) on ``cfg``'s env."""
-    cfg = dataclasses.replace(cfg, iterations=iterations + 1)
+    cfg = dataclasses.replace(
+        cfg, iterations=iterations + 1, num_workers=cfg.worker_count(), save_embeddings=True
+    )
     bare = [bare_steps_per_s(cfg)]
     started = connect(None, cfg)
     master = Master.remote(cfg)
@@ -63,12 +77,12 @@ def bench_service(cfg: Config, iterations: int = 4) -> dict:
         if started:
             ray.shutdown()
     bare.append(bare_steps_per_s(cfg))
-    steps = sum(o["info"].timesteps for o in outs)
-    it_s = np.array([o["iteration_s"] for o in outs])
-    busy = np.array([np.mean(o["busy_s"]) for o in outs])
-    update = np.array([o["update_s"] for o in outs])
-    rollouts = sum(o["rollouts"] for o in outs)
-    embed_bytes = int(outs[0]["embeddings"]["embeddings"].shape[-1]) * 4
+    steps = sum(o.result.timesteps for o in outs)
+    it_s = np.array([o.iteration_s for o in outs])
+    busy = np.array([np.mean(o.busy_s) for o in outs])
+    update = np.array([o.update_s for o in outs])
+    rollouts = sum(o.rollouts for o in outs)
+    embed_bytes = int(outs[0].embeddings["embeddings"].shape[-1]) * 4
     bare_sps = float(np.mean(bare))
     sps = steps / wall
     return {
@@ -86,7 +100,7 @@ def bench_service(cfg: Config, iterations: int = 4) -> dict:
         "master_overhead_frac": float(np.mean(1.0 - busy / it_s)),
         "update_frac": float(np.mean(update / it_s)),
         "dispatch_frac": float(np.mean(1.0 - busy / it_s - update / it_s)),
-        "bytes_per_rollout": sum(o["bytes_returned"] for o in outs) / rollouts,
+        "bytes_per_rollout": sum(o.bytes_returned for o in outs) / rollouts,
         "embedding_bytes": embed_bytes,
         "bytes_target": 2 * embed_bytes + 256,
     }

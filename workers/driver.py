@@ -1,30 +1,55 @@
-"""The training driver: connect to Ray, create the master, loop, log and checkpoint.
+"""The training driver: connect to Ray, run the master, log, checkpoint, survive failures.
 
-``bges-train`` calls :func:`train` after it has validated the config and prepared the run
-directory. Without an address (and no ``RAY_ADDRESS``) a local Ray is started on
-127.0.0.1 with one CPU per worker; with one, the driver joins that cluster (this is how
-``ray job submit`` runs it).
+``bges-train`` (and :func:`bges.train`) call :func:`train` once the config is validated and
+the run directory checked. Without an address (and no ``RAY_ADDRESS``) a local Ray is
+started on loopback with one CPU per worker; with one, the driver joins that cluster (this
+is how ``ray job submit`` runs it).
+
+The loop in :func:`train` reads top to bottom: one ``run_iteration`` call on the master per
+iteration, then :class:`_Run` logs the row, warns, keeps the best policy and checkpoints.
+Failures leave nothing half-done:
+
+- nothing is written to a new run directory until the master is up; a run that fails or is
+  interrupted before its first iteration completes removes the directory it created;
+- SIGINT / SIGTERM end the current iteration, checkpoint it and raise :class:`Interrupted`
+  (the CLI prints one line and exits 130 / 143); a second signal stops at once;
+- if the master actor's process dies, a new master is started from the latest checkpoint
+  (the lost iterations are run again, bit for bit) and the deaths are counted in
+  ``summary.json``; after ``MAX_MASTER_DEATHS`` deaths without a completed iteration in
+  between, :class:`MasterFailed` stops the run.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
 import os
+import shutil
+import signal
+import socket
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 import ray
-from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from ray.exceptions import ActorDiedError, ActorUnavailableError, RayActorError
 
-from bges.checkpoint import save_checkpoint
+from bges.checkpoint import (
+    CheckpointError,
+    latest_checkpoint,
+    load_checkpoint,
+    save_best,
+    save_checkpoint,
+)
 from bges.config import Config, to_toml
-from bges.metrics import RunLog
-from workers.master import Master
+from bges.metrics import RunLog, metrics_row
+from bges.records import ServiceStats
+from workers.master import IterationOutput, Master
+from workers.progress import Progress
 
 log = logging.getLogger("bges")
 
@@ -32,19 +57,74 @@ log = logging.getLogger("bges")
 # given as the node address by the machine's primary address (so its own traffic would
 # leave loopback); any other 127.x.y.z is kept and still routes over the loopback device.
 LOOPBACK_NODE_IP = "127.0.0.2" if sys.platform.startswith("linux") else "127.0.0.1"
+CONNECT_TIMEOUT_S = 10.0  # probe of a cluster address before ray.init
+MAX_MASTER_DEATHS = 3  # in a row, without a completed iteration between them
+MASTER_DIED = (RayActorError, ActorDiedError, ActorUnavailableError)
+
+
+class ConnectError(RuntimeError):
+    """The Ray cluster at the given address cannot be reached or refused us (one line)."""
+
+
+class Interrupted(RuntimeError):
+    """SIGINT or SIGTERM stopped the run after checkpointing ``iteration``."""
+
+    def __init__(self, signum: int, iteration: int, run_dir: Path, wrote: bool):
+        self.signum, self.iteration, self.run_dir, self.wrote = signum, iteration, run_dir, wrote
+        if wrote:
+            message = (
+                f"interrupted at iteration {iteration}; continue with bges-train --resume {run_dir}"
+            )
+        else:
+            message = "interrupted before the first iteration; nothing was written"
+        super().__init__(message)
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + self.signum
+
+
+class MasterFailed(RuntimeError):
+    """The master actor died ``MAX_MASTER_DEATHS`` times in a row (one line)."""
+
+
+# -- connecting -----------------------------------------------------------------------------
+
+
+def _probe(address: str) -> None:
+    """Fail fast, in one line, when nothing listens at a ``host:port`` GCS address."""
+    if address.startswith(("ray://", "http://", "https://")) or address == "auto":
+        return  # Ray Client or a discovered local cluster: ray.init reports on its own
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit():
+        raise ConnectError(f"bad Ray address {address!r}; expected HOST:PORT")
+    try:
+        with socket.create_connection((host, int(port)), timeout=CONNECT_TIMEOUT_S):
+            pass
+    except OSError as err:
+        raise ConnectError(f"cannot reach a Ray cluster at {address}: {err}") from None
 
 
 def connect(address: str | None, cfg: Config) -> bool:
-    """Join a cluster or start a local Ray; returns True when this call started Ray."""
+    """Join a cluster or start a local Ray; returns True when this call started Ray.
+
+    Raises :class:`ConnectError` (one line) when the cluster cannot be reached or refuses
+    the connection (e.g. a missing authentication token).
+    """
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     if ray.is_initialized():
         return False
-    if address or os.environ.get("RAY_ADDRESS"):
-        ray.init(address=address or None, log_to_driver=False)
+    address = address or os.environ.get("RAY_ADDRESS")
+    if address:
+        _probe(address)
+        try:
+            ray.init(address=address, log_to_driver=False, configure_logging=False)
+        except Exception as err:  # noqa: BLE001 - Ray raises many kinds; the user needs one line
+            first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+            raise ConnectError(f"cannot join the Ray cluster at {address}: {first}") from None
         return False
-    num_cpus = max(1, math.ceil(cfg.num_workers * cfg.cpus_per_worker))
     ray.init(
-        num_cpus=num_cpus,
+        num_cpus=max(1, math.ceil(cfg.worker_count() * cfg.cpus_per_worker)),
         include_dashboard=False,
         _node_ip_address=LOOPBACK_NODE_IP,
         log_to_driver=False,
@@ -53,13 +133,40 @@ def connect(address: str | None, cfg: Config) -> bool:
     return True
 
 
-def _setup_logging(run_dir: Path) -> logging.Handler:
-    handler = logging.FileHandler(run_dir / "train.log")
-    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
-    for name in ("bges", "bges.pool"):
-        logging.getLogger(name).addHandler(handler)
-        logging.getLogger(name).setLevel(logging.INFO)
-    return handler
+# -- signals --------------------------------------------------------------------------------
+
+
+class _Signals:
+    """SIGINT / SIGTERM set ``received``; a second one raises KeyboardInterrupt at once."""
+
+    def __init__(self) -> None:
+        self.received: int | None = None
+
+    def _handle(self, signum, frame) -> None:
+        if self.received is not None:
+            raise KeyboardInterrupt
+        self.received = signum
+
+    @contextmanager
+    def installed(self):
+        if sys.platform == "win32" or not _main_thread():
+            yield self
+            return
+        old = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            yield self
+        finally:
+            for s, handler in old.items():
+                signal.signal(s, handler)
+
+
+def _main_thread() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
+
+
+# -- the run directory ----------------------------------------------------------------------
 
 
 def _write_json(path: Path, doc: dict) -> None:
@@ -70,6 +177,121 @@ def _write_json(path: Path, doc: dict) -> None:
 
 def checkpoint_meta(cfg: Config) -> dict:
     return {"config": cfg.to_dict(), "written_at": time.time()}
+
+
+class _Run:
+    """The outputs of one run directory: rows, warnings, best policy, checkpoints, summary."""
+
+    def __init__(self, cfg: Config, run_dir: Path, start_iteration: int, resumed: bool):
+        self.cfg, self.run_dir = cfg, run_dir
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "config.toml").write_text(to_toml(cfg))
+        self.handler = logging.FileHandler(run_dir / "train.log")
+        self.handler.setFormatter(
+            logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s")
+        )
+        for name in ("bges", "bges.pool"):
+            logging.getLogger(name).addHandler(self.handler)
+            logging.getLogger(name).setLevel(logging.INFO)
+        self.runlog = RunLog(
+            run_dir,
+            resume_iteration=start_iteration if resumed else None,
+            save_embeddings=cfg.save_embeddings,
+        )
+        self.done = start_iteration
+        self.prev_wall = self.runlog.rows[-1]["wall_s"] if self.runlog.rows else 0.0
+        self.wall0 = time.perf_counter()
+        finished = [r["eval_return"] for r in self.runlog.rows]
+        self.best = max((r for r in finished if np.isfinite(r)), default=-np.inf)
+        self.summary: dict = {
+            "run_dir": str(run_dir),
+            "iteration": start_iteration,
+            "eval_return": self.runlog.rows[-1]["eval_return"] if self.runlog.rows else None,
+            "best_eval_return": None if self.best == -np.inf else self.best,
+            "worker_failures": 0,
+            "master_restarts": 0,
+            "dropped_pairs": 0,
+            "wd_flat_iterations": 0,
+            "rollouts_per_node": {},
+        }
+
+    def record(self, out: IterationOutput) -> dict:
+        """Log one iteration's row, warnings and counters; keep its policy if it is the best."""
+        r = out.result
+        service = ServiceStats(
+            steps_per_s=r.timesteps / out.iteration_s,
+            wall_s=self.prev_wall + time.perf_counter() - self.wall0,
+            iteration_s=out.iteration_s,
+            rollout_s=out.rollout_s,
+            update_s=out.update_s,
+            worker_failures=out.worker_failures,
+        )
+        row = metrics_row(r, service)
+        self.runlog.log(row, out.embeddings)
+        if out.worker_failures:
+            log.warning(
+                "iteration %d: %d worker failure(s), chunks re-dispatched",
+                r.iteration,
+                out.worker_failures,
+            )
+        if r.wd_flat:
+            log.warning(
+                "iteration %d: every behaviour score tied (the WD dual kept p = 0, λ1 ≡ 0): "
+                "the β term had no effect",
+                r.iteration,
+            )
+        if r.dropped_pairs:
+            log.warning(
+                "iteration %d: dropped %d pair(s) with a non-finite return",
+                r.iteration,
+                r.dropped_pairs,
+            )
+        s = self.summary
+        for node, n in out.rollouts_per_node.items():
+            s["rollouts_per_node"][node] = s["rollouts_per_node"].get(node, 0) + n
+        s["worker_failures"] += out.worker_failures
+        s["dropped_pairs"] += r.dropped_pairs
+        s["wd_flat_iterations"] += r.wd_flat
+        if np.isfinite(r.eval_return) and r.eval_return > self.best:
+            self.best = r.eval_return
+            meta = checkpoint_meta(self.cfg)
+            save_best(self.run_dir, r.iteration, out.policy, r.eval_return, meta)
+            s["best_eval_return"] = r.eval_return
+        self.done = r.iteration
+        s.update(iteration=r.iteration, eval_return=r.eval_return)
+        return row
+
+    def checkpoint(self, state: dict) -> None:
+        save_checkpoint(self.run_dir, self.done, state, checkpoint_meta(self.cfg))
+
+    def rewind(self, iteration: int) -> None:
+        """Forget the rows after ``iteration`` (a restarted master continues from there)."""
+        self.runlog.truncate(iteration)
+        self.done = iteration
+        self.prev_wall = self.runlog.rows[-1]["wall_s"] if self.runlog.rows else 0.0
+        self.wall0 = time.perf_counter()
+
+    def close(self, worker_locations: list | None) -> None:
+        if worker_locations is not None:
+            self.summary["worker_locations"] = worker_locations
+            _write_json(self.run_dir / "summary.json", self.summary)
+        self.runlog.close()
+        for name in ("bges", "bges.pool"):
+            logging.getLogger(name).removeHandler(self.handler)
+        self.handler.close()
+
+
+# -- the loop -------------------------------------------------------------------------------
+
+
+def _restart_point(run_dir: Path, state: dict | None, start: int) -> tuple[dict | None, int]:
+    """State and iteration a new master continues from: the latest checkpoint, else the
+    state this call started with."""
+    try:
+        iteration, latest, _ = load_checkpoint(latest_checkpoint(run_dir))
+    except CheckpointError:
+        return state, start
+    return (latest, iteration) if iteration >= start else (state, start)
 
 
 def train(
@@ -83,127 +305,98 @@ def train(
     init: dict | None = None,
     progress: bool = True,
 ) -> dict:
-    """Run iterations ``start_iteration … cfg.iterations − 1``; returns a summary dict.
+    """Run iterations ``start_iteration + 1 … cfg.iterations``; returns the summary dict.
 
+    ``state``/``start_iteration``: a checkpoint to resume from (None/0 for a new run).
     ``init`` (from :func:`bges.cli.load_init`) warm-starts a new run: its ``theta`` and
     ``obs_stat`` replace the random θ_0 and the empty observation statistics.
+
+    Raises:
+        ConnectError: the cluster at ``address`` cannot be joined (nothing written).
+        Interrupted: SIGINT/SIGTERM; the last completed iteration is checkpointed.
+        MasterFailed: the master died ``MAX_MASTER_DEATHS`` times in a row.
     """
     run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.toml").write_text(to_toml(cfg))
-    handler = _setup_logging(run_dir)
-    started = connect(address, cfg)
-    runlog = RunLog(
-        run_dir,
-        resume_iteration=start_iteration if state is not None else None,
-        save_embeddings=cfg.save_embeddings,
-    )
-    wall0 = time.perf_counter()
-    prev_wall = runlog.rows[-1]["wall_s"] if runlog.rows else 0.0
-    master = Master.remote(cfg, state, expert, init)
-    console = Console(stderr=True)
-    columns = [
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        TextColumn("it {task.completed:.0f}/{task.total:.0f}"),
-        TextColumn("eval {task.fields[eval]:>9}"),
-        TextColumn("WD {task.fields[wd]:>8}"),
-        TextColumn("{task.fields[sps]:>7} steps/s"),
-        TimeElapsedColumn(),
-        TextColumn("ETA"),
-        TimeRemainingColumn(),
-    ]
-    summary: dict = {
-        "run_dir": str(run_dir),
-        "iteration": start_iteration,
-        "eval_return": None,
-        "worker_failures": 0,
-        "dropped_pairs": 0,
-        "wd_flat_iterations": 0,
-        "rollouts_per_node": {},
-    }
-    log.info("run %s: iterations %d..%d", run_dir, start_iteration, cfg.iterations - 1)
-    if init is not None:  # the CLI passes none for a resumed run
-        log.info("warm start from %s", init["checkpoint"])
+    created = not run_dir.exists() or not any(run_dir.iterdir())
+    signals = _Signals()
+    run: _Run | None = None
+    started = False
+    master = None
+    locations = None
     try:
-        with Progress(*columns, console=console, disable=not progress, transient=False) as bar:
-            task = bar.add_task(
-                cfg.env, total=cfg.iterations, completed=start_iteration, eval="-", wd="-", sps="-"
-            )
-            for it in range(start_iteration, cfg.iterations):
-                out = ray.get(master.run_iteration.remote())
-                info = out["info"]
-                row = {
-                    "iteration": info.iteration,
-                    "timesteps_total": out["timesteps_total"],
-                    "eval_return": info.eval_return,
-                    "reward_mean": info.reward_mean,
-                    "reward_max": info.reward_max,
-                    "wd_mean": info.wd_mean,
-                    "wd_estimate": info.wd_estimate,
-                    "grad_norm": info.grad_norm,
-                    "beta": info.beta,
-                    "wd_flat": info.wd_flat,
-                    "steps_per_s": info.timesteps / out["iteration_s"],
-                    "wall_s": prev_wall + time.perf_counter() - wall0,
-                    "iteration_s": out["iteration_s"],
-                    "rollout_s": out["rollout_s"],
-                    "update_s": out["update_s"],
-                    "dropped_pairs": info.dropped_pairs,
-                    "worker_failures": out["worker_failures"],
-                }
-                runlog.log(row, out["embeddings"])
-                if out["worker_failures"]:
-                    log.warning(
-                        "iteration %d: %d worker failure(s), chunks re-dispatched",
-                        it,
-                        out["worker_failures"],
-                    )
-                if info.wd_flat:
-                    log.warning(
-                        "iteration %d: every behaviour score tied (the WD dual kept p = 0, "
-                        "λ1 ≡ 0): the β term had no effect",
-                        it,
-                    )
-                if info.dropped_pairs:
-                    log.warning(
-                        "iteration %d: dropped %d pair(s) with a non-finite return",
-                        it,
-                        info.dropped_pairs,
-                    )
-                for node, n in out["rollouts_per_node"].items():
-                    summary["rollouts_per_node"][node] = (
-                        summary["rollouts_per_node"].get(node, 0) + n
-                    )
-                summary["worker_failures"] += out["worker_failures"]
-                summary["dropped_pairs"] += info.dropped_pairs
-                summary["wd_flat_iterations"] += info.wd_flat
-                done = it + 1
-                if done % cfg.checkpoint_every == 0 or done == cfg.iterations:
-                    save_checkpoint(
-                        run_dir, done, ray.get(master.state_dict.remote()), checkpoint_meta(cfg)
-                    )
-                bar.update(
-                    task,
-                    completed=done,
-                    eval=f"{info.eval_return:.1f}",
-                    wd=f"{info.wd_mean:.3g}",
-                    sps=f"{row['steps_per_s']:.0f}",
+        with signals.installed():
+            started = connect(address, cfg)
+            workers = cfg.worker_count(ray.cluster_resources().get("CPU"))
+            actor_cfg = dataclasses.replace(cfg, num_workers=workers)  # "auto" resolved
+            master = Master.remote(actor_cfg, state, expert, init)
+            locations = ray.get(master.worker_locations.remote())  # up, or raises here
+            if signals.received is None:
+                run = _Run(cfg, run_dir, start_iteration, resumed=state is not None)
+                log.info(
+                    "run %s: iterations %d..%d on %d workers",
+                    run_dir,
+                    start_iteration + 1,
+                    cfg.iterations,
+                    workers,
                 )
-                if progress and not console.is_terminal:
-                    console.print(
-                        f"it {done}/{cfg.iterations} eval {info.eval_return:.2f} "
-                        f"wd {info.wd_mean:.3g} steps/s {row['steps_per_s']:.0f}"
-                    )
-                summary.update(iteration=done, eval_return=info.eval_return)
-        summary["worker_locations"] = ray.get(master.worker_locations.remote())
-        _write_json(run_dir / "summary.json", summary)
+                if init is not None:
+                    log.info("warm start from %s", init["checkpoint"])
+            deaths = 0
+            with Progress(cfg, start_iteration, enabled=progress) as bar:
+                while run is not None and run.done < cfg.iterations and signals.received is None:
+                    try:
+                        out = ray.get(master.run_iteration.remote())
+                    except MASTER_DIED as err:
+                        deaths += 1
+                        run.summary["master_restarts"] += 1
+                        if deaths >= MAX_MASTER_DEATHS:
+                            raise MasterFailed(
+                                f"the master actor died {deaths} times in a row "
+                                f"({type(err).__name__}); the run stopped after iteration "
+                                f"{run.done}; continue with bges-train --resume {run_dir}"
+                            ) from None
+                        state, start_iteration = _restart_point(run_dir, state, start_iteration)
+                        log.warning(
+                            "the master actor died (%s); restarting it from iteration %d",
+                            type(err).__name__,
+                            start_iteration,
+                        )
+                        run.rewind(start_iteration)
+                        master = Master.remote(actor_cfg, state, expert, init)
+                        continue
+                    deaths = 0
+                    row = run.record(out)
+                    if run.done % cfg.checkpoint_every == 0 or run.done == cfg.iterations:
+                        run.checkpoint(ray.get(master.state_dict.remote()))
+                    bar.update(row)
+            if run is not None and signals.received is not None and run.done > start_iteration:
+                run.checkpoint(ray.get(master.state_dict.remote()))
+            locations = ray.get(master.worker_locations.remote())
+    except BaseException:
+        if run is not None:
+            run.close(None)
+            run = None
+        if created and not _has_iterations(run_dir):
+            shutil.rmtree(run_dir, ignore_errors=True)
+        raise
     finally:
-        runlog.close()
-        ray.kill(master)
-        for name in ("bges", "bges.pool"):
-            logging.getLogger(name).removeHandler(handler)
-        handler.close()
+        if master is not None:
+            ray.kill(master)
         if started:
             ray.shutdown()
-    return summary
+    if run is None:  # a signal during start-up
+        if created:
+            shutil.rmtree(run_dir, ignore_errors=True)
+        raise Interrupted(signals.received or signal.SIGINT, start_iteration, run_dir, False)
+    run.close(locations)
+    if signals.received is not None:
+        if run.done == start_iteration and created:  # no iteration completed: no run
+            shutil.rmtree(run_dir, ignore_errors=True)
+            raise Interrupted(signals.received, run.done, run_dir, False)
+        raise Interrupted(signals.received, run.done, run_dir, True)
+    return run.summary
+
+
+def _has_iterations(run_dir: Path) -> bool:
+    """Whether a run directory holds a checkpoint (so it is worth keeping)."""
+    return (run_dir / "checkpoints").is_dir() and any((run_dir / "checkpoints").glob("ckpt-*"))

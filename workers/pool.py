@@ -1,6 +1,6 @@
 """The worker pool: chunked dispatch with ``ray.wait`` and re-dispatch on worker failure.
 
-:meth:`WorkerPool.evaluate` is the whole distributed part of an iteration. It puts the
+:meth:`WorkerPool.rollout` is the whole distributed part of an iteration. It puts the
 iteration's :class:`~bges.strategy.Ask` in the object store once, keeps ``INFLIGHT`` small
 tasks queued on every worker so none waits for the slowest (no static split), and when a
 worker process dies (Ray restarts it, ``max_restarts=-1``) puts that worker's unfinished
@@ -68,7 +68,7 @@ class WorkerPool:
         size = self.cfg.chunk_pairs or math.ceil(num_pairs / (len(self.workers) * 16))
         return [np.arange(s, min(s + size, num_pairs)) for s in range(0, num_pairs, size)]
 
-    def evaluate(self, ask: Ask) -> tuple[Results, PoolStats]:
+    def rollout(self, ask: Ask) -> tuple[Results, PoolStats]:
         """Roll out θ_t ± σε_k for every pair and θ_t itself; blocks until all are done."""
         start = time.perf_counter()
         stats = PoolStats(busy_s=[0.0] * len(self.workers))

@@ -16,7 +16,7 @@ import ray
 from bges.config import Config
 from bges.embeddings import get_embedding
 from bges.noise import NoiseTable
-from bges.rollout import build_policy, evaluate_center, evaluate_pairs, make_env
+from bges.rollout import build_policy, rollout_center, rollout_pairs, run_env
 from bges.strategy import Ask
 
 
@@ -28,7 +28,7 @@ class RolloutWorker:
         # ``noise`` arrives as a read-only array backed by this node's object store.
         self.cfg = cfg
         self.index = worker_index
-        self.env = make_env(cfg.env, cfg.horizon)
+        self.env = run_env(cfg)
         self.policy = build_policy(cfg)
         self.noise = NoiseTable(noise, self.policy.num_params)
         self.embedding = get_embedding(cfg.embedding)
@@ -48,7 +48,7 @@ class RolloutWorker:
     def run_pairs(self, ask: Ask, pair_ids: np.ndarray) -> dict:
         """Antithetic rollouts for ``pair_ids``; arrays in that order plus the busy time."""
         start = time.perf_counter()
-        out = evaluate_pairs(
+        out = rollout_pairs(
             self.env, self.policy, self.noise, ask, pair_ids, self.cfg.horizon, self.embedding
         )
         out["busy_s"] = time.perf_counter() - start
@@ -57,6 +57,6 @@ class RolloutWorker:
     def run_center(self, ask: Ask) -> dict:
         """Roll out the unperturbed θ_t (eval return and its embedding)."""
         start = time.perf_counter()
-        out = evaluate_center(self.env, self.policy, ask, self.cfg.horizon, self.embedding)
+        out = rollout_center(self.env, self.policy, ask, self.cfg.horizon, self.embedding)
         out["busy_s"] = time.perf_counter() - start
         return out

@@ -1,0 +1,75 @@
+"""Typed per-iteration records: what one iteration reports, and the one source of its names.
+
+:class:`IterationResult` is what the algorithm's ``tell`` returns; :class:`ServiceStats`
+what the service measures around it (rollout and update times, worker failures). A row of
+``metrics.parquet``, the TensorBoard tags and the metrics reference in the docs are the
+fields of both, in this order (:data:`METRIC_COLUMNS`, :func:`metric_docs`).
+
+Iterations are counted from 1: the row with ``iteration = N`` is the N-th iteration, and
+checkpoint ``ckpt-N`` holds the state after it (``summary.json`` and the progress bar count
+the same way).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+__all__ = ["METRIC_COLUMNS", "IterationResult", "ServiceStats", "metric_docs"]
+
+
+def _metric(doc: str) -> Any:
+    return field(metadata={"doc": doc})
+
+
+@dataclass(frozen=True)
+class IterationResult:
+    """One iteration of an algorithm (Alg. 7 for BGES), as ``tell`` reports it."""
+
+    iteration: int = _metric("iteration number, counted from 1")
+    timesteps_total: int = _metric("environment steps of the run so far, this iteration's included")
+    timesteps: int = _metric("environment steps of this iteration (perturbed and eval rollouts)")
+    eval_return: float = _metric(
+        "mean return of the unperturbed policy θ_t over `eval_episodes` episodes"
+    )
+    reward_mean: float = _metric("mean return of the iteration's perturbed policies")
+    reward_max: float = _metric("best return of the iteration's perturbed policies")
+    wd_estimate: float = _metric(
+        "behavioural distance of the perturbed policies to the reference set: the "
+        "regulariser's estimate after its update (for `wd` the WD_γ lower bound, which the "
+        "per-policy scores average to); 0 for ES"
+    )
+    wd_flat: int = _metric(
+        "1 when every perturbed policy got the same behaviour score, so the β term had no "
+        "effect (for `wd`: the dual update kept p = 0, λ1 ≡ 0); else 0"
+    )
+    grad_norm: float = _metric("norm of the ES gradient of the update")
+    beta: float = _metric("β used in this update (moves with `beta_schedule`)")
+    dropped_pairs: int = _metric("antithetic pairs left out for a non-finite return or embedding")
+
+
+@dataclass(frozen=True)
+class ServiceStats:
+    """What the service measured around one iteration."""
+
+    steps_per_s: float = _metric("environment steps per second of wall time, this iteration")
+    wall_s: float = _metric("wall time of the run so far, in seconds")
+    iteration_s: float = _metric("wall time of this iteration (rollouts + update)")
+    rollout_s: float = _metric("wall time of the rollouts on the workers, dispatch included")
+    update_s: float = _metric("wall time of the master's update (tell)")
+    worker_failures: int = _metric("rollout tasks re-dispatched because a worker died")
+
+
+METRIC_COLUMNS = tuple(
+    f.name for cls in (IterationResult, ServiceStats) for f in dataclasses.fields(cls)
+)
+
+
+def metric_docs() -> list[tuple[str, str]]:
+    """(column, meaning) of every metrics column, in column order."""
+    return [
+        (f.name, f.metadata["doc"])
+        for cls in (IterationResult, ServiceStats)
+        for f in dataclasses.fields(cls)
+    ]

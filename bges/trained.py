@@ -1,0 +1,107 @@
+"""A trained policy from a run directory: load it, roll it out, save an expert file.
+
+:func:`load_policy` gives a callable policy (observation → action, with the observation
+normalisation it was trained with), as ``bges-eval`` rolls out and as a user would deploy
+it; :func:`run_episodes` rolls a checkpoint's policy out in one process.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from bges.checkpoint import best_dir, latest_checkpoint, load_checkpoint
+from bges.config import Config, from_mapping, validate
+from bges.embeddings import get_embedding
+from bges.policies import RunningStat
+from bges.rollout import build_policy, rollout, run_env
+
+
+def policy_from_state(state: dict, cfg: Config) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(θ, obs mean, obs std) from a strategy state dict, as the master would use them."""
+    stat = RunningStat.from_array(np.asarray(state["obs_stat"]))
+    return np.asarray(state["theta"], dtype=np.float64), *stat.normalization(cfg.obs_norm)
+
+
+@dataclass
+class TrainedPolicy:
+    """A deterministic trained policy: ``policy(obs) -> action``.
+
+    ``obs`` is a raw observation ``(obs_dim,)`` or a batch ``(n, obs_dim)``; it is
+    normalised with ``obs_mean``, ``obs_std`` and the action clipped to the action space,
+    exactly as in training. ``predict`` is the same call (Stable-Baselines3's name).
+    """
+
+    config: Config
+    theta: np.ndarray  # (P,)
+    obs_mean: np.ndarray  # (obs_dim,)
+    obs_std: np.ndarray  # (obs_dim,)
+    iteration: int  # the checkpoint's iteration
+    checkpoint: Path
+
+    def __post_init__(self) -> None:
+        self._policy = build_policy(self.config)
+        self._policy.set_params(self.theta)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs, dtype=np.float64)
+        norm = (obs - self.obs_mean) / self.obs_std
+        if norm.ndim == 1:
+            return self._policy.act(norm)
+        return np.stack([self._policy.act(o) for o in norm])
+
+    predict = __call__
+
+
+def load_policy(run_dir: str | Path, best: bool = False) -> TrainedPolicy:
+    """The policy of a run's latest checkpoint, or with ``best`` the one with the best eval
+    return (``checkpoints/best``). Raises :class:`~bges.checkpoint.CheckpointError`."""
+    ckpt = best_dir(Path(run_dir)) if best else latest_checkpoint(Path(run_dir))
+    iteration, state, meta = load_checkpoint(ckpt)
+    cfg = validate(from_mapping(meta["config"]))
+    theta, mean, std = policy_from_state(state, cfg)
+    return TrainedPolicy(cfg, theta, mean, std, iteration, ckpt)
+
+
+def run_episodes(
+    cfg: Config, state: dict, episodes: int, seed: int, embedding: str | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rollouts of the state's θ with env seeds seed, seed+1, …
+
+    Returns (returns ``(episodes,)``, embeddings ``(episodes, k)`` float32) where the
+    embedding is ``embedding`` or the run's own.
+    """
+    env = run_env(cfg)
+    policy = build_policy(cfg)
+    theta, mean, std = policy_from_state(state, cfg)
+    emb = get_embedding(embedding or cfg.embedding)
+    try:
+        runs = [
+            rollout(env, policy, theta, mean, std, cfg.horizon, seed + i, emb)
+            for i in range(episodes)
+        ]
+    finally:
+        env.close()
+    return np.array([r.reward for r in runs]), np.array([r.embedding for r in runs])
+
+
+def save_expert(path, cfg: Config, state: dict, returns, embeddings, embedding: str) -> None:
+    """An expert file for imitation: its embedded trajectories plus the policy that made them.
+
+    Only ``embeddings`` is read by training (``expert = PATH``); θ and the normalisation
+    are kept so the expert can be rolled out again.
+    """
+    theta, mean, std = policy_from_state(state, cfg)
+    np.savez_compressed(
+        path,
+        embeddings=np.asarray(embeddings, dtype=np.float32),
+        returns=np.asarray(returns),
+        theta=theta,
+        obs_mean=mean,
+        obs_std=std,
+        env=np.array(cfg.env),
+        embedding=np.array(embedding),
+        horizon=np.array(cfg.horizon),
+    )
