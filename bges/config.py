@@ -101,10 +101,10 @@ class Config:
     num_features: int = _key(1000, "D random features of λ1, λ2 (B.2: 1000)")
     dual_steps: int = _key(1000, "warm-started Alg. 1 steps per iteration (B.2: 100)")
     dual_warm_start: str = _key(
-        "function",
-        "how Alg. 1 starts each iteration: `function` (the previous λ1, λ2 as the same "
-        "functions of the embedding), `relative` (the previous coefficients in a frame refitted "
-        "to the new data: λ moves with the data), `none` (from 0)",
+        "relative",
+        "how Alg. 1 starts each iteration: `relative` (the previous coefficients in a frame "
+        "refitted to the new data: λ moves with the data), `function` (the previous λ1, λ2 "
+        "as the same functions of the embedding), `none` (from 0)",
     )
     num_prev: int = _key(2, "reference set: embeddings of the previous k policies (B.2: 2)")
     expert: str = _key(

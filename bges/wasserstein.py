@@ -11,18 +11,18 @@ one-shot estimator :func:`estimate_wd` live in :mod:`bges.dual`; costs and frame
 
 Warm start (Alg. 7), three ways (``warm_start``):
 
-- ``"function"`` (default): each update starts from the previous test functions, kept the
-  same functions of the embedding. The frame is kept while the new data's pooled centre
-  stays within ``FRAME_SHIFT`` = 0.5 radii of it and its radius within a factor
-  ``FRAME_STRETCH`` = 1.5; only the cost scale a then moves, and p·a_old/a_new keeps λ
-  exact in cost units. When the data leaves the frame, a new one is fitted and p is
-  re-fitted in it by least squares at the update's points, so λ1 and λ2 keep their values
-  there.
-- ``"relative"``: every update fits a new frame to its own data and keeps p (times
+- ``"relative"`` (default): every update fits a new frame to its own data and keeps p (times
   a_old/a_new), so λ keeps its values at corresponding points of the data's frame — the
-  potential moves with the pooled centre and radius. This is how bges warm-started before
-  0.2; it is not the same function of the embedding, but on the Point maze it is the variant
-  that escapes the trap most often (``results/point``).
+  potential moves with the pooled centre and radius, as μ and ν move together from one BGES
+  iteration to the next. It is not the same function of the embedding, but it is the variant
+  with which BGES escapes the Point and Swimmer traps (``results/point``,
+  ``results/swimmer``).
+- ``"function"``: each update starts from the previous test functions as the same
+  functions of the embedding. The frame is kept while the new data's pooled centre stays
+  within ``FRAME_SHIFT`` = 0.5 radii of it and its radius within a factor ``FRAME_STRETCH``
+  = 1.5; only the cost scale a then moves, and p·a_old/a_new keeps λ exact in cost units.
+  When the data leaves the frame, a new one is fitted and p is re-fitted in it by least
+  squares at the update's points, so λ1 and λ2 keep their values there.
 - ``"none"``: every update starts from p = 0.
 
 Which candidate is kept. After the ascent, the update keeps the best of its end point, its
@@ -126,7 +126,7 @@ class WassersteinRegularizer:
         beta1, beta2, eps: Adam constants.
         max_pairs: largest n·m optimised on the full product; beyond it, minibatches.
         batch_size: rows and columns of a minibatch block.
-        warm_start: ``"function"`` (default), ``"relative"`` or ``"none"`` (see the module
+        warm_start: ``"relative"`` (default), ``"function"`` or ``"none"`` (see the module
             docstring); True and False mean ``"function"`` and ``"none"``.
         relative_gamma: if True, ``gamma`` is in standardised units, i.e. a fraction of each
             update's mean pairwise cost a (WD_{γ·a} is estimated); scale-free, e.g. for
@@ -154,7 +154,7 @@ class WassersteinRegularizer:
         eps: float = 1e-8,
         max_pairs: int = MAX_PAIRS,
         batch_size: int = BATCH_SIZE,
-        warm_start: str | bool = "function",
+        warm_start: str | bool = "relative",
         relative_gamma: bool = False,
     ) -> None:
         if int(input_dim) != input_dim or input_dim < 1:

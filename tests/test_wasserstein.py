@@ -311,7 +311,7 @@ def test_a_warm_start_keeps_the_test_functions_the_same_functions():
     their values at the update's own points (p re-fitted in the new frame)."""
     rng = np.random.default_rng(12)
     x, y = rng.standard_normal((80, 5)), rng.standard_normal((160, 5)) + 0.5
-    reg = WassersteinRegularizer(5, gamma=0.5, num_features=300, steps=200)
+    reg = WassersteinRegularizer(5, gamma=0.5, num_features=300, steps=200, warm_start="function")
     reg.update(x, y)
     probe = 1.5 * rng.standard_normal((30, 5))
     before = reg.lambda1(probe), reg.lambda2(probe)
@@ -337,11 +337,32 @@ def test_a_warm_start_keeps_the_test_functions_the_same_functions():
     np.testing.assert_allclose(reg.lambda2(points), at_points[1], rtol=1e-6, atol=1e-6)
 
 
+def test_a_relative_warm_start_moves_the_test_functions_with_the_data():
+    """warm_start = "relative" (the default): after the data moves by an affine map z ↦ 2z + 3,
+    an update with zero steps gives λ1, λ2 at the moved points the values they had at the
+    original ones (the potentials follow the data's frame), not the same functions."""
+    rng = np.random.default_rng(13)
+    x, y = rng.standard_normal((80, 5)), rng.standard_normal((160, 5)) + 0.5
+    reg = WassersteinRegularizer(5, gamma=0.5, num_features=300, steps=200)
+    assert reg.warm_start == "relative"
+    reg.update(x, y)
+    probe = 1.5 * rng.standard_normal((30, 5))
+    before = reg.lambda1(probe), reg.lambda2(probe)
+    reg.steps = 0
+    reg.update(2.0 * x + 3.0, 2.0 * y + 3.0)
+    assert reg.kept == "ascent"
+    np.testing.assert_allclose(reg.lambda1(2.0 * probe + 3.0), before[0], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(reg.lambda2(2.0 * probe + 3.0), before[1], rtol=1e-9, atol=1e-9)
+    assert not np.allclose(reg.lambda1(probe), before[0], atol=1e-3)
+    with pytest.raises(ValueError, match="warm_start"):
+        WassersteinRegularizer(5, warm_start="hot")
+
+
 def test_an_update_that_keeps_p_zero_is_flagged_flat():
     """Test functions fitted on one sample can score a fresh sample worse than p = 0; the
     update then keeps p = 0, every WD score ties and the regulariser says so."""
     rng = np.random.default_rng(0)
-    reg = WassersteinRegularizer(5, gamma=0.5, num_features=300, steps=200)
+    reg = WassersteinRegularizer(5, gamma=0.5, num_features=300, steps=200, warm_start="function")
     reg.update(rng.normal(0, 1, (80, 5)), rng.normal(0.5, 1, (160, 5)))
     assert not reg.flat and reg.kept == "ascent"
     reg.steps = 0
@@ -378,7 +399,9 @@ def test_state_dict_round_trip_continues_bit_for_bit():
         (rng.standard_normal((40, 5)), rng.standard_normal((60, 5)) + 0.3 * k) for k in range(3)
     ]
     data.append((data[2][0] + 6.0, data[2][1] + 6.0))  # leaves the feature frame
-    a = WassersteinRegularizer(5, gamma=0.3, num_features=200, steps=30, seed=4, max_pairs=1000)
+    a = WassersteinRegularizer(
+        5, gamma=0.3, num_features=200, steps=30, seed=4, max_pairs=1000, warm_start="function"
+    )
     a.update(*data[0])
     state = a.state_dict()
     for key, val in state.items():  # arrays and JSON-able scalars only
@@ -388,6 +411,7 @@ def test_state_dict_round_trip_continues_bit_for_bit():
     )
     b = WassersteinRegularizer(5, num_features=200, seed=4)
     b.load_state_dict(restored_state)
+    assert b.warm_start == "function"
     np.testing.assert_array_equal(b.scores(data[0][0]), a.scores(data[0][0]))
     for x, y in data[1:]:  # minibatch mode (n·m > max_pairs) uses the restored update count
         assert b.update(x, y) == a.update(x, y)
