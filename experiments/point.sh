@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Deceptive Point (App. B.2): BGES vs ES on seeds 0-4, and the Fig. 10 ablations of BGES
-# (embeddings final state / reward-to-go; 1 and 5 previous policies). One bges-train run each,
+# (embeddings final state / reward-to-go; 1 and 5 previous policies), and BGES with the
+# function-preserving or the cold warm start of the dual (function, cold). One bges-train run each,
 # sequentially (each uses both cores); finished runs are skipped.
 # Usage: [VARIANTS="bges es"] experiments/point.sh [SEEDS...] [-- SETS...]
 set -euo pipefail
@@ -17,6 +18,8 @@ for variant in "${variants[@]}"; do
             final) args=(--set embedding=final_state) ;;
             prev1) args=(--set num_prev=1) ;;
             prev5) args=(--set num_prev=5) ;;
+            function) args=(--set dual_warm_start=function) ;;
+            cold) args=(--set dual_warm_start=none) ;;
         esac
         train point "runs/point/$variant-s$seed" "$seed" "${args[@]}"
     done

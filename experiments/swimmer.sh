@@ -6,7 +6,8 @@
 # imitation config's step sizes σ = 0.01, η = 0.1 (App. B.3) instead of σ = η = 0.02 (b3steps
 # for BGES, es-b3steps, hellinger-b3steps, kl-b3steps for the baselines), and with the
 # `states` embedding standardised by the running observation statistics (obsnorm for BGES,
-# hellinger-obsnorm, kl-obsnorm). One
+# hellinger-obsnorm, kl-obsnorm), and BGES with the function-preserving and the cold warm start
+# of the dual instead of the relative one (function, cold). One
 # bges-train run each, sequentially (each uses both cores); finished runs are skipped.
 # Usage: [VARIANTS="bges es"] experiments/swimmer.sh [SEEDS...] [-- SETS...]
 set -euo pipefail
@@ -31,6 +32,8 @@ for variant in "${variants[@]}"; do
             es-b3steps) args=(--set algo=es "${b3steps[@]}") ;;
             *-b3steps) args=(--set "regularizer=${variant%-b3steps}" "${b3steps[@]}") ;;
             obsnorm) args=(--set embedding_norm=obs) ;;
+            function) args=(--set dual_warm_start=function) ;;
+            cold) args=(--set dual_warm_start=none) ;;
             *-obsnorm) args=(--set "regularizer=${variant%-obsnorm}" --set embedding_norm=obs) ;;
             *) args=(--set "regularizer=$variant") ;;
         esac

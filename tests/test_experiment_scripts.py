@@ -82,7 +82,10 @@ def _run_script(tmp_path, stub_path, name: str, variants: str, seed: str) -> lis
 
 
 def test_swimmer_variants_map_to_their_settings(tmp_path, stub_path):
-    variants = "bges es kl beta25 kl-beta25 b3steps es-b3steps hellinger-b3steps obsnorm kl-obsnorm"
+    variants = (
+        "bges es kl beta25 kl-beta25 b3steps es-b3steps hellinger-b3steps obsnorm kl-obsnorm "
+        "function cold"
+    )
     calls = _run_script(tmp_path, stub_path, "swimmer.sh", variants, "3")
     steps = "--set sigma=0.01 --set lr=0.1"
     norm = "--set embedding_norm=obs"
@@ -102,6 +105,9 @@ def test_swimmer_variants_map_to_their_settings(tmp_path, stub_path):
         f"--config swimmer --set seed=3 {norm} --out runs/swimmer/obsnorm-s3 {tail}",
         f"--config swimmer --set seed=3 --set regularizer=kl {norm} "
         f"--out runs/swimmer/kl-obsnorm-s3 {tail}",
+        f"--config swimmer --set seed=3 --set dual_warm_start=function "
+        f"--out runs/swimmer/function-s3 {tail}",
+        f"--config swimmer --set seed=3 --set dual_warm_start=none --out runs/swimmer/cold-s3 {tail}",
     ]
 
 
