@@ -10,20 +10,19 @@ the hundreds. Two numbers are reported, each the median over ``repeats`` runs:
     with a stand-in ``eps`` of shape (80, P = 1000) (the ES module itself lives elsewhere);
 (b) ``estimate_wd_ms``: ``estimate_wd(x, y, gamma=1.0, num_features=1000, steps=100)``.
 
-BLAS is pinned to one thread while timing when the OpenBLAS library that NumPy loaded can
-be found (``blas_threads`` in the result says what was in force).
+BLAS is pinned to one thread while timing, with threadpoolctl (``blas_threads`` in the
+result says what was in force).
 """
 
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import platform
-import re
 import time
 from collections.abc import Iterator
 
 import numpy as np
+from threadpoolctl import threadpool_info, threadpool_limits
 
 from bges.wasserstein import WassersteinRegularizer, estimate_wd
 
@@ -39,42 +38,13 @@ SIGMA = 0.02
 BETA = 0.5
 
 
-def _openblas_thread_control() -> tuple[object, object] | None:
-    """(set, get) thread functions of the OpenBLAS NumPy loaded, or None if not found."""
-    try:
-        with open("/proc/self/maps") as maps:
-            paths = sorted(set(re.findall(r"(/\S*openblas\S*\.so\S*)", maps.read())))
-    except OSError:
-        return None
-    for path in paths:
-        try:
-            lib = ctypes.CDLL(path)
-        except OSError:
-            continue
-        for prefix in ("scipy_openblas", "openblas"):
-            for suffix in ("64_", ""):
-                setter = getattr(lib, f"{prefix}_set_num_threads{suffix}", None)
-                getter = getattr(lib, f"{prefix}_get_num_threads{suffix}", None)
-                if setter is not None and getter is not None:
-                    getter.restype = ctypes.c_int
-                    return setter, getter
-    return None
-
-
 @contextlib.contextmanager
 def _single_blas_thread() -> Iterator[int | None]:
-    """Pin OpenBLAS to one thread inside the block; yields the thread count in force."""
-    control = _openblas_thread_control()
-    if control is None:
-        yield None
-        return
-    setter, getter = control
-    before = int(getter())
-    setter(1)
-    try:
-        yield int(getter())
-    finally:
-        setter(before)
+    """Pin the BLAS NumPy uses to one thread inside the block (threadpoolctl); yields the
+    thread count in force (None when no BLAS library was found)."""
+    with threadpool_limits(limits=1, user_api="blas"):
+        blas = [info["num_threads"] for info in threadpool_info() if info["user_api"] == "blas"]
+        yield max(blas) if blas else None
 
 
 def _reward_to_go(rng: np.random.Generator, num: int, drift: float) -> np.ndarray:

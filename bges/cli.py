@@ -67,6 +67,11 @@ def train_main(argv: list[str] | None = None) -> int:
         )
     except (UsageError, ConfigError) as err:
         return _fail("bges-train", str(err))
+    except KeyboardInterrupt:
+        print(
+            "bges-train: interrupted before the run started; nothing was written", file=sys.stderr
+        )
+        return 130
     from workers.driver import ConnectError, Interrupted, MasterFailed, train
 
     try:

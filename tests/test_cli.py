@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import shutil
 import subprocess
+import time
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -47,6 +48,25 @@ def test_bad_input_is_one_line_and_exit_2(capsys, tmp_path, args, needle):
     out = tmp_path / "run"
     _one_line_error(capsys, train_main([*args, "--out", str(out)]), needle)
     assert not out.exists()  # nothing created
+
+
+def test_bad_runs_are_refused_before_ray_starts_and_leave_nothing(capsys, tmp_path):
+    """A discrete env, an --out that is a file or inside one, an unreachable cluster: one
+    line, exit 2, nothing created (and, for the address, within a bounded time)."""
+    afile = tmp_path / "afile"
+    afile.write_text("keep")
+    cases = [
+        (["--set", "env=CartPole-v1", "--out", str(tmp_path / "c")], "continuous (Box) action"),
+        (["--out", str(afile)], "is a file; give --out a folder"),
+        (["--out", str(afile / "run")], f"{afile} is a file"),
+        (["--address", "127.0.0.1:9", *TINY, "--out", str(tmp_path / "a")], "cannot reach"),
+    ]
+    for args, needle in cases:
+        start = time.monotonic()
+        _one_line_error(capsys, train_main(args), needle)
+        assert time.monotonic() - start < 30
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]
+    assert afile.read_text() == "keep"
 
 
 def test_malformed_toml(capsys, tmp_path):

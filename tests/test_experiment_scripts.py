@@ -107,7 +107,8 @@ def test_swimmer_variants_map_to_their_settings(tmp_path, stub_path):
         f"--out runs/swimmer/kl-obsnorm-s3 {tail}",
         f"--config swimmer --set seed=3 --set dual_warm_start=function "
         f"--out runs/swimmer/function-s3 {tail}",
-        f"--config swimmer --set seed=3 --set dual_warm_start=none --out runs/swimmer/cold-s3 {tail}",
+        f"--config swimmer --set seed=3 --set dual_warm_start=none "
+        f"--out runs/swimmer/cold-s3 {tail}",
     ]
 
 

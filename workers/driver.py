@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 import ray
-from ray.exceptions import ActorDiedError, ActorUnavailableError, RayActorError
+from ray.exceptions import ActorDiedError, ActorUnavailableError, GetTimeoutError, RayActorError
 
 from bges.checkpoint import (
     CheckpointError,
@@ -58,6 +58,7 @@ log = logging.getLogger("bges")
 # leave loopback); any other 127.x.y.z is kept and still routes over the loopback device.
 LOOPBACK_NODE_IP = "127.0.0.2" if sys.platform.startswith("linux") else "127.0.0.1"
 CONNECT_TIMEOUT_S = 10.0  # probe of a cluster address before ray.init
+START_TIMEOUT_S = 120.0  # the master and its workers must be up within this
 MAX_MASTER_DEATHS = 3  # in a row, without a completed iteration between them
 MASTER_DIED = (RayActorError, ActorDiedError, ActorUnavailableError)
 
@@ -133,6 +134,20 @@ def connect(address: str | None, cfg: Config) -> bool:
     return True
 
 
+def _wait_for_start(master, workers: int, cpus_per_worker: float) -> list[dict]:
+    """The workers' locations once the master and its pool are up; ConnectError (one line)
+    when they cannot be placed within ``START_TIMEOUT_S`` (e.g. the cluster lacks CPUs)."""
+    try:
+        return ray.get(master.worker_locations.remote(), timeout=START_TIMEOUT_S)
+    except GetTimeoutError:
+        free = ray.available_resources().get("CPU", 0.0)
+        raise ConnectError(
+            f"the {workers} rollout workers did not start within {START_TIMEOUT_S:.0f} s: "
+            f"they need {workers * cpus_per_worker:g} CPUs and the cluster has {free:g} free "
+            "(set num_workers or cpus_per_worker)"
+        ) from None
+
+
 # -- signals --------------------------------------------------------------------------------
 
 
@@ -147,12 +162,19 @@ class _Signals:
             raise KeyboardInterrupt
         self.received = signum
 
+    def install(self) -> None:
+        """(Re)install the handlers; ``ray.init`` replaces the SIGTERM handler with its own."""
+        if sys.platform != "win32" and _main_thread():
+            for s in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(s, self._handle)
+
     @contextmanager
     def installed(self):
         if sys.platform == "win32" or not _main_thread():
             yield self
             return
-        old = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)}
+        old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+        self.install()
         try:
             yield self
         finally:
@@ -326,10 +348,11 @@ def train(
     try:
         with signals.installed():
             started = connect(address, cfg)
+            signals.install()
             workers = cfg.worker_count(ray.cluster_resources().get("CPU"))
             actor_cfg = dataclasses.replace(cfg, num_workers=workers)  # "auto" resolved
             master = Master.remote(actor_cfg, state, expert, init)
-            locations = ray.get(master.worker_locations.remote())  # up, or raises here
+            locations = _wait_for_start(master, workers, cfg.cpus_per_worker)
             if signals.received is None:
                 run = _Run(cfg, run_dir, start_iteration, resumed=state is not None)
                 log.info(

@@ -1,0 +1,175 @@
+"""Failures that leave nothing behind, with real signals and real kills of real runs.
+
+Each test runs ``bges-train`` in a subprocess (its own local Ray) on a toy env from
+``tests/slow_env.py``, bounded by timeouts; the run directories live in ``tmp_path``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+
+TESTS = Path(__file__).resolve().parent
+BGES_TRAIN = str(Path(sys.executable).parent / "bges-train")
+TOY = [
+    "--set", "env=slow_env:slow_env/SlowPoint-v0", "--set", "horizon=20",
+    "--set", "num_perturbations=8", "--set", "noise_size=20000", "--set", "num_features=50",
+    "--set", "dual_steps=5", "--set", "embedding=final_state", "--no-progress",
+]  # fmt: skip
+
+
+def _env(**extra: str) -> dict:
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("RAY_", "SLOW_ENV_"))}
+    env.update(
+        PYTHONPATH=os.pathsep.join(p for p in (str(TESTS), os.environ.get("PYTHONPATH")) if p),
+        RAY_USAGE_STATS_ENABLED="0",
+        **extra,
+    )
+    return env
+
+
+def _start(args: list[str], **env: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [BGES_TRAIN, *TOY, *args],
+        env=_env(**env),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,  # a signal to it does not reach pytest
+    )
+
+
+def _rows(run: Path) -> int:
+    try:
+        return pq.read_table(run / "metrics.parquet").num_rows
+    except (OSError, ValueError):
+        return 0
+
+
+def _wait(cond, timeout: float, what: str) -> None:
+    end = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() > end:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.1)
+
+
+def _finish(proc: subprocess.Popen, timeout: float = 60) -> tuple[int, str, str]:
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        out, err = proc.communicate()
+        raise AssertionError(
+            f"bges-train did not stop within {timeout} s:\n{err[-3000:]}"
+        ) from None
+    return proc.returncode, out, err
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_signal_mid_run_checkpoints_the_last_iteration_and_resume_goes_on(tmp_path, sig, code):
+    run = tmp_path / "run"
+    proc = _start(
+        ["--set", "iterations=500", "--set", "checkpoint_every=1000", "--out", str(run)],
+        SLOW_ENV_STEP_S="0.002",
+    )
+    _wait(lambda: _rows(run) >= 3, 90, "three iterations")
+    proc.send_signal(sig)
+    rc, _, err = _finish(proc)
+    done = _rows(run)
+    assert rc == code and "Traceback" not in err, err
+    assert err.strip().splitlines()[-1] == (
+        f"bges-train: interrupted at iteration {done}; continue with bges-train --resume {run}"
+    )
+    assert (run / "checkpoints" / f"ckpt-{done:06d}" / "meta.json").is_file()
+    again = subprocess.run(
+        [BGES_TRAIN, "--resume", str(run), "--set", f"iterations={done + 2}", "--no-progress"],
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert again.returncode == 0, again.stderr[-3000:]
+    table = pq.read_table(run / "metrics.parquet")
+    assert table.column("iteration").to_pylist() == list(range(1, done + 3))
+
+
+def test_a_signal_during_start_up_leaves_no_run_directory(tmp_path):
+    run, markers = tmp_path / "run", tmp_path / "markers"
+    markers.mkdir()
+    proc = _start(
+        ["--set", "iterations=5", "--out", str(run)],
+        SLOW_ENV_MARKERS=str(markers),
+        SLOW_ENV_INIT_S="3",
+    )
+    # a rollout worker (a process other than the driver) is being built: Ray is up
+    _wait(lambda: any(int(p.name) != proc.pid for p in markers.iterdir()), 90, "a worker")
+    proc.send_signal(signal.SIGINT)
+    rc, _, err = _finish(proc)
+    assert rc == 130 and "Traceback" not in err, err
+    assert err.strip().splitlines()[-1] == (
+        "bges-train: interrupted before the first iteration; nothing was written"
+    )
+    assert not run.exists()
+    rerun = subprocess.run(
+        [BGES_TRAIN, *TOY, "--set", "iterations=1", "--out", str(run)],
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert rerun.returncode == 0, rerun.stderr[-3000:]
+
+
+def _master_pids(driver: int) -> list[int]:
+    """Processes titled ray::Master whose grandparent (driver → raylet → actor) is ``driver``."""
+    found = []
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            cmd = (proc / "cmdline").read_bytes().split(b"\0")[0].decode(errors="replace")
+            parent = int((proc / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            grand = int(
+                (Path("/proc") / str(parent) / "stat").read_text().rsplit(")", 1)[1].split()[1]
+            )
+        except (OSError, ValueError, IndexError):
+            continue
+        if cmd.startswith("ray::Master") and grand == driver:
+            found.append(int(proc.name))
+    return found
+
+
+def test_a_killed_master_is_restarted_from_its_checkpoint_and_the_run_is_unchanged(tmp_path):
+    args = ["--set", "iterations=12", "--set", "checkpoint_every=4"]
+    reference = subprocess.run(
+        [BGES_TRAIN, *TOY, *args, "--out", str(tmp_path / "reference")],
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert reference.returncode == 0, reference.stderr[-3000:]
+    run = tmp_path / "run"
+    proc = _start([*args, "--out", str(run)], SLOW_ENV_STEP_S="0.002")
+    _wait(lambda: _rows(run) >= 6, 90, "six iterations")
+    masters = _master_pids(proc.pid)
+    assert len(masters) == 1, masters
+    os.kill(masters[0], signal.SIGKILL)
+    rc, out, err = _finish(proc, timeout=180)
+    assert rc == 0, err[-3000:]
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["master_restarts"] == 1 and summary["iteration"] == 12
+    assert "the master actor died" in (run / "train.log").read_text()
+    a = pq.read_table(tmp_path / "reference" / "metrics.parquet")
+    b = pq.read_table(run / "metrics.parquet")
+    assert b.column("iteration").to_pylist() == list(range(1, 13))
+    assert b.column("eval_return").to_pylist() == a.column("eval_return").to_pylist()
