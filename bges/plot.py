@@ -1,9 +1,10 @@
-"""``bges-plot``: learning curves across seeds and, for Point runs, policy paths in the plane.
+"""``bges-plot``: learning curves across seeds and, for the mazes, policy paths in the plane.
 
-Runs are grouped by their resolved config with the seed (and settings that do not change
-results, such as the worker count) left out; each group is one curve: the median eval
-return over seeds against timesteps, with the min–max range shaded. Curves of different
-seeds are put on a common timestep grid by linear interpolation.
+Runs are grouped by environment (one panel each) and, within one, by their resolved config
+with the seed (and settings that do not change results, such as the worker count) left out;
+each group is one curve: the median eval return over seeds against timesteps, with the
+min–max range shaded. Curves of different seeds are put on a common timestep grid by linear
+interpolation.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from bges.config import (  # noqa: E402
     load_toml,
     resolve_expert_path,
 )
-from bges.envs import wall_boxes  # noqa: E402
+from bges.envs import POINT_ID, QUADRUPED_ID, wall_boxes  # noqa: E402
 
 NOT_GROUPED = {
     "seed",
@@ -133,6 +134,7 @@ def _draw_walls(ax, env) -> None:
 
 
 def plot_trajectories(ax, runs: list[tuple[Path, dict, dict]], episodes: int = 3) -> None:
+    """The latest policies' paths in the plane for runs of one env, with its walls and goal."""
     from bges.rollout import build_policy, rollout, run_env
     from bges.trained import policy_from_state
 
@@ -146,7 +148,7 @@ def plot_trajectories(ax, runs: list[tuple[Path, dict, dict]], episodes: int = 3
         for e in range(episodes):
             r = rollout(env, policy, theta, mean, std, cfg.horizon, 10_000 + e, _path)
             xy = r.embedding.reshape(-1, 2)
-            ax.plot(xy[:, 0], xy[:, 1], color=f"C{i}", alpha=0.7,
+            ax.plot(xy[:, 0], xy[:, 1], color=f"C{i % 10}", alpha=0.7,
                     label=f"{run_dir.name} ({r.reward:.0f})" if e == 0 else None)  # fmt: skip
     if env is not None:
         _draw_walls(ax, env)
@@ -157,7 +159,8 @@ def plot_trajectories(ax, runs: list[tuple[Path, dict, dict]], episodes: int = 3
     ax.set_aspect("equal")
     ax.set_xlabel("x")
     ax.set_ylabel("y")
-    ax.legend(fontsize=6)
+    ax.set_title(f"{runs[0][1]['env']}: paths of the latest policies", fontsize=9)
+    ax.legend(fontsize=7, loc="best", framealpha=0.8)
 
 
 def results_table(run_dirs: list[Path]) -> str:
@@ -175,7 +178,7 @@ def results_table(run_dirs: list[Path]) -> str:
     for label, members in sorted(group_runs(runs).items()):
         finals = np.array([m["eval_return"][-1] for _, _, m in members])
         seeds = sorted(int(cfg.get("seed", 0)) for _, cfg, _ in members)
-        its = int(np.median([m["iteration"][-1] + 1 for _, _, m in members]))
+        its = int(np.median([len(m["iteration"]) for _, _, m in members]))
         steps = float(np.median([m["timesteps_total"][-1] for _, _, m in members]))
         wall = float(np.median([m["wall_s"][-1] for _, _, m in members]))
         lines.append(
@@ -209,30 +212,48 @@ def expert_levels(specs) -> dict[float, list[str]]:
     return levels
 
 
-def plot_runs(run_dirs: list[Path], output: Path, trajectories: bool = False) -> None:
-    """Write a PNG with the learning curves of ``run_dirs`` (and Point paths if asked)."""
-    runs = [(d, *load_run(d)) for d in run_dirs]
-    groups = group_runs(runs)
-    ncols = 2 if trajectories else 1
-    fig, axes = plt.subplots(1, ncols, figsize=(6.5 * ncols, 4.2), squeeze=False)
-    ax = axes[0, 0]
-    for i, (label, members) in enumerate(sorted(groups.items())):
+def _curves(ax, runs: list[tuple[Path, dict, dict]]) -> None:
+    """Median and min–max eval return over seeds for each config group of one env."""
+    for i, (label, members) in enumerate(sorted(group_runs(runs).items())):
         curves = [(m["timesteps_total"], m["eval_return"]) for _, _, m in members]
         grid, med, lo, hi = _band(curves)
-        ax.plot(grid, med, color=f"C{i}", label=f"{label} (n={len(members)})")
-        ax.fill_between(grid, lo, hi, color=f"C{i}", alpha=0.2)
+        ax.plot(grid, med, color=f"C{i % 10}", label=f"{label} (n={len(members)})")
+        ax.fill_between(grid, lo, hi, color=f"C{i % 10}", alpha=0.2)
     # imitation runs: the level of the expert they imitate
     for level, names in expert_levels(cfg.get("expert", "") for _, cfg, _ in runs).items():
         label = f"expert {', '.join(names)} ({level:.1f})"
         ax.axhline(level, color="k", ls="--", lw=1, label=label)
     ax.set_xlabel("timesteps")
     ax.set_ylabel("eval return (median, min–max over seeds)")
-    ax.set_title(runs[0][1].get("env", ""))
-    ax.legend(fontsize=7)
+    ax.set_title(runs[0][1].get("env", ""), fontsize=10)
     ax.grid(alpha=0.3)
+
+
+def plot_runs(run_dirs: list[Path], output: Path, trajectories: bool = False) -> None:
+    """Write a PNG with the learning curves of ``run_dirs``, one panel per environment
+    (grouped by config within it), and with ``trajectories`` the policies' paths of every
+    environment whose runs move a body in the plane (the mazes)."""
+    runs = [(d, *load_run(d)) for d in run_dirs]
+    by_env: dict[str, list] = {}
+    for run in runs:
+        by_env.setdefault(run[1]["env"], []).append(run)
+    panels = [("curves", env, members) for env, members in by_env.items()]
     if trajectories:
-        plot_trajectories(axes[0, 1], runs)
+        panels += [("paths", env, members) for env, members in by_env.items() if _planar(env)]
+    fig, axes = plt.subplots(len(panels), 1, figsize=(7.5, 4.6 * len(panels)), squeeze=False)
+    for ax, (kind, _, members) in zip(axes[:, 0], panels, strict=True):
+        if kind == "curves":
+            _curves(ax, members)
+            # the legend below the axes, so long group labels never hide the curves
+            ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2)
+        else:
+            plot_trajectories(ax, members)
     fig.tight_layout()
     output.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(output, dpi=110)
+    fig.savefig(output, dpi=110, bbox_inches="tight")
     plt.close(fig)
+
+
+def _planar(env_id: str) -> bool:
+    """Whether an env's body moves in a plane with walls worth drawing (the bges mazes)."""
+    return env_id in (POINT_ID, QUADRUPED_ID)

@@ -45,7 +45,7 @@ auth:
 
 # All commands (setup, ray start) run inside this container on every node.
 docker:
-  image: ghcr.io/your-org/bges:0.1.0 # docker build -f docker/Dockerfile -t ... . && docker push
+  image: ghcr.io/your-org/bges:0.2.0 # docker build -f docker/Dockerfile -t ... . && docker push
   container_name: bges
   pull_before_run: true
   run_options:

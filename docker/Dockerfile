@@ -1,7 +1,7 @@
 # bges image: the same image for the Ray head and worker nodes (docker/compose.yaml,
 # cluster/cluster.yaml). Build from the repository root:
 #
-#   docker build -f docker/Dockerfile -t bges:0.1.0 .
+#   docker build -f docker/Dockerfile -t bges:0.2.0 .
 #
 # Headless: rollouts never render, so no GL libraries and no MUJOCO_GL are needed.
 FROM python:3.11-slim
@@ -32,14 +32,20 @@ WORKDIR /home/${USER}
 # Ray must be the same version on every node and on the machine that submits jobs.
 ARG RAY_VERSION=2.61.0
 
-# The project and its dependencies (pinned Ray). Only what the package needs is copied;
-# Ray jobs ship the current code on top with their working_dir.
+# Dependencies first, in a layer of their own: it is rebuilt only when pyproject.toml or
+# constraints.txt change, so a source edit does not reinstall Ray and MuJoCo. The list is
+# read from pyproject.toml (one source), pinned by constraints.txt and Ray's version.
 WORKDIR /home/${USER}/src
-COPY --chown=${USER}:${USER} pyproject.toml README.md ./
+COPY --chown=${USER}:${USER} pyproject.toml constraints.txt ./
+RUN pip install --upgrade pip \
+    && python -c "import tomllib; print(*tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies'], sep='\n')" > /tmp/requirements.txt \
+    && pip install -r /tmp/requirements.txt -c constraints.txt "ray[default]==${RAY_VERSION}"
+# Then the project itself (no dependency resolution: they are all there). Only what the
+# package needs is copied; Ray jobs ship the current code on top with their working_dir.
+COPY --chown=${USER}:${USER} README.md LICENSE ./
 COPY --chown=${USER}:${USER} bges ./bges
 COPY --chown=${USER}:${USER} workers ./workers
-RUN pip install --upgrade pip \
-    && pip install . "ray[default]==${RAY_VERSION}"
+RUN pip install --no-deps .
 WORKDIR /home/${USER}
 # the installed package imports (from site-packages, not from ./src)
 RUN python -c "import bges.cli, workers.driver, ray; print('bges ok, ray', ray.__version__)"

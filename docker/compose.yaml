@@ -11,7 +11,7 @@
 name: bges
 
 x-ray-node: &ray-node
-  image: bges:0.1.0
+  image: bges:0.2.0
   build:
     context: ..
     dockerfile: docker/Dockerfile

@@ -191,6 +191,15 @@ def test_plot_curves_trajectories_and_table(ray_session, capsys, tmp_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
     rows = table.read_text().splitlines()
     assert len(rows) == 3 and "| 0, 1 |" in rows[2]  # one group, both seeds
+    # runs of two envs: a curves panel for each, paths for the maze only (three panels)
+    swimmer = tmp_path / "swimmer"
+    assert train_main([*TINY, "--out", str(swimmer)]) == 0
+    both = tmp_path / "both.png"
+    assert plot_main([*runs, str(swimmer), "-o", str(both), "--trajectories"]) == 0
+    import matplotlib.pyplot as plt
+
+    height, width = plt.imread(both).shape[:2]
+    assert height > 1.6 * width  # two panels would be about 1.2
     capsys.readouterr()
     _one_line_error(capsys, plot_main([str(tmp_path), "-o", str(png)]), "not a run directory")
 

@@ -1,0 +1,72 @@
+"""bges as a library: env registration on import, bges.train, bges.load_policy, and the
+ask/tell loop without Ray reproducing a service run."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import bges
+from bges.checkpoint import latest_checkpoint, load_checkpoint
+from bges.cli import eval_main
+from bges.config import ConfigError, build_config
+from bges.embeddings import get_embedding
+from bges.noise import NoiseTable
+from bges.rollout import build_policy, initial_theta, rollout_ask, run_env
+from bges.strategy import BGES
+
+POINT = ["iterations=3", "num_perturbations=10", "checkpoint_every=1", "noise_size=100000"]
+
+
+def test_import_bges_registers_its_environments():
+    code = (
+        "import gymnasium, bges; "
+        "print(sorted(i for i in gymnasium.registry if i.startswith('bges/')))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.stdout.strip() == "['bges/Point-v0', 'bges/Quadruped-v0']", out.stderr
+
+
+def test_train_and_load_policy(ray_session, tmp_path, capsys):
+    run = tmp_path / "run"
+    summary = bges.train("point", run, overrides=POINT)
+    assert summary["iteration"] == 3 and summary["best_eval_return"] is not None
+    policy = bges.load_policy(run)
+    assert isinstance(policy, bges.TrainedPolicy) and policy.iteration == 3
+    env = gym.make("bges/Point-v0")
+    obs, _ = env.reset(seed=0)
+    action = policy(obs)
+    assert action.shape == (2,) and np.all(np.abs(action) <= 1.0)
+    batch = policy.predict(np.stack([obs, obs + 1.0]))
+    assert batch.shape == (2, 2) and np.array_equal(batch[0], action)
+    # the policy is the checkpoint's θ with its normalisation: act = clip(W (obs − μ)/σ + b)
+    w = policy.theta[:12].reshape(2, 6)
+    expected = np.clip(w @ ((obs - policy.obs_mean) / policy.obs_std) + policy.theta[12:], -1, 1)
+    np.testing.assert_allclose(action, expected, rtol=1e-12)
+    best = bges.load_policy(run, best=True)
+    assert best.config == policy.config
+    assert eval_main([str(run), "--best", "--episodes", "1"]) == 0
+    assert '"mean_return"' in capsys.readouterr().out
+    with pytest.raises(ConfigError, match="exists and is not empty"):
+        bges.train("point", run, overrides=POINT)
+
+
+def test_the_ask_tell_loop_without_ray_reproduces_a_service_run(ray_session, tmp_path):
+    """The README's library example: same noise table, θ_0 and seeds as the service."""
+    run = tmp_path / "run"
+    bges.train("point", run, overrides=POINT)
+    _, state, _ = load_checkpoint(latest_checkpoint(run))
+    cfg = build_config("point", POINT)
+    policy = build_policy(cfg)
+    noise = NoiseTable.from_seed(policy.num_params, cfg.noise_size, cfg.seed)
+    strategy = BGES(cfg, policy.num_params, policy.obs_dim, noise, initial_theta(policy, cfg.seed))
+    env, embedding = run_env(cfg), get_embedding(cfg.embedding)
+    for _ in range(cfg.iterations):
+        ask = strategy.ask()
+        strategy.tell(ask, rollout_ask(env, policy, noise, ask, cfg.horizon, embedding))
+    np.testing.assert_array_equal(strategy.theta, state["theta"])
+    np.testing.assert_array_equal(strategy.obs_stat.to_array(), state["obs_stat"])
