@@ -73,8 +73,8 @@ def replay_inputs(
     emb = space(emb)
     expert = None if expert is None else space(expert)
     history: deque[np.ndarray] = deque(maxlen=cfg.num_prev)
-    last = int(it.max()) if iterations is None else min(int(it.max()), iterations - 1)
-    for t in range(last + 1):
+    steps = np.unique(it)  # iteration numbers as saved (from 1; runs before bges 0.2: from 0)
+    for t in steps if iterations is None else steps[:iterations]:
         now = it == t
         plus, minus = emb[now & (kind == "+")], emb[now & (kind == "-")]
         x = np.stack([plus, minus], axis=1).reshape(-1, emb.shape[1])  # the run's pair order
@@ -83,7 +83,7 @@ def replay_inputs(
             y = expert
         else:
             y = np.concatenate(list(history)) if history else center
-        yield t, x, y
+        yield int(t), x, y
         history.append(np.concatenate([x, center]))
 
 
@@ -99,10 +99,10 @@ def convergence(
     converged_cfg = dataclasses.replace(cfg, dual_steps=steps)
     chain = None
     rows = []
-    for t, x, y in replay_inputs(run_dir, cfg, iterations):
+    for i, (t, x, y) in enumerate(replay_inputs(run_dir, cfg, iterations)):
         chain = chain or regularizer_for(cfg, x.shape[1])
         estimate = chain.update(x, y)
-        if t % every == 0:
+        if i % every == 0:
             fresh = regularizer_for(converged_cfg, x.shape[1])
             converged = fresh.update(x, y)
             rho = _spearman(chain.scores(x), fresh.scores(x))

@@ -57,9 +57,9 @@ def correlations(run_dir: str, every: int) -> list[tuple[int, float, float, floa
     emb = space(emb)
     expert = None if expert is None else (space(expert[0]), expert[1])
     reg = regularizer_for(cfg, emb.shape[1])
-    first = 0 if expert is not None else 2
+    steps = np.unique(it)  # iteration numbers as saved (from 1; runs before bges 0.2: from 0)
     rows = []
-    for t in range(first, int(it.max()) + 1):
+    for i, t in enumerate(steps if expert is not None else steps[2:]):
         cur = (it == t) & (kind != "center")
         x, r = emb[cur], rew[cur]
         if expert is not None:
@@ -68,12 +68,12 @@ def correlations(run_dir: str, every: int) -> list[tuple[int, float, float, floa
             ref = (it == t - 1) | (it == t - 2)
             y, r_ref = emb[ref], float(rew[ref].mean())
         reg.update(x, y)
-        if (t - first) % every:
+        if i % every:
             continue
         dist = (x * x).sum(1) - 2.0 * (x @ y.mean(0)) + (y * y).sum(1).mean()  # mean ‖x − y‖²
         rows.append(
             (
-                t,
+                int(t),
                 float(np.corrcoef(dist, r)[0, 1]),
                 float(np.corrcoef(dist, np.abs(r - r_ref))[0, 1]),
                 float(np.corrcoef(_ranks(reg.scores(x)), _ranks(r))[0, 1]),

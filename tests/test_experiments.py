@@ -29,6 +29,7 @@ def _write_run(
     iterations: int = 6,
     pairs: int = 8,
     sets: tuple[str, ...] = ("dual_steps=20",),
+    first: int = 0,
 ):
     """A run directory with config.toml and an embeddings.parquet whose embedding is embed(R)."""
     rng = np.random.default_rng(0)
@@ -36,7 +37,7 @@ def _write_run(
     cfg = build_config(None, ["env=Swimmer-v5", f"expert={expert}", *sets])
     (run_dir / "config.toml").write_text(to_toml(cfg))
     cols = {"iteration": [], "kind": [], "pair": [], "reward": [], "embedding": []}
-    for t in range(iterations):
+    for t in range(first, first + iterations):
         for kind in ("center", "+", "-"):
             for p in range(1 if kind == "center" else pairs):
                 r = float(rng.uniform(0.0, 100.0))
@@ -87,6 +88,14 @@ def test_dual_steps_replay_matches_a_cold_fit_where_they_are_the_same_computatio
     assert [row[0] for row in rows] == [0, 1, 2]
     t0, est, conv, rho, kept = rows[0]
     assert est == conv and rho == pytest.approx(1.0) and kept == "ascent"
+
+
+def test_replays_read_runs_numbered_from_one(tmp_path):
+    """Runs of bges 0.2 number iterations from 1 (those before from 0); both replay."""
+    _write_run(tmp_path / "run", lambda r, rng: rng.normal(size=5), iterations=4, first=1)
+    rows = _load_script("dual_steps").convergence(str(tmp_path / "run"), every=1, steps=20)
+    assert [row[0] for row in rows] == [1, 2, 3, 4]
+    assert [row[0] for row in _load_script().correlations(str(tmp_path / "run"), every=1)] == [3, 4]
 
 
 def test_dual_steps_grid_compares_warm_and_cold_chains(tmp_path):
