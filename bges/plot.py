@@ -40,7 +40,7 @@ NOT_GROUPED = {
     "save_embeddings",
 }
 # settings only the WD regulariser reads: runs with a KDE divergence (Fig. 6) ignore them
-WD_ONLY = {"gamma", "relative_gamma", "cost", "num_features", "dual_steps"}
+WD_ONLY = {"gamma", "relative_gamma", "cost", "num_features", "dual_steps", "dual_warm_start"}
 # settings vanilla ES (algo = "es", β = 0) does not read: ES runs group together whatever they say
 ES_IGNORES = WD_ONLY | {
     "beta",

@@ -69,6 +69,22 @@ def test_bad_runs_are_refused_before_ray_starts_and_leave_nothing(capsys, tmp_pa
     assert afile.read_text() == "keep"
 
 
+def test_env_kwargs_reach_gymnasium_make(ray_session, capsys, tmp_path):
+    """A goal moved by env_kwargs changes the Point return; a keyword the env does not take
+    is one line before anything starts."""
+    returns = {}
+    for goal in ("[25.0, 0.0]", "[5.0, 0.0]"):
+        run = tmp_path / f"goal{goal[1:3].strip('.')}"
+        args = ["--config", "point", *TINY, "--set", f"env_kwargs={{goal = {goal}}}"]
+        assert train_main([*args, "--out", str(run)]) == 0
+        returns[goal] = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["eval_return"]
+        assert f'env_kwargs = {{"goal" = {goal}}}' in (run / "config.toml").read_text()
+    assert returns["[5.0, 0.0]"] > returns["[25.0, 0.0]"]  # the start is nearer to that goal
+    bad = ["--config", "point", "--set", "env_kwargs={colour = 1}", "--out", str(tmp_path / "x")]
+    _one_line_error(capsys, train_main(bad), "rejects env_kwargs")
+    assert not (tmp_path / "x").exists()
+
+
 def test_malformed_toml(capsys, tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("sigma = = 1")

@@ -190,6 +190,8 @@ def test_bges_train_job_on_three_node_cluster(cluster, tmp_path):
     report = f"job {job_id} {status}; output:\n{job.stdout[-6000:]}\n{job.stderr[-3000:]}"
     assert job.returncode == 0 and status == ["SUCCEEDED"], report
 
+    # with --no-progress the job's log has one line per iteration
+    assert "it 1/2 eval" in job.stdout and "it 2/2 eval" in job.stdout, report
     # the CLI's last line: {"run_dir", "iteration", "eval_return"}
     lines = [ln for ln in job.stdout.splitlines() if ln.startswith("{") and '"run_dir"' in ln]
     assert lines, report
@@ -210,3 +212,21 @@ def test_bges_train_job_on_three_node_cluster(cluster, tmp_path):
     assert all(n > 0 for n in per_node.values()), per_node
     assert {w["node_id"] for w in summary["worker_locations"]} == workers, summary
     print(f"cluster job + checks took {time.monotonic() - t0:.1f}s")
+
+
+def test_joining_without_the_auth_token_is_one_line_and_leaves_nothing(cluster, tmp_path):
+    """The cluster uses token authentication: a driver without the token is refused in one
+    line and a bounded time, before any run directory exists."""
+    env = {k: v for k, v in cluster.env.items() if not k.startswith("RAY_AUTH")}
+    run_dir = tmp_path / "run"
+    start = time.monotonic()
+    proc = subprocess.run(
+        [str(BIN / "bges-train"), "--address", f"127.0.0.2:{cluster.head_port}",
+         "--set", "iterations=1", "--out", str(run_dir)],
+        env=env, capture_output=True, text=True, timeout=CLI_TIMEOUT_S * 3,
+    )  # fmt: skip
+    assert time.monotonic() - start < CLI_TIMEOUT_S * 2
+    assert proc.returncode == 2, proc.stderr[-3000:]
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "cannot join the Ray cluster" in lines[0], proc.stderr[-3000:]
+    assert not run_dir.exists()

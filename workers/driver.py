@@ -30,6 +30,7 @@ import shutil
 import signal
 import socket
 import sys
+import tempfile
 import time
 from contextlib import contextmanager
 from pathlib import Path
@@ -106,6 +107,30 @@ def _probe(address: str) -> None:
         raise ConnectError(f"cannot reach a Ray cluster at {address}: {err}") from None
 
 
+class _Held:
+    discard = False
+
+
+@contextmanager
+def _held_stderr():
+    """Redirect file descriptor 2 to a temporary file inside the block; afterwards write
+    what it caught to stderr, unless the block set ``discard``."""
+    held = _Held()
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield held
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            if not held.discard:
+                tmp.seek(0)
+                sys.stderr.write(tmp.read().decode(errors="replace"))
+                sys.stderr.flush()
+
+
 def connect(address: str | None, cfg: Config) -> bool:
     """Join a cluster or start a local Ray; returns True when this call started Ray.
 
@@ -118,11 +143,16 @@ def connect(address: str | None, cfg: Config) -> bool:
     address = address or os.environ.get("RAY_ADDRESS")
     if address:
         _probe(address)
-        try:
-            ray.init(address=address, log_to_driver=False, configure_logging=False)
-        except Exception as err:  # noqa: BLE001 - Ray raises many kinds; the user needs one line
-            first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-            raise ConnectError(f"cannot join the Ray cluster at {address}: {first}") from None
+        # Ray's core prints lines of its own (C-level stderr) for a refused connection: hold
+        # them back, and show them only if the connection succeeds
+        with _held_stderr() as held:
+            try:
+                ray.init(address=address, log_to_driver=False, configure_logging=False)
+            except Exception as err:  # noqa: BLE001 - Ray raises many kinds; one line is enough
+                text = str(err).strip()
+                first = text.splitlines()[0] if text else type(err).__name__
+                held.discard = True
+                raise ConnectError(f"cannot join the Ray cluster at {address}: {first}") from None
         return False
     ray.init(
         num_cpus=max(1, math.ceil(cfg.worker_count() * cfg.cpus_per_worker)),
