@@ -26,10 +26,11 @@ from bges.es import SHAPINGS  # noqa: E402
 from bges.geometry import COSTS  # noqa: E402
 from bges.optim import OPTIMIZERS  # noqa: E402
 from bges.regularizers import REGULARIZERS  # noqa: E402
+from bges.trust_regions import TRUST_REGIONS  # noqa: E402
 from bges.wasserstein import WARM_STARTS  # noqa: E402
 
 PACKAGE_DIR = Path(__file__).resolve().parent  # shipped configs and experts live here
-ALGOS = ("bges", "es")
+ALGOS = ("bges", "es", "trpo")
 BETA_SCHEDULES = ("constant", "linear", "adaptive")
 POLICIES = ("linear", "mlp")
 EMBEDDING_NORMS = ("none", "expert", "obs")
@@ -116,6 +117,35 @@ class Config:
         "`expert`); `obs`: each observation in a `states` / `final_state` embedding by the "
         "running observation mean and std (runs that the replay scripts cannot replay)",
     )
+    trust_region: str = _key(
+        "kl",
+        "`trpo`: `kl` (natural gradient, KL ≤ `max_kl`), `wd` (surrogate − β·WD_γ by "
+        "`dual_steps` alternating steps), `none` (surrogate ascent)",
+    )
+    steps_per_iteration: int = _key(1024, "`trpo`: timesteps per iteration (all streams)")
+    num_streams: int = _key(
+        8, "`trpo`: environment streams the batch is split into (one worker task each)"
+    )
+    discount: float = _key(0.99, "`trpo`: γ of the returns")
+    gae_lambda: float = _key(0.98, "`trpo`: λ of GAE")
+    max_kl: float = _key(0.01, "`trpo` `kl`: trust-region bound on the mean KL")
+    cg_iters: int = _key(10, "`trpo` `kl`: conjugate-gradient iterations")
+    cg_damping: float = _key(0.1, "`trpo` `kl`: damping added to the Fisher-vector products")
+    line_search_steps: int = _key(10, "`trpo` `kl`: halvings of the backtracking line search")
+    vf_epochs: int = _key(5, "`trpo`: epochs of the value-network fit per iteration")
+    vf_lr: float = _key(1e-3, "`trpo`: Adam step of the value network")
+    vf_batch_size: int = _key(64, "`trpo`: minibatch of the value-network fit")
+    policy_lr: float = _key(3e-4, "`trpo` `wd` / `none`: Adam step of the policy")
+    dual_lr: float = _key(0.01, "`trpo` `wd`: ascent step of the test functions (B.1: 0.01)")
+    wd_action_samples: int = _key(
+        10, "`trpo` `wd`: actions sampled per state and policy (the embedding, B.1: 10)"
+    )
+    wd_states: int = _key(
+        0, "`trpo` `wd`: states per iteration the WD term compares (0 = every state)"
+    )
+    wd_kernel_width: float = _key(
+        0.1, "`trpo` `wd`: σ of the RBF kernel exp(−‖x − y‖²/σ²) of the test functions"
+    )
     init: str = _key(
         "",
         "warm start: a run directory (its latest checkpoint) or a checkpoint directory whose θ "
@@ -140,6 +170,9 @@ class Config:
         False, "write `embeddings.parquet/` (n·k floats per iteration; ≈ 3 MB on Swimmer states)"
     )
     eval_episodes: int = _key(1, "episodes of the unperturbed θ_t per iteration (eval_return)")
+    eval_every: int = _key(
+        1, "`trpo`: iterations between eval episodes (and at the last); ES evaluates every one"
+    )
 
     @property
     def num_pairs(self) -> int:
@@ -184,7 +217,38 @@ def validate(cfg: Config) -> Config:
     _check(cfg.algo in ALGOS, f"algo must be one of {ALGOS}, got {cfg.algo!r}")
     _check(math.isfinite(cfg.sigma) and cfg.sigma > 0, f"sigma must be > 0, got {cfg.sigma}")
     _check(math.isfinite(cfg.lr) and cfg.lr > 0, f"lr must be > 0, got {cfg.lr}")
-    _check(-1.0 <= cfg.beta <= 1.0, f"beta must be in [-1, 1], got {cfg.beta}")
+    if cfg.algo == "trpo":
+        _check(
+            cfg.trust_region in TRUST_REGIONS,
+            f"trust_region must be one of {TRUST_REGIONS}, got {cfg.trust_region!r}",
+        )
+        _check(
+            cfg.trust_region != "wd" or cfg.beta > 0,
+            f"trust_region = 'wd' needs beta > 0 (B.1: 0.1, 1 or 10), got {cfg.beta}",
+        )
+        _check(cfg.policy == "mlp", "algo = 'trpo' needs policy = 'mlp' (a Gaussian MLP)")
+        _check(not cfg.init, "init (a warm start from another run) works for ES runs only")
+        _check(cfg.num_streams >= 1, f"num_streams must be >= 1, got {cfg.num_streams}")
+        _check(
+            cfg.steps_per_iteration >= cfg.num_streams
+            and cfg.steps_per_iteration % cfg.num_streams == 0,
+            f"steps_per_iteration ({cfg.steps_per_iteration}) must be a multiple of "
+            f"num_streams ({cfg.num_streams})",
+        )
+        _check(
+            1 <= cfg.vf_batch_size <= cfg.steps_per_iteration,
+            f"vf_batch_size must be in [1, steps_per_iteration], got {cfg.vf_batch_size}",
+        )
+        for name in ("max_kl", "cg_damping", "vf_lr", "policy_lr", "dual_lr", "wd_kernel_width"):
+            value = getattr(cfg, name)
+            _check(math.isfinite(value) and value > 0, f"{name} must be > 0, got {value}")
+        _check(cfg.wd_states >= 0, f"wd_states must be >= 0, got {cfg.wd_states}")
+        for name in ("cg_iters", "line_search_steps", "vf_epochs", "wd_action_samples"):
+            _check(getattr(cfg, name) >= 1, f"{name} must be >= 1, got {getattr(cfg, name)}")
+        _check(0 < cfg.discount <= 1, f"discount must be in (0, 1], got {cfg.discount}")
+        _check(0 <= cfg.gae_lambda <= 1, f"gae_lambda must be in [0, 1], got {cfg.gae_lambda}")
+    else:
+        _check(-1.0 <= cfg.beta <= 1.0, f"beta must be in [-1, 1], got {cfg.beta}")
     _check(
         cfg.beta_schedule in BETA_SCHEDULES,
         f"beta_schedule must be one of {BETA_SCHEDULES}, got {cfg.beta_schedule!r}",
@@ -253,6 +317,7 @@ def validate(cfg: Config) -> Config:
     _check(cfg.noise_size >= 1000, f"noise_size must be >= 1000, got {cfg.noise_size}")
     _check(cfg.checkpoint_every >= 1, "checkpoint_every must be >= 1")
     _check(cfg.eval_episodes >= 1, "eval_episodes must be >= 1")
+    _check(cfg.eval_every >= 1, f"eval_every must be >= 1, got {cfg.eval_every}")
     _check(cfg.seed >= 0, f"seed must be >= 0, got {cfg.seed}")
     from bges.embeddings import get_embedding  # local: embeddings imports nothing heavy
 

@@ -135,15 +135,15 @@ def _draw_walls(ax, env) -> None:
 
 def plot_trajectories(ax, runs: list[tuple[Path, dict, dict]], episodes: int = 3) -> None:
     """The latest policies' paths in the plane for runs of one env, with its walls and goal."""
-    from bges.rollout import build_policy, rollout, run_env
-    from bges.trained import policy_from_state
+    from bges.rollout import rollout, run_env
+    from bges.trained import deterministic_policy, policy_from_state
 
     env = None
     for i, (run_dir, cfg_dict, _) in enumerate(runs):
         cfg = from_mapping(cfg_dict)
         env = env or run_env(cfg)
         _, state, _ = load_checkpoint(latest_checkpoint(run_dir))
-        policy = build_policy(cfg)
+        policy = deterministic_policy(state, cfg)
         theta, mean, std = policy_from_state(state, cfg)
         for e in range(episodes):
             r = rollout(env, policy, theta, mean, std, cfg.horizon, 10_000 + e, _path)

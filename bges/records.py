@@ -25,28 +25,46 @@ def _metric(doc: str) -> Any:
 
 @dataclass(frozen=True)
 class IterationResult:
-    """One iteration of an algorithm (Alg. 7 for BGES), as ``tell`` reports it."""
+    """One iteration of an algorithm, as its ``tell`` reports it; a column an algorithm does
+    not have is None (null in ``metrics.parquet``)."""
 
     iteration: int = _metric("iteration number, counted from 1")
     timesteps_total: int = _metric("environment steps of the run so far, this iteration's included")
-    timesteps: int = _metric("environment steps of this iteration (perturbed and eval rollouts)")
-    eval_return: float = _metric(
-        "mean return of the unperturbed policy θ_t over `eval_episodes` episodes"
+    timesteps: int = _metric("environment steps of this iteration (training and eval rollouts)")
+    eval_return: float | None = _metric(
+        "mean return of the unperturbed (ES) or mean-action (policy gradients) policy over "
+        "`eval_episodes` episodes; null on iterations without an eval (`eval_every`)"
     )
-    reward_mean: float = _metric("mean return of the iteration's perturbed policies")
-    reward_max: float = _metric("best return of the iteration's perturbed policies")
-    wd_estimate: float = _metric(
-        "behavioural distance of the perturbed policies to the reference set: the "
+    reward_mean: float = _metric(
+        "ES: mean return of the perturbed policies; policy gradients: mean return of the "
+        "episodes that ended in the iteration's batch (NaN if none did)"
+    )
+    reward_max: float = _metric("the best of those returns")
+    wd_estimate: float | None = _metric(
+        "BGES: behavioural distance of the perturbed policies to the reference set, the "
         "regulariser's estimate after its update (for `wd` the WD_γ lower bound, which the "
         "per-policy scores average to); 0 for ES"
     )
-    wd_flat: int = _metric(
-        "1 when every perturbed policy got the same behaviour score, so the β term had no "
-        "effect (for `wd`: the dual update kept p = 0, λ1 ≡ 0); else 0"
+    wd_flat: int | None = _metric(
+        "BGES: 1 when every perturbed policy got the same behaviour score, so the β term had "
+        "no effect (for `wd`: the dual update kept p = 0, λ1 ≡ 0); else 0"
     )
-    grad_norm: float = _metric("norm of the ES gradient of the update")
-    beta: float = _metric("β used in this update (moves with `beta_schedule`)")
-    dropped_pairs: int = _metric("antithetic pairs left out for a non-finite return or embedding")
+    grad_norm: float | None = _metric("ES: norm of the ES gradient of the update")
+    beta: float | None = _metric("β used in this update (BGES: moves with `beta_schedule`)")
+    dropped_pairs: int | None = _metric(
+        "ES: antithetic pairs left out for a non-finite return or embedding"
+    )
+    kl: float | None = _metric("policy gradients: mean KL(π_old ‖ π_new) over the batch's states")
+    wd: float | None = _metric(
+        "`trust_region = wd`: the WD_γ estimate between π_old and π_new, averaged over states"
+    )
+    policy_loss: float | None = _metric("policy gradients: −surrogate at the new policy")
+    value_loss: float | None = _metric("policy gradients: value network's MSE after its fit")
+    entropy: float | None = _metric("policy gradients: entropy of the new policy per state")
+    line_search_step: int | None = _metric(
+        "`trust_region = kl`: halvings the accepted step needed; −1 when every step was "
+        "rejected (θ unchanged)"
+    )
 
 
 @dataclass(frozen=True)

@@ -15,14 +15,45 @@ import numpy as np
 from bges.checkpoint import best_dir, latest_checkpoint, load_checkpoint
 from bges.config import Config, from_mapping, validate
 from bges.embeddings import get_embedding
+from bges.gaussian import mean_action
 from bges.policies import RunningStat
-from bges.rollout import build_policy, rollout, run_env
+from bges.rollout import build_policy, env_spaces, rollout, run_env
+
+
+class MeanGaussianPolicy:
+    """The mean action of a policy-gradient learner's Gaussian policy, clipped to the action
+    bounds, behind the interface of :mod:`bges.policies` (``set_params``, ``act``) so that
+    :func:`bges.rollout.rollout` can run it; θ is unused (the parameters are fixed)."""
+
+    def __init__(self, params: dict, low: np.ndarray, high: np.ndarray):
+        self.params = {k: np.asarray(v, dtype=np.float64) for k, v in params.items()}
+        self.low, self.high = np.asarray(low, np.float64), np.asarray(high, np.float64)
+        self.act_dim = self.params["log_std"].shape[0]
+        self.obs_dim = self.params["w0"].shape[0]
+
+    def set_params(self, theta: np.ndarray) -> None:
+        pass
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return np.clip(mean_action(self.params, obs), self.low, self.high)
 
 
 def policy_from_state(state: dict, cfg: Config) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(θ, obs mean, obs std) from a strategy state dict, as the master would use them."""
+    """(θ, obs mean, obs std) from a state dict, as the master would use them (θ is empty
+    for a policy-gradient learner's state, whose parameters :func:`deterministic_policy`
+    holds)."""
     stat = RunningStat.from_array(np.asarray(state["obs_stat"]))
-    return np.asarray(state["theta"], dtype=np.float64), *stat.normalization(cfg.obs_norm)
+    theta = np.asarray(state["theta"], dtype=np.float64) if "theta" in state else np.zeros(0)
+    return theta, *stat.normalization(cfg.obs_norm)
+
+
+def deterministic_policy(state: dict, cfg: Config):
+    """The deterministic policy object of a checkpoint state (``set_params`` / ``act``):
+    the ES policy of ``cfg``, or the mean action of a learner's Gaussian ``policy``."""
+    if "policy" in state:
+        _, _, low, high = env_spaces(cfg.env, cfg.env_kwargs)
+        return MeanGaussianPolicy(state["policy"], low, high)
+    return build_policy(cfg)
 
 
 @dataclass
@@ -31,18 +62,20 @@ class TrainedPolicy:
 
     ``obs`` is a raw observation ``(obs_dim,)`` or a batch ``(n, obs_dim)``; it is
     normalised with ``obs_mean``, ``obs_std`` and the action clipped to the action space,
-    exactly as in training. ``predict`` is the same call (Stable-Baselines3's name).
+    exactly as in training (for the policy-gradient learners: their mean action).
+    ``predict`` is the same call (Stable-Baselines3's name).
     """
 
     config: Config
-    theta: np.ndarray  # (P,)
+    theta: np.ndarray  # (P,) ES parameters; empty for a policy-gradient learner
     obs_mean: np.ndarray  # (obs_dim,)
     obs_std: np.ndarray  # (obs_dim,)
     iteration: int  # the checkpoint's iteration
     checkpoint: Path
+    state: dict | None = None  # the checkpoint state (a learner's ``policy`` lives there)
 
     def __post_init__(self) -> None:
-        self._policy = build_policy(self.config)
+        self._policy = deterministic_policy(self.state or {}, self.config)
         self._policy.set_params(self.theta)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
@@ -62,7 +95,7 @@ def load_policy(run_dir: str | Path, best: bool = False) -> TrainedPolicy:
     iteration, state, meta = load_checkpoint(ckpt)
     cfg = validate(from_mapping(meta["config"]))
     theta, mean, std = policy_from_state(state, cfg)
-    return TrainedPolicy(cfg, theta, mean, std, iteration, ckpt)
+    return TrainedPolicy(cfg, theta, mean, std, iteration, ckpt, state)
 
 
 def run_episodes(
@@ -74,7 +107,7 @@ def run_episodes(
     embedding is ``embedding`` or the run's own.
     """
     env = run_env(cfg)
-    policy = build_policy(cfg)
+    policy = deterministic_policy(state, cfg)
     theta, mean, std = policy_from_state(state, cfg)
     emb = get_embedding(embedding or cfg.embedding)
     try:

@@ -253,7 +253,7 @@ class _Run:
         self.done = start_iteration
         self.prev_wall = self.runlog.rows[-1]["wall_s"] if self.runlog.rows else 0.0
         self.wall0 = time.perf_counter()
-        finished = [r["eval_return"] for r in self.runlog.rows]
+        finished = [r["eval_return"] for r in self.runlog.rows if r["eval_return"] is not None]
         self.best = max((r for r in finished if np.isfinite(r)), default=-np.inf)
         self.summary: dict = {
             "run_dir": str(run_dir),
@@ -286,7 +286,7 @@ class _Run:
                 r.iteration,
                 out.worker_failures,
             )
-        if r.wd_flat:
+        if r.wd_flat:  # None for the policy-gradient learners
             log.warning(
                 "iteration %d: every behaviour score tied (the WD dual kept p = 0, λ1 ≡ 0): "
                 "the β term had no effect",
@@ -302,15 +302,17 @@ class _Run:
         for node, n in out.rollouts_per_node.items():
             s["rollouts_per_node"][node] = s["rollouts_per_node"].get(node, 0) + n
         s["worker_failures"] += out.worker_failures
-        s["dropped_pairs"] += r.dropped_pairs
-        s["wd_flat_iterations"] += r.wd_flat
-        if np.isfinite(r.eval_return) and r.eval_return > self.best:
+        s["dropped_pairs"] += r.dropped_pairs or 0
+        s["wd_flat_iterations"] += r.wd_flat or 0
+        if r.eval_return is not None and np.isfinite(r.eval_return) and r.eval_return > self.best:
             self.best = r.eval_return
             meta = checkpoint_meta(self.cfg)
             save_best(self.run_dir, r.iteration, out.policy, r.eval_return, meta)
             s["best_eval_return"] = r.eval_return
         self.done = r.iteration
-        s.update(iteration=r.iteration, eval_return=r.eval_return)
+        s["iteration"] = r.iteration
+        if r.eval_return is not None:
+            s["eval_return"] = r.eval_return
         return row
 
     def checkpoint(self, state: dict) -> None:

@@ -1,9 +1,9 @@
 """The master actor: θ, optimizer, observation statistics, test functions, reference set.
 
-It owns a :class:`bges.strategy.BGES` (the algorithm, plain NumPy) and a
-:class:`workers.pool.WorkerPool`; one :meth:`Master.run_iteration` call is one iteration
-of Alg. 7 and returns an :class:`IterationOutput`. The driver only logs, checkpoints and
-shows progress.
+It owns the run's algorithm (:func:`bges.algorithms.make_algorithm`: BGES / ES in NumPy, or a
+JAX policy-gradient learner) and a :class:`workers.pool.WorkerPool`; one
+:meth:`Master.run_iteration` call is one iteration and returns an
+:class:`IterationOutput`. The driver only logs, checkpoints and shows progress.
 """
 
 from __future__ import annotations
@@ -14,12 +14,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import ray
 
+from bges.algorithms import make_algorithm, policy_snapshot
 from bges.config import Config
-from bges.noise import NoiseTable, make_noise, noise_seed
-from bges.policies import RunningStat
 from bges.records import IterationResult
-from bges.rollout import build_policy, initial_theta
-from bges.strategy import BGES
 from workers.pool import WorkerPool
 
 
@@ -52,34 +49,24 @@ class Master:
         init: dict | None = None,
     ):
         self.cfg = cfg
-        policy = build_policy(cfg)
-        noise = make_noise(cfg.noise_size, noise_seed(cfg.seed))
-        table = NoiseTable(noise, policy.num_params)
-        if init is not None:
-            theta0 = np.asarray(init["theta"], dtype=np.float64)
-            if theta0.shape != (policy.num_params,):
-                raise ValueError(f"init θ has shape {theta0.shape}, not ({policy.num_params},)")
-        else:
-            theta0 = initial_theta(policy, cfg.seed)
-        self.strategy = BGES(cfg, policy.num_params, policy.obs_dim, table, theta0, expert)
-        if init is not None:
-            self.strategy.obs_stat = RunningStat.from_array(np.asarray(init["obs_stat"]))
+        self.algorithm, noise = make_algorithm(cfg, expert, init)
         if state is not None:
-            self.strategy.load_state_dict(state)
-        self.noise_ref = ray.put(noise)  # one copy per node, read zero-copy by the workers
+            self.algorithm.load_state_dict(state)
+        # ES: one copy of the noise table per node, read zero-copy by the workers
+        self.noise_ref = None if noise is None else ray.put(noise)
         self.pool = WorkerPool(cfg, self.noise_ref)
 
     def run_iteration(self) -> IterationOutput:
-        """One iteration of Alg. 7."""
+        """One iteration of the run's algorithm (Alg. 7 for BGES)."""
         t0 = time.perf_counter()
-        ask = self.strategy.ask()
-        obs_stat = self.strategy.obs_stat.to_array()  # what ask's normalisation came from
+        ask = self.algorithm.ask()
+        obs_stat = self.algorithm.obs_stat.to_array()  # what ask's normalisation came from
         results, stats = self.pool.rollout(ask)
         t1 = time.perf_counter()
-        result = self.strategy.tell(ask, results)
+        result = self.algorithm.tell(ask, results)
         t2 = time.perf_counter()
         embeddings = None
-        if self.cfg.save_embeddings:
+        if self.cfg.save_embeddings and hasattr(results, "embeddings"):
             embeddings = {
                 "embeddings": results.embeddings,
                 "rewards": results.rewards,
@@ -96,18 +83,18 @@ class Master:
             rollouts=stats.rollouts,
             busy_s=stats.busy_s,
             rollouts_per_node=stats.rollouts_per_node,
-            policy={"theta": ask.theta, "obs_stat": obs_stat},
+            policy={**policy_snapshot(ask), "obs_stat": obs_stat},
             embeddings=embeddings,
         )
 
     def state_dict(self) -> dict:
-        return self.strategy.state_dict()
+        return self.algorithm.state_dict()
 
     def theta(self) -> np.ndarray:
-        return self.strategy.theta.copy()
+        return self.algorithm.theta.copy()
 
     def obs_normalization(self) -> tuple[np.ndarray, np.ndarray]:
-        return self.strategy.normalization()
+        return self.algorithm.normalization()
 
     def worker_locations(self) -> list[dict]:
         return self.pool.locations

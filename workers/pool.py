@@ -23,6 +23,7 @@ from ray.exceptions import ActorUnavailableError, RayActorError, WorkerCrashedEr
 
 from bges.config import Config
 from bges.strategy import Ask, Results
+from bges.streams import PGAsk, PGResults
 from workers.rollout_worker import RolloutWorker
 
 log = logging.getLogger("bges.pool")
@@ -53,7 +54,7 @@ def _nbytes(out: dict) -> int:
 class WorkerPool:
     """``cfg.num_workers`` rollout actors spread over the cluster's nodes."""
 
-    def __init__(self, cfg: Config, noise_ref: ray.ObjectRef):
+    def __init__(self, cfg: Config, noise_ref: ray.ObjectRef | None):
         self.cfg = cfg
         self.workers = [
             RolloutWorker.options(
@@ -68,26 +69,39 @@ class WorkerPool:
         size = self.cfg.chunk_pairs or math.ceil(num_pairs / (len(self.workers) * 16))
         return [np.arange(s, min(s + size, num_pairs)) for s in range(0, num_pairs, size)]
 
-    def rollout(self, ask: Ask) -> tuple[Results, PoolStats]:
-        """Roll out θ_t ± σε_k for every pair and θ_t itself; blocks until all are done."""
+    def _tasks(self, ask: Ask | PGAsk) -> list[tuple[int, str, tuple]]:
+        """(chunk id, worker method, arguments) of every task of an iteration; the eval
+        rollout first (id CENTER), then the chunks in order."""
+        if isinstance(ask, PGAsk):
+            streams = [(j, "run_stream", (j,)) for j in range(ask.num_streams)]
+            return [(CENTER, "run_eval", ()), *streams]
+        pairs = [(c, "run_pairs", (ids,)) for c, ids in enumerate(self.chunks(ask.num_pairs))]
+        return [(CENTER, "run_center", ()), *pairs]
+
+    @staticmethod
+    def _assemble(ask: Ask | PGAsk, done: dict[int, dict]) -> Results | PGResults:
+        center = done.pop(CENTER)
+        parts = [done[c] for c in range(len(done))]
+        if isinstance(ask, PGAsk):
+            return PGResults(chunks=parts, **center)
+        return Results(**{k: np.concatenate([p[k] for p in parts]) for k in parts[0]}, **center)
+
+    def rollout(self, ask: Ask | PGAsk) -> tuple[Results | PGResults, PoolStats]:
+        """Run every task of an iteration (ES: θ_t ± σε_k for every pair and θ_t itself;
+        policy gradients: every stream's chunk and the eval episodes); blocks until done."""
         start = time.perf_counter()
         stats = PoolStats(busy_s=[0.0] * len(self.workers))
-        ask_ref = ray.put(ask)  # θ and the noise indices: one object per iteration
-        chunks = self.chunks(ask.num_pairs)
-        queue = deque([(CENTER, None), *enumerate(chunks)])
-        attempts = dict.fromkeys(range(-1, len(chunks)), 0)
-        pending: dict[ray.ObjectRef, tuple[int, int, np.ndarray | None]] = {}
+        ask_ref = ray.put(ask)  # the policy and the seeds: one object per iteration
+        tasks = self._tasks(ask)
+        queue = deque(tasks)
+        attempts = {cid: 0 for cid, _, _ in tasks}
+        pending: dict[ray.ObjectRef, tuple[int, tuple[int, str, tuple]]] = {}
         done: dict[int, dict] = {}
 
         def submit(w: int) -> None:
-            cid, ids = queue.popleft()
-            worker = self.workers[w]
-            ref = (
-                worker.run_center.remote(ask_ref)
-                if cid == CENTER
-                else (worker.run_pairs.remote(ask_ref, ids))
-            )
-            pending[ref] = (w, cid, ids)
+            task = queue.popleft()
+            _, method, args = task
+            pending[getattr(self.workers[w], method).remote(ask_ref, *args)] = (w, task)
 
         for _ in range(INFLIGHT):
             for w in range(len(self.workers)):
@@ -95,7 +109,8 @@ class WorkerPool:
                     submit(w)
         while pending:
             [ref], _ = ray.wait(list(pending), num_returns=1)
-            w, cid, ids = pending.pop(ref)
+            w, task = pending.pop(ref)
+            cid = task[0]
             try:
                 out = ray.get(ref)
             except FAILURES as err:
@@ -106,13 +121,13 @@ class WorkerPool:
                 )
                 if attempts[cid] >= MAX_ATTEMPTS:
                     raise RuntimeError(f"chunk {cid} failed {MAX_ATTEMPTS} times") from err
-                queue.appendleft((cid, ids))
+                queue.appendleft(task)
                 submit(w)  # the restarted actor takes it (calls wait for the restart)
                 continue
             done[cid] = out
             stats.busy_s[w] += out.pop("busy_s")
+            n = out.pop("rollouts")
             stats.bytes_returned += _nbytes(out)
-            n = 1 if cid == CENTER else 2 * len(ids)
             stats.rollouts += n
             node = self.locations[w]["node_id"]
             stats.rollouts_per_node[node] = stats.rollouts_per_node.get(node, 0) + n
@@ -121,11 +136,6 @@ class WorkerPool:
         if stats.failures:
             self.failures_total += stats.failures
             self.locations = ray.get([w.where.remote() for w in self.workers])
-        center = done.pop(CENTER)
-        parts = [done[c] for c in range(len(chunks))]
-        results = Results(
-            **{k: np.concatenate([p[k] for p in parts]) for k in parts[0]},
-            **center,
-        )
+        results = self._assemble(ask, done)
         stats.wall_s = time.perf_counter() - start
         return results, stats

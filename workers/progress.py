@@ -14,11 +14,20 @@ from bges.config import Config
 __all__ = ["Progress", "format_line"]
 
 
+def _fields(row: dict) -> tuple[str, str, str]:
+    """(eval return, behaviour term's name, its value) of a metrics row, as text."""
+    ev = "-" if row.get("eval_return") is None else f"{row['eval_return']:.2f}"
+    if row.get("kl") is not None:
+        return ev, "kl", f"{row['kl']:.3g}"
+    wd = row.get("wd_estimate")
+    return ev, "wd", "-" if wd is None else f"{wd:.3g}"
+
+
 def format_line(row: dict, total: int) -> str:
     """One line for an iteration's metrics row (iterations counted from 1)."""
+    ev, name, value = _fields(row)
     return (
-        f"it {row['iteration']}/{total} eval {row['eval_return']:.2f} "
-        f"wd {row['wd_estimate']:.3g} steps/s {row['steps_per_s']:.0f}"
+        f"it {row['iteration']}/{total} eval {ev} {name} {value} steps/s {row['steps_per_s']:.0f}"
     )
 
 
@@ -35,7 +44,7 @@ class Progress:
                 BarColumn(bar_width=12),
                 TextColumn("it {task.completed:.0f}/{task.total:.0f}"),
                 TextColumn("eval {task.fields[eval]:>7}"),
-                TextColumn("WD {task.fields[wd]:>7}"),
+                TextColumn("{task.fields[name]} {task.fields[wd]:>7}"),
                 TextColumn("{task.fields[sps]:>6} st/s"),
                 TimeElapsedColumn(),
                 TextColumn("ETA"),
@@ -43,7 +52,7 @@ class Progress:
                 console=self.console,
             )
             self.task = self.bar.add_task(
-                "", total=self.total, completed=start, eval="-", wd="-", sps="-"
+                "", total=self.total, completed=start, eval="-", name="WD", wd="-", sps="-"
             )
 
     def __enter__(self) -> Progress:
@@ -59,10 +68,12 @@ class Progress:
         if self.bar is None:
             print(format_line(row, self.total), file=sys.stderr, flush=True)
             return
+        ev, name, value = _fields(row)
         self.bar.update(
             self.task,
             completed=row["iteration"],
-            eval=f"{row['eval_return']:.1f}",
-            wd=f"{row['wd_estimate']:.3g}",
+            eval="-" if row.get("eval_return") is None else f"{row['eval_return']:.1f}",
+            name=name.upper() if name == "wd" else name,
+            wd=value,
             sps=f"{row['steps_per_s']:.0f}",
         )

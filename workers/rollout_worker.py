@@ -1,8 +1,11 @@
-"""The rollout worker actor: gymnasium envs + a zero-copy view of the shared noise table.
+"""The rollout worker actor: a gymnasium env, and for ES a zero-copy view of the noise table.
 
-Per task it receives the iteration's :class:`bges.strategy.Ask` (θ, σ, noise indices, env
-seeds — put in the object store once per iteration by the master) and a list of pair ids,
-and returns only rewards, lengths, embeddings and partial observation statistics.
+Per task it receives the iteration's ask (put in the object store once per iteration by the
+master) and the part of it to run: for ES (:class:`bges.strategy.Ask`: θ, σ, noise indices,
+env seeds) a list of pair ids or the unperturbed θ_t; for the policy-gradient learners
+(:class:`bges.streams.PGAsk`: the Gaussian policy, stream states, seeds) one stream's chunk or
+the eval episodes. It returns only arrays — never noise vectors — plus its busy time and the
+number of rollouts (episodes, or one per chunk) it made. No JAX here.
 """
 
 from __future__ import annotations
@@ -18,20 +21,23 @@ from bges.embeddings import get_embedding
 from bges.noise import NoiseTable
 from bges.rollout import build_policy, rollout_center, rollout_pairs, run_env
 from bges.strategy import Ask
+from bges.streams import PGAsk, collect_stream, run_eval
 
 
 @ray.remote(max_restarts=-1, max_task_retries=0)
 class RolloutWorker:
-    """One env and one policy object; restarted by Ray if its process dies."""
+    """One env (and for ES one policy object); restarted by Ray if its process dies."""
 
-    def __init__(self, cfg: Config, noise: np.ndarray, worker_index: int):
+    def __init__(self, cfg: Config, noise: np.ndarray | None, worker_index: int):
         # ``noise`` arrives as a read-only array backed by this node's object store.
         self.cfg = cfg
         self.index = worker_index
         self.env = run_env(cfg)
-        self.policy = build_policy(cfg)
-        self.noise = NoiseTable(noise, self.policy.num_params)
-        self.embedding = get_embedding(cfg.embedding)
+        self.noise = None
+        if noise is not None:
+            self.policy = build_policy(cfg)
+            self.noise = NoiseTable(noise, self.policy.num_params)
+            self.embedding = get_embedding(cfg.embedding)
 
     def where(self) -> dict:
         """Node id and pid of this worker process (for placement checks and fault tests).
@@ -42,21 +48,46 @@ class RolloutWorker:
         return {
             "node_id": ray.get_runtime_context().get_node_id(),
             "pid": os.getpid(),
-            "noise_shared": not self.noise.noise.flags.writeable,
+            "noise_shared": self.noise is not None and not self.noise.noise.flags.writeable,
         }
 
-    def run_pairs(self, ask: Ask, pair_ids: np.ndarray) -> dict:
-        """Antithetic rollouts for ``pair_ids``; arrays in that order plus the busy time."""
+    def _timed(self, fn, *args) -> dict:
         start = time.perf_counter()
-        out = rollout_pairs(
-            self.env, self.policy, self.noise, ask, pair_ids, self.cfg.horizon, self.embedding
-        )
+        out = fn(*args)
         out["busy_s"] = time.perf_counter() - start
+        return out
+
+    def run_pairs(self, ask: Ask, pair_ids: np.ndarray) -> dict:
+        """Antithetic rollouts for ``pair_ids``; arrays in that order."""
+        out = self._timed(
+            rollout_pairs,
+            self.env,
+            self.policy,
+            self.noise,
+            ask,
+            pair_ids,
+            self.cfg.horizon,
+            self.embedding,
+        )
+        out["rollouts"] = 2 * len(pair_ids)
         return out
 
     def run_center(self, ask: Ask) -> dict:
         """Roll out the unperturbed θ_t (eval return and its embedding)."""
-        start = time.perf_counter()
-        out = rollout_center(self.env, self.policy, ask, self.cfg.horizon, self.embedding)
-        out["busy_s"] = time.perf_counter() - start
+        out = self._timed(
+            rollout_center, self.env, self.policy, ask, self.cfg.horizon, self.embedding
+        )
+        out["rollouts"] = len(ask.eval_seeds)
+        return out
+
+    def run_stream(self, ask: PGAsk, stream: int) -> dict:
+        """One stream's chunk of a policy-gradient iteration (:func:`bges.streams.collect`)."""
+        out = self._timed(collect_stream, self.env, ask, stream, self.cfg.horizon)
+        out["rollouts"] = 1
+        return out
+
+    def run_eval(self, ask: PGAsk) -> dict:
+        """The mean-action eval episodes of a policy-gradient iteration."""
+        out = self._timed(run_eval, self.env, ask, self.cfg.horizon)
+        out["rollouts"] = len(ask.eval_seeds)
         return out

@@ -1,0 +1,58 @@
+"""One registry of algorithms: ``cfg.algo`` → the ask/tell object the master runs.
+
+Every algorithm has ``ask()``, ``tell(ask, results) -> IterationResult``, ``state_dict()`` /
+``load_state_dict()``, ``normalization()`` and an ``obs_stat``; :func:`policy_snapshot`
+says what a "best" checkpoint keeps of an ask. ES (``bges``, ``es``) also needs the shared
+noise table, which :func:`make_algorithm` returns for the service to put in the object store.
+The policy-gradient learners import JAX only here, on the master.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from bges.config import Config
+from bges.noise import NoiseTable, make_noise, noise_seed
+from bges.policies import RunningStat
+from bges.rollout import build_policy, env_spaces, initial_theta
+from bges.strategy import BGES
+
+__all__ = ["ES_ALGOS", "PG_ALGOS", "make_algorithm", "policy_snapshot"]
+
+ES_ALGOS = ("bges", "es")
+PG_ALGOS = ("trpo",)
+
+
+def make_algorithm(
+    cfg: Config, expert: np.ndarray | None = None, init: dict | None = None
+) -> tuple[object, np.ndarray | None]:
+    """(algorithm, noise block or None) of a run config.
+
+    ``init`` (θ and packed observation statistics of another run) warm-starts ES runs.
+    """
+    if cfg.algo in PG_ALGOS:
+        from bges.trpo import TRPO
+
+        obs_dim, act_dim, _, _ = env_spaces(cfg.env, cfg.env_kwargs)
+        return TRPO(cfg, obs_dim, act_dim), None
+    policy = build_policy(cfg)
+    noise = make_noise(cfg.noise_size, noise_seed(cfg.seed))
+    table = NoiseTable(noise, policy.num_params)
+    if init is not None:
+        theta0 = np.asarray(init["theta"], dtype=np.float64)
+        if theta0.shape != (policy.num_params,):
+            raise ValueError(f"init θ has shape {theta0.shape}, not ({policy.num_params},)")
+    else:
+        theta0 = initial_theta(policy, cfg.seed)
+    strategy = BGES(cfg, policy.num_params, policy.obs_dim, table, theta0, expert)
+    if init is not None:
+        strategy.obs_stat = RunningStat.from_array(np.asarray(init["obs_stat"]))
+    return strategy, noise
+
+
+def policy_snapshot(ask) -> dict:
+    """What a checkpoint of the policy an ask rolled out keeps (besides its statistics):
+    ES ``theta`` (P,), policy gradients the Gaussian ``policy`` (bges.gaussian)."""
+    if hasattr(ask, "theta"):
+        return {"theta": np.asarray(ask.theta)}
+    return {"policy": {k: np.asarray(v) for k, v in ask.policy.items()}}

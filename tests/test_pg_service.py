@@ -1,0 +1,109 @@
+"""The policy-gradient learner on the Ray service: metrics, checkpoints, resume bit for bit,
+results independent of the worker count, bad input, and the run-directory tools."""
+
+from __future__ import annotations
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+import bges
+from bges.checkpoint import latest_checkpoint, load_checkpoint
+from bges.cli import eval_main, plot_main, train_main
+from bges.config import build_config
+
+TINY = [
+    "steps_per_iteration=256", "num_streams=4", "eval_every=2", "checkpoint_every=2",
+    "vf_batch_size=64", "wd_states=32", "dual_steps=20",
+]  # fmt: skip
+
+
+def _train(run, iterations: int, *sets: str, **kw):
+    from workers.driver import train
+
+    cfg = build_config("hopper-trpo", [*TINY, f"iterations={iterations}", *sets])
+    return train(cfg, run, progress=False, **kw), cfg
+
+
+def _metrics(run) -> dict:
+    table = pq.read_table(run / "metrics.parquet")
+    return {name: table.column(name).to_pylist() for name in table.column_names}
+
+
+@pytest.mark.parametrize("trust_region", ["kl", "wd", "none"])
+def test_a_trpo_run_writes_its_metrics_and_checkpoints(ray_session, tmp_path, trust_region):
+    run = tmp_path / trust_region
+    summary, _ = _train(run, 3, f"trust_region={trust_region}")
+    m = _metrics(run)
+    assert m["iteration"] == [1, 2, 3] and summary["iteration"] == 3
+    assert all(k is not None and k > 0 for k in m["kl"])
+    assert [e is not None for e in m["eval_return"]] == [False, True, True]  # every 2nd, last
+    assert (m["wd"][0] is not None) == (trust_region == "wd")
+    assert m["wd_estimate"] == [None] * 3 and m["grad_norm"] == [None] * 3  # ES columns
+    assert all(np.isfinite(v) for v in m["value_loss"] + m["entropy"] + m["policy_loss"])
+    steps = np.diff([0, *m["timesteps_total"]])
+    assert (steps >= 256).all()  # 256 training steps plus the eval episodes
+    _, state, _ = load_checkpoint(latest_checkpoint(run))
+    assert set(state["policy"]) == {"w0", "b0", "w1", "b1", "w2", "b2", "log_std"}
+    if trust_region == "kl":
+        assert all(0 < k <= 0.015 for k in m["kl"])
+
+
+def test_a_resumed_trpo_run_is_the_uninterrupted_run_bit_for_bit(ray_session, tmp_path):
+    from workers.driver import train
+
+    full, part = tmp_path / "full", tmp_path / "part"
+    _train(full, 4, "trust_region=wd")
+    _train(part, 2, "trust_region=wd")
+    iteration, state, _ = load_checkpoint(latest_checkpoint(part))
+    cfg = build_config("hopper-trpo", [*TINY, "iterations=4", "trust_region=wd"])
+    train(cfg, part, state=state, start_iteration=iteration, progress=False)
+    a, b = _metrics(full), _metrics(part)
+    for key in ("eval_return", "reward_mean", "kl", "wd", "value_loss", "timesteps_total"):
+        assert a[key] == b[key], key
+    _, sa, _ = load_checkpoint(latest_checkpoint(full))
+    _, sb, _ = load_checkpoint(latest_checkpoint(part))
+    for key in sa["policy"]:
+        np.testing.assert_array_equal(sa["policy"][key], sb["policy"][key])
+
+
+def test_the_worker_count_does_not_change_a_run(ray_session, tmp_path):
+    one, _ = _train(tmp_path / "one", 2, "num_workers=1")
+    two, _ = _train(tmp_path / "two", 2, "num_workers=2")
+    assert _metrics(tmp_path / "one")["kl"] == _metrics(tmp_path / "two")["kl"]
+    assert one["eval_return"] == two["eval_return"]
+
+
+def test_bad_trpo_settings_are_one_line(capsys, tmp_path):
+    cases = [
+        (["--set", "trust_region=ppo"], "trust_region must be one of"),
+        (["--set", "trust_region=wd", "--set", "beta=0"], "needs beta > 0"),
+        (["--set", "steps_per_iteration=1000", "--set", "num_streams=3"], "multiple of"),
+        (["--set", "policy=linear"], "needs policy = 'mlp'"),
+        (["--set", "env=CartPole-v1"], "continuous (Box) action"),
+    ]
+    for args, needle in cases:
+        out = tmp_path / "run"
+        code = train_main(["--config", "hopper-trpo", *args, "--out", str(out)])
+        err = capsys.readouterr().err
+        assert code == 2 and err.count("\n") == 1 and needle in err, err
+        assert not out.exists()
+
+
+def test_eval_plot_and_load_policy_work_on_trpo_runs(ray_session, tmp_path, capsys):
+    run = tmp_path / "run"
+    _train(run, 2)
+    assert eval_main([str(run), "--episodes", "1"]) == 0
+    assert eval_main([str(run), "--best", "--episodes", "1"]) == 0
+    assert plot_main([str(run), "-o", str(tmp_path / "p.png")]) == 0
+    capsys.readouterr()
+    policy = bges.load_policy(run)
+    action = policy(np.zeros(11))
+    assert action.shape == (3,) and np.all(np.abs(action) <= 1.0)
+    # the mean action of the checkpoint's Gaussian policy, normalised as in training
+    from bges.gaussian import mean_action
+
+    expected = np.clip(
+        mean_action(policy.state["policy"], -policy.obs_mean / policy.obs_std), -1, 1
+    )
+    np.testing.assert_allclose(action, expected)

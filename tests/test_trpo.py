@@ -1,0 +1,136 @@
+"""The policy-gradient learner (bges.trpo) and its rollout streams (bges.streams), in one
+process on real MuJoCo envs; the service side is tests/test_pg_service.py."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import ot
+import pytest
+
+from bges.config import build_config
+from bges.gaussian import init_params, log_prob, mean_action
+from bges.streams import StreamState, collect, collect_ask
+from bges.trpo import TRPO, _gae, dual_per_state, wd_features
+
+TINY = ["steps_per_iteration=512", "num_streams=4", "eval_every=1", "iterations=5"]
+
+
+def _learner(*sets: str) -> tuple[TRPO, gym.Env]:
+    cfg = build_config("hopper-trpo", [*TINY, *sets])
+    return TRPO(cfg, 11, 3), gym.make(cfg.env)
+
+
+def test_a_stream_continues_its_episode_bit_for_bit_in_another_env_instance():
+    """A chunk is a function of (policy, stream state, seeds): cutting 600 steps into two
+    chunks run in two env instances gives the 600 steps of one run."""
+    params = init_params(np.random.default_rng(0), 11, 3, (32, 32), log_std=-0.5)
+    mean, std = np.zeros(11), np.ones(11)
+    whole = collect(gym.make("Hopper-v5"), params, mean, std, 600, 1000, 0, 3, None,
+                    np.random.default_rng(5))  # fmt: skip
+    rng = np.random.default_rng(5)
+    a = collect(gym.make("Hopper-v5"), params, mean, std, 300, 1000, 0, 3, None, rng)
+    state = StreamState.from_dict(a["state"])
+    b = collect(gym.make("Hopper-v5"), params, mean, std, 300, 1000, 0, 3, state, rng)
+    for key in ("obs", "actions", "rewards", "terminated", "next_obs"):
+        np.testing.assert_array_equal(whole[key], np.concatenate([a[key], b[key]]))
+    assert whole["terminated"].sum() >= 2  # episodes ended inside the chunks and restarted
+    lengths = np.concatenate([a["episode_lengths"], b["episode_lengths"]])
+    assert lengths.sum() <= 600 and (lengths > 0).all()
+    # the log-probabilities are those of the sampled actions under the policy
+    norm = whole["obs"]
+    np.testing.assert_allclose(
+        whole["logp"], log_prob(mean_action(params, norm), params["log_std"], whole["actions"])
+    )
+
+
+def test_gae_bootstraps_at_truncation_and_chunk_end_and_not_after_termination():
+    chunk = {
+        "rewards": np.array([1.0, 1.0, 1.0, 1.0]),
+        "terminated": np.array([False, True, False, False]),
+        "truncated": np.array([False, False, True, False]),
+    }
+    v = np.array([0.5, 0.5, 0.5, 0.5])
+    v_next = np.array([2.0, 9.0, 3.0, 4.0])
+    g, lam = 0.9, 0.8
+    adv = _gae(chunk, v, v_next, g, lam)
+    d = np.array([1 + g * 2 - 0.5, 1 - 0.5, 1 + g * 3 - 0.5, 1 + g * 4 - 0.5])
+    expected = np.array([d[0] + g * lam * d[1], d[1], d[2], d[3]])
+    np.testing.assert_allclose(adv, expected)
+
+
+def test_the_kl_step_stays_in_its_trust_region_and_improves_the_surrogate():
+    learner, env = _learner("trust_region=kl", "max_kl=0.01")
+    for _ in range(3):
+        ask = learner.ask()
+        result = learner.tell(ask, collect_ask(env, ask, 1000))
+        assert 0 < result.kl <= 1.5 * 0.01 and result.line_search_step >= 0
+        assert result.policy_loss < 0  # −surrogate < 0: the step improved it (0 at θ_old)
+        assert result.wd is None and np.isfinite(result.value_loss)
+
+
+def test_a_larger_beta_makes_the_wasserstein_trust_region_tighter():
+    """Same batch, same seed: β 0.1 / 1 / 10 move the policy less and less."""
+    kls = []
+    for beta in (0.1, 1.0, 10.0):
+        learner, env = _learner("trust_region=wd", f"beta={beta}", "wd_states=128")
+        ask = learner.ask()
+        kls.append(learner.tell(ask, collect_ask(env, ask, 1000)).kl)
+    assert kls[0] > 3 * kls[1] > 9 * kls[2] > 0, kls
+    none, env = _learner("trust_region=none")
+    ask = none.ask()
+    assert none.tell(ask, collect_ask(env, ask, 1000)).kl == pytest.approx(kls[0], rel=0.5)
+
+
+def _exact_entropic_wd(x: np.ndarray, y: np.ndarray, gamma: float) -> float:
+    cost = ((x[:, None, :] - y[None, :, :]) ** 2).sum(-1)
+    a, b = np.full(len(x), 1 / len(x)), np.full(len(y), 1 / len(y))
+    plan = ot.sinkhorn(a, b, cost, gamma, method="sinkhorn_log", numItermax=20000, stopThr=1e-12)
+    kl = np.sum(plan * np.log(plan / np.outer(a, b) + 1e-300))
+    return float(np.sum(plan * cost) + gamma * kl)
+
+
+def test_the_per_state_dual_reaches_the_exact_entropic_wd():
+    """Enough ascent steps on Eq. 12 with the per-state random-feature test functions give
+    each state's WD_γ (a lower bound, within 3 % of POT's value), and the aggregate is their
+    mean."""
+    rng = np.random.default_rng(0)
+    states, m, a, gamma = 3, 10, 2, 0.5
+    x = rng.standard_normal((states, m, a))
+    y = rng.standard_normal((states, m, a)) * 0.7 + np.array([[[1.0, 0.0]], [[0.0, 0.5]], [[2, 2]]])
+    w, b = wd_features(np.random.default_rng(1), a, 2000, width=1.0)
+    w, b, xj, yj = (jnp.asarray(v, jnp.float32) for v in (w, b, x, y))
+    duals = (jnp.zeros((states, 2000)), jnp.zeros((states, 2000)))
+    opt = optax.adam(0.01)
+    state = opt.init(duals)
+
+    @jax.jit
+    def step(duals, state):
+        grads = jax.grad(lambda d: -jnp.sum(dual_per_state(d[0], d[1], xj, yj, w, b, gamma)))(duals)
+        updates, state = opt.update(grads, state, duals)
+        return optax.apply_updates(duals, updates), state
+
+    for _ in range(3000):
+        duals, state = step(duals, state)
+    values = np.asarray(dual_per_state(duals[0], duals[1], xj, yj, w, b, gamma))
+    exact = np.array([_exact_entropic_wd(x[s], y[s], gamma) for s in range(states)])
+    assert (values <= exact * (1 + 1e-3)).all()
+    np.testing.assert_allclose(values, exact, rtol=0.03)
+
+
+def test_the_learner_state_round_trips_bit_for_bit():
+    a, env = _learner("trust_region=wd", "wd_states=64")
+    for _ in range(2):
+        ask = a.ask()
+        a.tell(ask, collect_ask(env, ask, 1000))
+    b, _ = _learner("trust_region=wd", "wd_states=64")
+    b.load_state_dict(a.state_dict())
+    for learner in (a, b):
+        ask = learner.ask()
+        learner.result = learner.tell(ask, collect_ask(gym.make("Hopper-v5"), ask, 1000))
+    assert a.result == b.result
+    for key in a.policy:
+        np.testing.assert_array_equal(a.policy[key], b.policy[key])
