@@ -152,7 +152,7 @@ def eval_main(argv: list[str] | None = None) -> int:
 
 def bench_main(argv: list[str] | None = None) -> int:
     parser = _Parser(prog="bges-bench", description="Benchmarks; prints JSON.")
-    parser.add_argument("what", nargs="?", default="all", choices=["core", "service", "all"])
+    parser.add_argument("what", nargs="?", default="all", choices=["core", "service", "pg", "all"])
     parser.add_argument("--iterations", type=int, default=4)
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     try:
@@ -171,6 +171,12 @@ def bench_main(argv: list[str] | None = None) -> int:
         from workers.bench import bench_service
 
         out["service"] = bench_service(cfg, args.iterations)
+    if args.what in ("pg", "all"):
+        from workers.bench import bench_pg
+
+        out["pg"] = bench_pg(
+            build_config("hopper-trpo", ["wd_states=128", *args.set]), args.iterations
+        )
     print(json.dumps(out, indent=1))
     return 0
 

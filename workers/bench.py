@@ -104,3 +104,78 @@ def bench_service(cfg: Config, iterations: int = 4) -> dict:
         "embedding_bytes": embed_bytes,
         "bytes_target": 2 * embed_bytes + 256,
     }
+
+
+def bare_pg_steps_per_s(cfg: Config, seconds: float = 2.0) -> float:
+    """Steps/s of one process collecting with the run's stochastic Gaussian policy
+    (:func:`bges.streams.collect`, the workers' own loop) on one env."""
+    from bges.gaussian import init_params
+    from bges.rollout import env_spaces
+    from bges.streams import StreamState, collect
+
+    obs_dim, act_dim, _, _ = env_spaces(cfg.env, cfg.env_kwargs)
+    params = init_params(np.random.default_rng(0), obs_dim, act_dim, cfg.hidden_sizes)
+    env, rng = run_env(cfg), np.random.default_rng(0)
+    mean, std = np.zeros(obs_dim), np.ones(obs_dim)
+    steps, state = 0, None
+    start = time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        out = collect(env, params, mean, std, 256, cfg.horizon, 0, 0, state, rng)
+        state = StreamState.from_dict(out["state"])
+        steps += 256
+    elapsed = time.perf_counter() - start
+    env.close()
+    return steps / elapsed
+
+
+def bench_pg(cfg: Config, iterations: int = 4) -> dict:
+    """Timed TRPO iterations on Ray (after one warm-up, which compiles the JAX learner) for
+    the KL and the WD trust region: steps/s against 2 × the bare loop, and the learner's
+    share of the iteration."""
+    workers = cfg.worker_count()
+    bare = [bare_pg_steps_per_s(cfg)]
+    started = connect(None, cfg)
+    out: dict = {
+        "env": cfg.env,
+        "num_workers": workers,
+        "steps_per_iteration": cfg.steps_per_iteration,
+    }
+    try:
+        for trust_region in ("kl", "wd"):
+            run_cfg = dataclasses.replace(
+                cfg,
+                trust_region=trust_region,
+                num_workers=workers,
+                iterations=iterations + 1,
+                eval_every=10**6,  # no eval episodes: training steps only
+            )
+            master = Master.remote(run_cfg)
+            try:
+                ray.get(master.run_iteration.remote())
+                t0 = time.perf_counter()
+                outs = [ray.get(master.run_iteration.remote()) for _ in range(iterations)]
+                wall = time.perf_counter() - t0
+            finally:
+                ray.kill(master)
+            steps = sum(o.result.timesteps for o in outs)
+            update = np.array([o.update_s for o in outs])
+            rollout = np.array([o.rollout_s for o in outs])
+            out[trust_region] = {
+                "steps_per_s": steps / wall,
+                "rollout_s_mean": float(rollout.mean()),
+                "update_s_mean": float(update.mean()),
+                "learner_frac": float(np.mean(update / np.array([o.iteration_s for o in outs]))),
+                "wd_states": run_cfg.wd_states if trust_region == "wd" else None,
+            }
+    finally:
+        if started:
+            ray.shutdown()
+    bare.append(bare_pg_steps_per_s(cfg))
+    bare_sps = float(np.mean(bare))
+    out["bare_steps_per_s"] = bare_sps
+    for trust_region in ("kl", "wd"):
+        out[trust_region]["efficiency"] = out[trust_region]["steps_per_s"] / (workers * bare_sps)
+        # rollouts alone against the bare loop: the service's own efficiency
+        per_iteration = cfg.steps_per_iteration / out[trust_region]["rollout_s_mean"]
+        out[trust_region]["rollout_efficiency"] = per_iteration / (workers * bare_sps)
+    return out
