@@ -194,3 +194,27 @@ def test_replays_refuse_runs_whose_embedding_map_moved_with_the_observations(tmp
     for replay in scripts:
         with pytest.raises(ValueError, match="embedding_norm = 'obs' runs cannot be replayed"):
             replay(str(tmp_path / "run"), every=1)
+
+
+def test_trpo_beta_picks_the_run_with_the_best_final_eval_returns(tmp_path, capsys):
+    """experiments/trpo_beta.py: the β of the run whose last 10 % of evals is best."""
+    import sys
+
+    runs = []
+    for beta, curve in ((0.1, [1.0, 50.0, 10.0]), (1.0, [1.0, 2.0, 30.0]), (10.0, [5.0, 6.0, 7.0])):
+        run = tmp_path / f"b{beta}"
+        run.mkdir()
+        cfg = build_config("hopper-trpo", ["trust_region=wd", f"beta={beta}"])
+        (run / "config.toml").write_text(to_toml(cfg))
+        rows = [{"iteration": i + 1, "eval_return": v} for i, v in enumerate([None, *curve])]
+        pq.write_table(pa.Table.from_pylist(rows), run / "metrics.parquet")
+        runs.append(str(run))
+    script = _load_script("trpo_beta")
+    assert script.final_return(runs[0]) == 10.0  # the last of three evals
+    argv = sys.argv
+    try:
+        sys.argv = ["trpo_beta.py", *runs]
+        script.main()
+    finally:
+        sys.argv = argv
+    assert capsys.readouterr().out.strip() == "1"
