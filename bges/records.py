@@ -23,6 +23,11 @@ def _metric(doc: str) -> Any:
     return field(metadata={"doc": doc})
 
 
+def _optional(doc: str) -> Any:
+    """A column only some algorithms have: None (null) for the others."""
+    return field(default=None, metadata={"doc": doc})
+
+
 @dataclass(frozen=True)
 class IterationResult:
     """One iteration of an algorithm, as its ``tell`` reports it; a column an algorithm does
@@ -40,28 +45,28 @@ class IterationResult:
         "episodes that ended in the iteration's batch (NaN if none did)"
     )
     reward_max: float = _metric("the best of those returns")
-    wd_estimate: float | None = _metric(
+    wd_estimate: float | None = _optional(
         "BGES: behavioural distance of the perturbed policies to the reference set, the "
         "regulariser's estimate after its update (for `wd` the WD_γ lower bound, which the "
         "per-policy scores average to); 0 for ES"
     )
-    wd_flat: int | None = _metric(
+    wd_flat: int | None = _optional(
         "BGES: 1 when every perturbed policy got the same behaviour score, so the β term had "
         "no effect (for `wd`: the dual update kept p = 0, λ1 ≡ 0); else 0"
     )
-    grad_norm: float | None = _metric("ES: norm of the ES gradient of the update")
-    beta: float | None = _metric("β used in this update (BGES: moves with `beta_schedule`)")
-    dropped_pairs: int | None = _metric(
+    grad_norm: float | None = _optional("ES: norm of the ES gradient of the update")
+    beta: float | None = _optional("β used in this update (BGES: moves with `beta_schedule`)")
+    dropped_pairs: int | None = _optional(
         "ES: antithetic pairs left out for a non-finite return or embedding"
     )
-    kl: float | None = _metric("policy gradients: mean KL(π_old ‖ π_new) over the batch's states")
-    wd: float | None = _metric(
+    kl: float | None = _optional("policy gradients: mean KL(π_old ‖ π_new) over the batch's states")
+    wd: float | None = _optional(
         "`trust_region = wd`: the WD_γ estimate between π_old and π_new, averaged over states"
     )
-    policy_loss: float | None = _metric("policy gradients: −surrogate at the new policy")
-    value_loss: float | None = _metric("policy gradients: value network's MSE after its fit")
-    entropy: float | None = _metric("policy gradients: entropy of the new policy per state")
-    line_search_step: int | None = _metric(
+    policy_loss: float | None = _optional("policy gradients: −surrogate at the new policy")
+    value_loss: float | None = _optional("policy gradients: value network's MSE after its fit")
+    entropy: float | None = _optional("policy gradients: entropy of the new policy per state")
+    line_search_step: int | None = _optional(
         "`trust_region = kl`: halvings the accepted step needed; −1 when every step was "
         "rejected (θ unchanged)"
     )
