@@ -13,9 +13,9 @@ import pytest
 
 from bges.config import build_config
 from bges.gaussian import init_params, log_prob, mean_action
-from bges.streams import StreamState, collect, collect_ask
 from bges.jax_dual import dual_per_state, wd_features
 from bges.pg import gae as _gae
+from bges.streams import StreamState, collect, collect_ask
 from bges.trpo import TRPO
 
 TINY = ["steps_per_iteration=512", "num_streams=4", "eval_every=1", "iterations=5"]
