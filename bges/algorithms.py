@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bges.config import Config
+from bges.config import PG_ALGOS, Config
 from bges.noise import NoiseTable, make_noise, noise_seed
 from bges.policies import RunningStat
 from bges.rollout import build_policy, env_spaces, initial_theta
@@ -20,7 +20,6 @@ from bges.strategy import BGES
 __all__ = ["ES_ALGOS", "PG_ALGOS", "make_algorithm", "policy_snapshot"]
 
 ES_ALGOS = ("bges", "es")
-PG_ALGOS = ("trpo",)
 
 
 def make_algorithm(
@@ -31,10 +30,8 @@ def make_algorithm(
     ``init`` (θ and packed observation statistics of another run) warm-starts ES runs.
     """
     if cfg.algo in PG_ALGOS:
-        from bges.trpo import TRPO
-
         obs_dim, act_dim, _, _ = env_spaces(cfg.env, cfg.env_kwargs)
-        return TRPO(cfg, obs_dim, act_dim), None
+        return _pg_learner(cfg.algo)(cfg, obs_dim, act_dim), None
     policy = build_policy(cfg)
     noise = make_noise(cfg.noise_size, noise_seed(cfg.seed))
     table = NoiseTable(noise, policy.num_params)
@@ -48,6 +45,17 @@ def make_algorithm(
     if init is not None:
         strategy.obs_stat = RunningStat.from_array(np.asarray(init["obs_stat"]))
     return strategy, noise
+
+
+def _pg_learner(algo: str) -> type:
+    """The JAX learner class of a policy-gradient ``algo`` (imports JAX)."""
+    if algo == "ppo":
+        from bges.ppo import PPO
+
+        return PPO
+    from bges.trpo import TRPO
+
+    return TRPO
 
 
 def policy_snapshot(ask) -> dict:

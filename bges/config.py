@@ -30,7 +30,8 @@ from bges.trust_regions import TRUST_REGIONS  # noqa: E402
 from bges.wasserstein import WARM_STARTS  # noqa: E402
 
 PACKAGE_DIR = Path(__file__).resolve().parent  # shipped configs and experts live here
-ALGOS = ("bges", "es", "trpo")
+ALGOS = ("bges", "es", "trpo", "ppo")
+PG_ALGOS = ("trpo", "ppo")
 BETA_SCHEDULES = ("constant", "linear", "adaptive")
 POLICIES = ("linear", "mlp")
 EMBEDDING_NORMS = ("none", "expert", "obs")
@@ -146,6 +147,20 @@ class Config:
     wd_kernel_width: float = _key(
         0.1, "`trpo` `wd`: σ of the RBF kernel exp(−‖x − y‖²/σ²) of the test functions"
     )
+    ppo_epochs: int = _key(10, "`ppo`: epochs over the batch per iteration")
+    ppo_minibatches: int = _key(32, "`ppo`: minibatches per epoch")
+    clip_coef: float = _key(0.2, "`ppo`: clip range of the probability ratio (and the value)")
+    vf_coef: float = _key(0.5, "`ppo`: weight of the value loss in the joint loss")
+    ent_coef: float = _key(0.0, "`ppo`: weight of the entropy bonus")
+    max_grad_norm: float = _key(0.5, "`ppo`: global gradient-norm clip")
+    anneal_lr: bool = _key(True, "`ppo`: the step size falls linearly to 0 over the run")
+    reward_scaling: bool = _key(
+        False, "policy gradients: divide rewards by the running std of the discounted return"
+    )
+    obs_clip: float = _key(0.0, "policy gradients: clip normalised observations (0 = off)")
+    policy_init: str = _key(
+        "glorot", "policy gradients: `glorot` or `orthogonal` (gain √2) initial weights"
+    )
     init: str = _key(
         "",
         "warm start: a run directory (its latest checkpoint) or a checkpoint directory whose θ "
@@ -217,7 +232,7 @@ def validate(cfg: Config) -> Config:
     _check(cfg.algo in ALGOS, f"algo must be one of {ALGOS}, got {cfg.algo!r}")
     _check(math.isfinite(cfg.sigma) and cfg.sigma > 0, f"sigma must be > 0, got {cfg.sigma}")
     _check(math.isfinite(cfg.lr) and cfg.lr > 0, f"lr must be > 0, got {cfg.lr}")
-    if cfg.algo == "trpo":
+    if cfg.algo in PG_ALGOS:
         _check(
             cfg.trust_region in TRUST_REGIONS,
             f"trust_region must be one of {TRUST_REGIONS}, got {cfg.trust_region!r}",
@@ -226,7 +241,7 @@ def validate(cfg: Config) -> Config:
             cfg.trust_region != "wd" or cfg.beta > 0,
             f"trust_region = 'wd' needs beta > 0 (B.1: 0.1, 1 or 10), got {cfg.beta}",
         )
-        _check(cfg.policy == "mlp", "algo = 'trpo' needs policy = 'mlp' (a Gaussian MLP)")
+        _check(cfg.policy == "mlp", f"algo = {cfg.algo!r} needs policy = 'mlp' (a Gaussian MLP)")
         _check(not cfg.init, "init (a warm start from another run) works for ES runs only")
         _check(cfg.num_streams >= 1, f"num_streams must be >= 1, got {cfg.num_streams}")
         _check(
@@ -243,6 +258,20 @@ def validate(cfg: Config) -> Config:
             value = getattr(cfg, name)
             _check(math.isfinite(value) and value > 0, f"{name} must be > 0, got {value}")
         _check(cfg.wd_states >= 0, f"wd_states must be >= 0, got {cfg.wd_states}")
+        _check(
+            cfg.policy_init in ("glorot", "orthogonal"),
+            f"policy_init must be 'glorot' or 'orthogonal', got {cfg.policy_init!r}",
+        )
+        _check(cfg.obs_clip >= 0, f"obs_clip must be >= 0, got {cfg.obs_clip}")
+        _check(
+            cfg.ppo_epochs >= 1 and cfg.ppo_minibatches >= 1,
+            "ppo_epochs and ppo_minibatches must be >= 1",
+        )
+        _check(
+            cfg.algo != "ppo" or cfg.steps_per_iteration % cfg.ppo_minibatches == 0,
+            f"steps_per_iteration ({cfg.steps_per_iteration}) must be a multiple of "
+            f"ppo_minibatches ({cfg.ppo_minibatches})",
+        )
         for name in ("cg_iters", "line_search_steps", "vf_epochs", "wd_action_samples"):
             _check(getattr(cfg, name) >= 1, f"{name} must be >= 1, got {getattr(cfg, name)}")
         _check(0 < cfg.discount <= 1, f"discount must be in (0, 1], got {cfg.discount}")

@@ -30,18 +30,28 @@ def init_params(
     hidden_sizes: tuple[int, ...],
     out_scale: float = 0.01,
     log_std: float = 0.0,
+    orthogonal: bool = False,
 ) -> dict[str, np.ndarray]:
-    """Glorot-uniform weights, zero biases, the output layer scaled by ``out_scale``.
+    """Zero biases and Glorot-uniform weights (or, with ``orthogonal``, orthogonal ones with
+    gain √2 as the single-file PPO uses), the output layer scaled by ``out_scale``.
 
-    The value network of :mod:`bges.trpo` is built by the same initialiser with
+    The value network of the learners is built by the same initialiser with
     ``act_dim = 1`` and ``out_scale = 1`` (its ``log_std`` is not used).
     """
     sizes = [obs_dim, *hidden_sizes, act_dim]
     params: dict[str, np.ndarray] = {}
     for k, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
-        limit = math.sqrt(6.0 / (n_in + n_out))
-        scale = out_scale if k == len(sizes) - 2 else 1.0
-        params[f"w{k}"] = scale * rng.uniform(-limit, limit, size=(n_in, n_out))
+        last = k == len(sizes) - 2
+        if orthogonal:
+            q, r = np.linalg.qr(rng.standard_normal((max(n_in, n_out), min(n_in, n_out))))
+            q = q * np.sign(np.diag(r))
+            w = q if n_in >= n_out else q.T
+            params[f"w{k}"] = (out_scale if last else math.sqrt(2.0)) * w[:n_in, :n_out]
+        else:
+            limit = math.sqrt(6.0 / (n_in + n_out))
+            params[f"w{k}"] = (out_scale if last else 1.0) * rng.uniform(
+                -limit, limit, size=(n_in, n_out)
+            )
         params[f"b{k}"] = np.zeros(n_out)
     params["log_std"] = np.full(act_dim, float(log_std))
     return params

@@ -70,10 +70,12 @@ def to_numpy(tree: dict) -> dict:
     return {k: np.asarray(v, dtype=np.float64) for k, v in tree.items()}
 
 
-def gae(chunk: dict, values, next_values, discount: float, lam: float) -> np.ndarray:
+def gae(chunk: dict, values, next_values, discount: float, lam: float, rewards=None) -> np.ndarray:
     """GAE advantages of one stream's contiguous chunk (T,); the chunk's last step and every
-    truncated step bootstrap with V(s'), a terminated one does not."""
-    rewards, term = chunk["rewards"], chunk["terminated"]
+    truncated step bootstrap with V(s'), a terminated one does not. ``rewards`` replaces the
+    chunk's own (e.g. scaled ones)."""
+    rewards = chunk["rewards"] if rewards is None else rewards
+    term = chunk["terminated"]
     done = term | chunk["truncated"]
     delta = rewards + discount * next_values * (~term) - values
     adv = np.zeros_like(delta)
@@ -106,8 +108,11 @@ class PGLearner:
         self.cfg = cfg
         self.obs_dim, self.act_dim = obs_dim, act_dim
         init = np.random.default_rng([cfg.seed, 0x7E7A])
-        self.policy = init_params(init, obs_dim, act_dim, cfg.hidden_sizes, out_scale=0.01)
-        vparams = init_params(init, obs_dim, 1, cfg.hidden_sizes, out_scale=1.0)
+        ortho = cfg.policy_init == "orthogonal"
+        self.policy = init_params(
+            init, obs_dim, act_dim, cfg.hidden_sizes, out_scale=0.01, orthogonal=ortho
+        )
+        vparams = init_params(init, obs_dim, 1, cfg.hidden_sizes, out_scale=1.0, orthogonal=ortho)
         vparams.pop("log_std")
         self.value = vparams
         self._vf_opt = optax.adam(cfg.vf_lr)
@@ -141,7 +146,16 @@ class PGLearner:
             noise_seeds=seeds[: cfg.num_streams],
             eval_seeds=seeds[cfg.num_streams :] if evaluate else seeds[:0],
             run_seed=cfg.seed,
+            obs_clip=cfg.obs_clip or None,
+            return_discount=self.return_discount,
         )
+
+    #: the discount of the running return the rewards are scaled by (None: no scaling)
+    return_discount: float | None = None
+
+    def scaled_rewards(self, res: PGResults) -> list[np.ndarray]:
+        """Each chunk's rewards as the advantages see them (the learners' own by default)."""
+        return [c["rewards"] for c in res.chunks]
 
     # -- tell --------------------------------------------------------------------------------
     def batch(self, ask: PGAsk, res: PGResults) -> tuple[dict, np.ndarray]:
@@ -150,7 +164,8 @@ class PGLearner:
         cfg = self.cfg
 
         def norm(o):
-            return (o - ask.obs_mean) / ask.obs_std
+            z = (o - ask.obs_mean) / ask.obs_std
+            return z if ask.obs_clip is None else np.clip(z, -ask.obs_clip, ask.obs_clip)
 
         obs = np.concatenate([c["obs"] for c in res.chunks])
         next_obs = np.concatenate([c["next_obs"] for c in res.chunks])
@@ -161,11 +176,10 @@ class PGLearner:
             self._value(vparams, jnp.asarray(norm(next_obs), jnp.float32)), np.float64
         )
         adv, start = [], 0
-        for c in res.chunks:
-            end = start + c["rewards"].shape[0]
-            adv.append(
-                gae(c, values[start:end], next_values[start:end], cfg.discount, cfg.gae_lambda)
-            )
+        for c, rewards in zip(res.chunks, self.scaled_rewards(res), strict=True):
+            end = start + rewards.shape[0]
+            v, v_next = values[start:end], next_values[start:end]
+            adv.append(gae(c, v, v_next, cfg.discount, cfg.gae_lambda, rewards))
             start = end
         adv = np.concatenate(adv)
         targets = adv + values
@@ -174,6 +188,7 @@ class PGLearner:
             "obs": jnp.asarray(norm(obs), jnp.float32),
             "act": jnp.asarray(actions, jnp.float32),
             "adv": jnp.asarray(adv_n, jnp.float32),
+            "adv_raw": jnp.asarray(adv, jnp.float32),
             "values": jnp.asarray(values, jnp.float32),
             "returns": jnp.asarray(targets, jnp.float32),
         }

@@ -52,6 +52,8 @@ class PGAsk:
     noise_seeds: np.ndarray  # (num_streams,) seeds of each chunk's action noise
     eval_seeds: np.ndarray  # (eval_episodes,) env seeds of the mean-action episodes
     run_seed: int
+    obs_clip: float | None = None  # clip normalised observations to ±obs_clip (PPO)
+    return_discount: float | None = None  # track the discounted return (reward scaling)
 
     @property
     def num_streams(self) -> int:
@@ -77,6 +79,7 @@ class StreamState:
     elapsed: int  # steps of the current episode so far
     episode: int  # episodes this stream has started (seeds the next reset)
     ep_return: float  # return of the current episode so far
+    disc_return: float = 0.0  # discounted return so far (for reward scaling; reset at ends)
 
     def to_dict(self) -> dict:
         return {
@@ -85,6 +88,7 @@ class StreamState:
             "elapsed": self.elapsed,
             "episode": self.episode,
             "ep_return": self.ep_return,
+            "disc_return": self.disc_return,
         }
 
     @classmethod
@@ -95,6 +99,7 @@ class StreamState:
             int(d["elapsed"]),
             int(d["episode"]),
             float(d["ep_return"]),
+            float(d.get("disc_return", 0.0)),
         )
 
 
@@ -126,6 +131,11 @@ def _reset(env: gym.Env, run_seed: int, stream: int, episode: int) -> StreamStat
     return StreamState(np.zeros(0), np.asarray(obs, dtype=np.float64), 0, episode + 1, 0.0)
 
 
+def _normalise(obs, mean, inv_std, clip):
+    z = (obs - mean) * inv_std
+    return z if clip is None else np.clip(z, -clip, clip)
+
+
 def collect(
     env: gym.Env,
     params: dict[str, np.ndarray],
@@ -137,18 +147,23 @@ def collect(
     stream: int,
     state: StreamState | None,
     rng: np.random.Generator,
+    obs_clip: float | None = None,
+    return_discount: float | None = None,
 ) -> dict:
     """``steps`` timesteps of the stochastic policy on one stream.
 
     Args:
         env: the stream's env (any instance of the run's env).
         params: Gaussian policy (:mod:`bges.gaussian`); observations are normalised with
-            ``obs_mean``, ``obs_std`` (d,) before it sees them.
+            ``obs_mean``, ``obs_std`` (d,) (and clipped to ±``obs_clip``) before it sees them.
         steps: timesteps to collect.
         horizon: episode length limit (truncation).
         run_seed, stream: seed the env resets (:func:`episode_seed`).
         state: where the stream stopped last iteration; None starts a new episode.
         rng: the action noise of this chunk.
+        return_discount: if given, also return ``disc_returns`` (T,), the running
+            discounted return G_t = γ·G_{t−1}·(1 − terminated) + r_t that reward scaling
+            divides by (as gymnasium's NormalizeReward keeps it).
 
     Returns:
         ``obs`` (T, d), ``next_obs`` (T, d) raw observations; ``actions`` (T, a) sampled,
@@ -171,11 +186,13 @@ def collect(
         "terminated": np.zeros(steps, dtype=bool),
         "truncated": np.zeros(steps, dtype=bool),
     }
+    if return_discount is not None:
+        out["disc_returns"] = np.empty(steps)
     returns, lengths = [], []
-    obs, elapsed, ep_return = state.obs, state.elapsed, state.ep_return
+    obs, elapsed, ep_return, disc = state.obs, state.elapsed, state.ep_return, state.disc_return
     inv_std = 1.0 / obs_std
     for t in range(steps):
-        action, logp = sample(params, (obs - obs_mean) * inv_std, rng)
+        action, logp = sample(params, _normalise(obs, obs_mean, inv_std, obs_clip), rng)
         next_obs, reward, terminated, _, _ = env.unwrapped.step(np.clip(action, low, high))
         next_obs = np.asarray(next_obs, dtype=np.float64)
         elapsed += 1
@@ -184,6 +201,11 @@ def collect(
         out["obs"][t], out["next_obs"][t], out["actions"][t] = obs, next_obs, action
         out["logp"][t], out["rewards"][t] = logp, reward
         out["terminated"][t], out["truncated"][t] = terminated, truncated
+        if return_discount is not None:
+            disc = return_discount * disc + float(reward)
+            out["disc_returns"][t] = disc
+            if terminated:
+                disc = 0.0
         if terminated or truncated:
             returns.append(ep_return)
             lengths.append(elapsed)
@@ -194,7 +216,9 @@ def collect(
     out["episode_returns"] = np.array(returns)
     out["episode_lengths"] = np.array(lengths, dtype=np.int64)
     out["obs_stat"] = RunningStat.from_batch(out["obs"]).to_array()
-    out["state"] = StreamState(_physics(env), obs, elapsed, state.episode, ep_return).to_dict()
+    out["state"] = StreamState(
+        _physics(env), obs, elapsed, state.episode, ep_return, disc
+    ).to_dict()
     return out
 
 
@@ -205,6 +229,7 @@ def run_mean_episode(
     obs_std: np.ndarray,
     horizon: int,
     seed: int,
+    obs_clip: float | None = None,
 ) -> tuple[float, int]:
     """Return and length of one episode of the mean action μ(s) (the eval return)."""
     space = env.action_space
@@ -212,8 +237,10 @@ def run_mean_episode(
     obs, _ = env.unwrapped.reset(seed=int(seed))
     total, inv_std = 0.0, 1.0 / obs_std
     for t in range(horizon):
-        action = mean_action(params, (np.asarray(obs, np.float64) - obs_mean) * inv_std)
-        obs, reward, terminated, _, _ = env.unwrapped.step(np.clip(action, low, high))
+        z = _normalise(np.asarray(obs, np.float64), obs_mean, inv_std, obs_clip)
+        obs, reward, terminated, _, _ = env.unwrapped.step(
+            np.clip(mean_action(params, z), low, high)
+        )
         total += float(reward)
         if terminated:
             return total, t + 1
@@ -239,13 +266,15 @@ def collect_stream(env: gym.Env, ask: PGAsk, stream: int, horizon: int) -> dict:
         stream,
         None if state is None else StreamState.from_dict(state),
         chunk_noise(ask, stream),
+        ask.obs_clip,
+        ask.return_discount,
     )
 
 
 def run_eval(env: gym.Env, ask: PGAsk, horizon: int) -> dict:
     """The mean-action eval episodes of ``ask``: ``eval_returns``, ``eval_lengths``."""
     runs = [
-        run_mean_episode(env, ask.policy, ask.obs_mean, ask.obs_std, horizon, s)
+        run_mean_episode(env, ask.policy, ask.obs_mean, ask.obs_std, horizon, s, ask.obs_clip)
         for s in ask.eval_seeds
     ]
     return {

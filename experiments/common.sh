@@ -16,7 +16,8 @@ parse_args() {
 
 # train CONFIG OUT SEED [ARGS...]: one run into OUT, skipped when OUT has already finished;
 # a finished run is continued (bges-train --resume, bit for bit) when the command line's
-# `-- iterations=N` asks for more iterations than it has.
+# `-- iterations=N` asks for more iterations than it has, and an interrupted one (no
+# summary.json) from its latest checkpoint.
 train() {
     local config=$1 out=$2 seed=$3
     shift 3
@@ -27,6 +28,10 @@ train() {
             "$out/summary.json")
         [[ -n "$want" && "$want" -gt "$done" ]] || return 0
         bges-train --resume "$out" --set "iterations=$want" --no-progress
+        return
+    fi
+    if compgen -G "$out/checkpoints/ckpt-*" > /dev/null; then
+        bges-train --resume "$out" --no-progress
         return
     fi
     rm -rf "$out"

@@ -107,3 +107,20 @@ def test_eval_plot_and_load_policy_work_on_trpo_runs(ray_session, tmp_path, caps
         mean_action(policy.state["policy"], -policy.obs_mean / policy.obs_std), -1, 1
     )
     np.testing.assert_allclose(action, expected)
+
+
+def test_a_ppo_run_through_the_service_and_its_resume(ray_session, tmp_path):
+    """An interrupted PPO run resumed from its checkpoint repeats the uninterrupted one bit
+    for bit, the annealed step size included (its count lives in the optimiser state)."""
+    from workers.driver import train
+
+    sets = ["steps_per_iteration=256", "num_streams=4", "ppo_minibatches=8", "eval_every=1"]
+    cfg = build_config("hopper-ppo", [*sets, "iterations=3", "checkpoint_every=1"])
+    full, part = tmp_path / "full", tmp_path / "part"
+    train(cfg, full, progress=False)
+    iteration, state, _ = load_checkpoint(full / "checkpoints" / "ckpt-000002")
+    train(cfg, part, state=state, start_iteration=iteration, progress=False)
+    a, b = _metrics(full), _metrics(part)
+    assert iteration == 2 and b["iteration"] == [3]
+    assert a["kl"][2] == b["kl"][0] and a["eval_return"][2] == b["eval_return"][0]
+    assert a["line_search_step"] == [None] * 3 and all(v > 0 for v in a["value_loss"])
