@@ -1,7 +1,7 @@
 """bges: Behavior-Guided Reinforcement Learning (Pacchiano et al., ICML 2020) on Ray.
 
 ``import bges`` registers the package's environments with gymnasium (``bges/Point-v0``,
-``bges/Quadruped-v0``) and gives the two library entry points:
+``bges/Quadruped-v0``, ``bges/Multigoal-v0``) and gives the two library entry points:
 
 - :func:`bges.train` — train a policy on Ray, as ``bges-train`` does;
 - :func:`bges.load_policy` — a trained policy from a run directory, callable on

@@ -53,6 +53,10 @@ def _pg_learner(algo: str) -> type:
         from bges.ppo import PPO
 
         return PPO
+    if algo == "repulsion":
+        from bges.repulsion import PairLearner
+
+        return PairLearner
     from bges.trpo import TRPO
 
     return TRPO
@@ -60,7 +64,10 @@ def _pg_learner(algo: str) -> type:
 
 def policy_snapshot(ask) -> dict:
     """What a checkpoint of the policy an ask rolled out keeps (besides its statistics):
-    ES ``theta`` (P,), policy gradients the Gaussian ``policy`` (bges.gaussian)."""
+    ES ``theta`` (P,), policy gradients the Gaussian ``policy`` (bges.gaussian), Alg. 8 both
+    ``policies``."""
     if hasattr(ask, "theta"):
         return {"theta": np.asarray(ask.theta)}
+    if hasattr(ask, "members"):
+        return {"policies": [policy_snapshot(m)["policy"] for m in ask.members]}
     return {"policy": {k: np.asarray(v) for k, v in ask.policy.items()}}

@@ -113,6 +113,9 @@ def eval_main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--best", action="store_true", help="the policy with the best eval return, not the latest"
     )
+    parser.add_argument(
+        "--member", choices=["a", "b"], help="one policy of a two-policy run (default: both)"
+    )
     try:
         args = parser.parse_args(argv)
         if args.episodes < 1:
@@ -122,6 +125,11 @@ def eval_main(argv: list[str] | None = None) -> int:
             raise UsageError(f"{args.run_dir} has no best checkpoint ({ckpt})")
         _, state, meta = load_checkpoint(ckpt)
         cfg = validate(from_mapping(meta["config"]))
+        pair = "policies" in state
+        if args.member and not pair:
+            raise UsageError(f"--member: {args.run_dir} has one policy")
+        if pair and args.save_expert and not args.member:
+            raise UsageError("--save-expert of a two-policy run needs --member a or b")
         if args.embedding:
             try:
                 get_embedding(args.embedding)
@@ -131,8 +139,17 @@ def eval_main(argv: list[str] | None = None) -> int:
             raise UsageError(f"{args.save_expert} exists; not overwriting it")
     except (UsageError, ConfigError, CheckpointError) as err:
         return _fail("bges-eval", str(err))
-    from bges.trained import run_episodes, save_expert
+    from bges.trained import member_state, run_episodes, save_expert
 
+    if pair and not args.member:
+        members = {}
+        for m in ("a", "b"):
+            r, _ = run_episodes(cfg, member_state(state, m), args.episodes, args.seed)
+            members[m] = {"mean_return": float(np.mean(r)), "returns": [float(x) for x in r]}
+        doc = {"checkpoint": str(ckpt), "episodes": args.episodes, "members": members}
+        print(json.dumps(doc))
+        return 0
+    state = member_state(state, args.member)
     returns, embeddings = run_episodes(cfg, state, args.episodes, args.seed, args.embedding)
     if args.save_expert:
         embedding = args.embedding or cfg.embedding
@@ -191,11 +208,30 @@ def plot_main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="also draw the latest policies' paths (bges/Point-v0 runs)",
     )
+    parser.add_argument(
+        "--multigoal",
+        action="store_true",
+        help="instead: one algo = repulsion run's two policies and test functions (Figs. 11-12)",
+    )
+    parser.add_argument(
+        "--at", metavar="I,J,...", help="--multigoal: iterations to draw (0 and checkpoints)"
+    )
     try:
         args = parser.parse_args(argv)
+        run_dirs = [Path(d) for d in args.run_dirs]
+        if args.multigoal:
+            if len(run_dirs) != 1 or args.table or args.trajectories:
+                raise UsageError("--multigoal draws one run, without --table or --trajectories")
+            try:
+                at = [int(i) for i in args.at.split(",")] if args.at else None
+            except ValueError:
+                raise UsageError(f"--at must be iterations like 0,10,50, got {args.at!r}") from None
+            from bges.plot_multigoal import plot_multigoal
+
+            plot_multigoal(run_dirs[0], Path(args.output), at)
+            return 0
         from bges.plot import plot_runs, results_table
 
-        run_dirs = [Path(d) for d in args.run_dirs]
         plot_runs(run_dirs, Path(args.output), args.trajectories)
         if args.table:
             Path(args.table).write_text(results_table(run_dirs))

@@ -23,6 +23,7 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 from bges.es import SHAPINGS  # noqa: E402
+from bges.gaussian import ACTIVATIONS  # noqa: E402
 from bges.geometry import COSTS  # noqa: E402
 from bges.optim import OPTIMIZERS  # noqa: E402
 from bges.regularizers import REGULARIZERS  # noqa: E402
@@ -30,8 +31,8 @@ from bges.trust_regions import TRUST_REGIONS  # noqa: E402
 from bges.wasserstein import WARM_STARTS  # noqa: E402
 
 PACKAGE_DIR = Path(__file__).resolve().parent  # shipped configs and experts live here
-ALGOS = ("bges", "es", "trpo", "ppo")
-PG_ALGOS = ("trpo", "ppo")
+ALGOS = ("bges", "es", "trpo", "ppo", "repulsion")
+PG_ALGOS = ("trpo", "ppo", "repulsion")
 BETA_SCHEDULES = ("constant", "linear", "adaptive")
 POLICIES = ("linear", "mlp")
 EMBEDDING_NORMS = ("none", "expert", "obs")
@@ -60,15 +61,22 @@ class Config:
 
     env: str = _key(
         "Swimmer-v5",
-        "gymnasium id; `bges/Point-v0`, `bges/Quadruped-v0` are registered by `import bges`; "
+        "gymnasium id; `bges/Point-v0`, `bges/Quadruped-v0`, `bges/Multigoal-v0` are "
+        "registered by `import bges`; "
         "`module:EnvId` imports `module` first",
     )
     env_kwargs: dict = _key(
         dict, "keyword arguments for `gymnasium.make` (a TOML table)", factory=True
     )
-    algo: str = _key("bges", "`bges`, or `es`: vanilla ES (β = 0) at the same budget")
+    algo: str = _key(
+        "bges",
+        "`bges`, or `es`: vanilla ES (β = 0) at the same budget; `trpo`, `ppo`: policy "
+        "gradients; `repulsion`: two policies that repel or attract (Alg. 8)",
+    )
     beta: float = _key(
-        0.5, "β ∈ [−1, 1] of Alg. 7: > 0 repels from the reference set, < 0 attracts"
+        0.5,
+        "β ∈ [−1, 1] of Alg. 7: > 0 repels from the reference set, < 0 attracts; `trpo` `wd`: "
+        "the WD penalty (> 0); `repulsion`: any sign, > 0 repels the two policies",
     )
     beta_schedule: str = _key(
         "linear",
@@ -160,6 +168,14 @@ class Config:
     obs_clip: float = _key(0.0, "policy gradients: clip normalised observations (0 = off)")
     policy_init: str = _key(
         "glorot", "policy gradients: `glorot` or `orthogonal` (gain √2) initial weights"
+    )
+    action_noise: float = _key(
+        0.3,
+        "`repulsion`: fixed std of the Gaussian noise added to the mean velocity (App. B.4 "
+        "gives none)",
+    )
+    activation: str = _key(
+        "tanh", "`repulsion`: hidden units of the policies' mean networks, `tanh` or `relu`"
     )
     init: str = _key(
         "",
@@ -263,6 +279,30 @@ def validate(cfg: Config) -> Config:
             f"policy_init must be 'glorot' or 'orthogonal', got {cfg.policy_init!r}",
         )
         _check(cfg.obs_clip >= 0, f"obs_clip must be >= 0, got {cfg.obs_clip}")
+        _check(
+            cfg.activation in ACTIVATIONS,
+            f"activation must be one of {ACTIVATIONS}, got {cfg.activation!r}",
+        )
+        _check(
+            cfg.algo == "repulsion" or cfg.activation == "tanh",
+            f"activation = {cfg.activation!r} is for algo = 'repulsion' (the others use tanh)",
+        )
+        if cfg.algo == "repulsion":
+            per_stream = cfg.steps_per_iteration // cfg.num_streams
+            _check(
+                per_stream % cfg.horizon == 0,
+                f"algo = 'repulsion' rolls out whole episodes: steps_per_iteration / "
+                f"num_streams ({per_stream}) must be a multiple of horizon ({cfg.horizon})",
+            )
+            _check(
+                cfg.steps_per_iteration // cfg.horizon >= 2,
+                "algo = 'repulsion' needs at least 2 episodes per policy per iteration",
+            )
+            _check(math.isfinite(cfg.beta), f"beta must be finite, got {cfg.beta}")
+            _check(
+                math.isfinite(cfg.action_noise) and cfg.action_noise > 0,
+                f"action_noise must be > 0, got {cfg.action_noise}",
+            )
         _check(
             cfg.ppo_epochs >= 1 and cfg.ppo_minibatches >= 1,
             "ppo_epochs and ppo_minibatches must be >= 1",

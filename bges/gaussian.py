@@ -1,10 +1,11 @@
 """Gaussian MLP policies in NumPy: the forward pass rollout workers run for the policy-
 gradient learners (:mod:`bges.trpo`), which keep the same parameters as JAX arrays.
 
-A policy is a dict of arrays: ``w0, b0, …, w{L}, b{L}`` of a tanh MLP from the (normalised)
-observation to the action mean (``w_k`` of shape ``(in, out)``, so ``h @ w_k + b_k``) and a
-state-independent ``log_std`` of shape ``(act_dim,)``. Actions are sampled unclipped,
-a = μ(s) + σ·ε with ε ~ N(0, I); the env receives them clipped to its bounds.
+A policy is a dict of arrays: ``w0, b0, …, w{L}, b{L}`` of an MLP (tanh hidden units, or
+ReLU ones with ``activation = "relu"``) from the (normalised) observation to the action
+mean (``w_k`` of shape ``(in, out)``, so ``h @ w_k + b_k``) and a state-independent
+``log_std`` of shape ``(act_dim,)``. Actions are sampled unclipped, a = μ(s) + σ·ε with
+ε ~ N(0, I); the env receives them clipped to its bounds.
 """
 
 from __future__ import annotations
@@ -13,9 +14,14 @@ import math
 
 import numpy as np
 
-__all__ = ["init_params", "log_prob", "mean_action", "num_layers", "sample"]
+__all__ = ["ACTIVATIONS", "init_params", "log_prob", "mean_action", "num_layers", "sample"]
 
 _LOG_2PI = math.log(2.0 * math.pi)
+ACTIVATIONS = ("tanh", "relu")
+
+
+def _hidden(h: np.ndarray, activation: str) -> np.ndarray:
+    return np.tanh(h) if activation == "tanh" else np.maximum(h, 0.0)
 
 
 def num_layers(params: dict[str, np.ndarray]) -> int:
@@ -57,12 +63,14 @@ def init_params(
     return params
 
 
-def mean_action(params: dict[str, np.ndarray], obs: np.ndarray) -> np.ndarray:
+def mean_action(
+    params: dict[str, np.ndarray], obs: np.ndarray, activation: str = "tanh"
+) -> np.ndarray:
     """μ(s): ``obs`` (d,) or (n, d), normalised → (act_dim,) or (n, act_dim)."""
     h = np.asarray(obs, dtype=np.float64)
     last = num_layers(params) - 1
     for k in range(last):
-        h = np.tanh(h @ params[f"w{k}"] + params[f"b{k}"])
+        h = _hidden(h @ params[f"w{k}"] + params[f"b{k}"], activation)
     return h @ params[f"w{last}"] + params[f"b{last}"]
 
 
@@ -73,9 +81,12 @@ def log_prob(mean: np.ndarray, log_std: np.ndarray, action: np.ndarray) -> np.nd
 
 
 def sample(
-    params: dict[str, np.ndarray], obs: np.ndarray, rng: np.random.Generator
+    params: dict[str, np.ndarray],
+    obs: np.ndarray,
+    rng: np.random.Generator,
+    activation: str = "tanh",
 ) -> tuple[np.ndarray, float]:
     """One action a = μ(s) + σ·ε for a normalised observation (d,), and its log-probability."""
-    mean = mean_action(params, obs)
+    mean = mean_action(params, obs, activation)
     action = mean + np.exp(params["log_std"]) * rng.standard_normal(mean.shape)
     return action, float(log_prob(mean, params["log_std"], action))

@@ -32,19 +32,23 @@ LOG_2PI = math.log(2.0 * math.pi)
 # -- networks (JAX) -------------------------------------------------------------------------
 
 
-def mlp(params: dict, x: jnp.ndarray) -> jnp.ndarray:
-    """The tanh MLP of :mod:`bges.gaussian` (``w_k`` (in, out), ``b_k``), in JAX."""
+def mlp(params: dict, x: jnp.ndarray, activation: str = "tanh") -> jnp.ndarray:
+    """The MLP of :mod:`bges.gaussian` (``w_k`` (in, out), ``b_k``; tanh or ReLU hidden
+    units), in JAX."""
     last = sum(1 for k in params if k.startswith("w")) - 1
+    act = jnp.tanh if activation == "tanh" else jax.nn.relu
     h = x
     for k in range(last):
-        h = jnp.tanh(h @ params[f"w{k}"] + params[f"b{k}"])
+        h = act(h @ params[f"w{k}"] + params[f"b{k}"])
     return h @ params[f"w{last}"] + params[f"b{last}"]
 
 
-def log_prob(params: dict, obs: jnp.ndarray, act: jnp.ndarray) -> jnp.ndarray:
+def log_prob(
+    params: dict, obs: jnp.ndarray, act: jnp.ndarray, activation: str = "tanh"
+) -> jnp.ndarray:
     """log π_θ(a | s) of the Gaussian policy, (n,)."""
     log_std = params["log_std"]
-    z = (act - mlp(params, obs)) * jnp.exp(-log_std)
+    z = (act - mlp(params, obs, activation)) * jnp.exp(-log_std)
     return -0.5 * jnp.sum(z * z + 2.0 * log_std + LOG_2PI, axis=-1)
 
 

@@ -66,6 +66,15 @@ class IterationResult:
     policy_loss: float | None = _optional("policy gradients: −surrogate at the new policy")
     value_loss: float | None = _optional("policy gradients: value network's MSE after its fit")
     entropy: float | None = _optional("policy gradients: entropy of the new policy per state")
+    embedding_a: float | None = _optional(
+        "`repulsion`: mean embedding Φ (mean x-displacement) of π^a's trajectories"
+    )
+    embedding_b: float | None = _optional("`repulsion`: the same for π^b")
+    right_a: float | None = _optional(
+        "`repulsion`: fraction of π^a's trajectories that end at x > 0 (`bges/Multigoal-v0`: "
+        "nearer the right goal)"
+    )
+    right_b: float | None = _optional("`repulsion`: the same for π^b")
     line_search_step: int | None = _optional(
         "`trust_region = kl`: halvings the accepted step needed; −1 when every step was "
         "rejected (θ unchanged)"

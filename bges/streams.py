@@ -29,6 +29,8 @@ from bges.policies import RunningStat
 __all__ = [
     "PGAsk",
     "PGResults",
+    "PairAsk",
+    "PairResults",
     "StreamState",
     "collect",
     "collect_ask",
@@ -54,6 +56,7 @@ class PGAsk:
     run_seed: int
     obs_clip: float | None = None  # clip normalised observations to ±obs_clip (PPO)
     return_discount: float | None = None  # track the discounted return (reward scaling)
+    activation: str = "tanh"  # hidden units of the policy's mean network
 
     @property
     def num_streams(self) -> int:
@@ -68,6 +71,22 @@ class PGResults:
     chunks: list
     eval_returns: np.ndarray  # (eval_episodes,)
     eval_lengths: np.ndarray  # (eval_episodes,)
+
+
+@dataclass(frozen=True)
+class PairAsk:
+    """One iteration of two policies (Alg. 8): a :class:`PGAsk` per member, rolled out by
+    the same workers (a task names the member and the stream)."""
+
+    iteration: int
+    members: tuple  # (PGAsk of π^a, PGAsk of π^b)
+
+
+@dataclass
+class PairResults:
+    """The :class:`PGResults` of each member of a :class:`PairAsk`, in member order."""
+
+    members: list
 
 
 @dataclass
@@ -149,6 +168,7 @@ def collect(
     rng: np.random.Generator,
     obs_clip: float | None = None,
     return_discount: float | None = None,
+    activation: str = "tanh",
 ) -> dict:
     """``steps`` timesteps of the stochastic policy on one stream.
 
@@ -192,7 +212,8 @@ def collect(
     obs, elapsed, ep_return, disc = state.obs, state.elapsed, state.ep_return, state.disc_return
     inv_std = 1.0 / obs_std
     for t in range(steps):
-        action, logp = sample(params, _normalise(obs, obs_mean, inv_std, obs_clip), rng)
+        z = _normalise(obs, obs_mean, inv_std, obs_clip)
+        action, logp = sample(params, z, rng, activation)
         next_obs, reward, terminated, _, _ = env.unwrapped.step(np.clip(action, low, high))
         next_obs = np.asarray(next_obs, dtype=np.float64)
         elapsed += 1
@@ -230,6 +251,7 @@ def run_mean_episode(
     horizon: int,
     seed: int,
     obs_clip: float | None = None,
+    activation: str = "tanh",
 ) -> tuple[float, int]:
     """Return and length of one episode of the mean action μ(s) (the eval return)."""
     space = env.action_space
@@ -239,7 +261,7 @@ def run_mean_episode(
     for t in range(horizon):
         z = _normalise(np.asarray(obs, np.float64), obs_mean, inv_std, obs_clip)
         obs, reward, terminated, _, _ = env.unwrapped.step(
-            np.clip(mean_action(params, z), low, high)
+            np.clip(mean_action(params, z, activation), low, high)
         )
         total += float(reward)
         if terminated:
@@ -268,13 +290,16 @@ def collect_stream(env: gym.Env, ask: PGAsk, stream: int, horizon: int) -> dict:
         chunk_noise(ask, stream),
         ask.obs_clip,
         ask.return_discount,
+        ask.activation,
     )
 
 
 def run_eval(env: gym.Env, ask: PGAsk, horizon: int) -> dict:
     """The mean-action eval episodes of ``ask``: ``eval_returns``, ``eval_lengths``."""
     runs = [
-        run_mean_episode(env, ask.policy, ask.obs_mean, ask.obs_std, horizon, s, ask.obs_clip)
+        run_mean_episode(
+            env, ask.policy, ask.obs_mean, ask.obs_std, horizon, s, ask.obs_clip, ask.activation
+        )
         for s in ask.eval_seeds
     ]
     return {
@@ -283,7 +308,9 @@ def run_eval(env: gym.Env, ask: PGAsk, horizon: int) -> dict:
     }
 
 
-def collect_ask(env: gym.Env, ask: PGAsk, horizon: int) -> PGResults:
+def collect_ask(env: gym.Env, ask: PGAsk | PairAsk, horizon: int) -> PGResults | PairResults:
     """A whole iteration's rollouts in this process (the no-Ray path of the learners)."""
+    if isinstance(ask, PairAsk):
+        return PairResults([collect_ask(env, m, horizon) for m in ask.members])
     chunks = [collect_stream(env, ask, j, horizon) for j in range(ask.num_streams)]
     return PGResults(chunks=chunks, **run_eval(env, ask, horizon))

@@ -25,8 +25,9 @@ class MeanGaussianPolicy:
     bounds, behind the interface of :mod:`bges.policies` (``set_params``, ``act``) so that
     :func:`bges.rollout.rollout` can run it; θ is unused (the parameters are fixed)."""
 
-    def __init__(self, params: dict, low: np.ndarray, high: np.ndarray):
+    def __init__(self, params: dict, low: np.ndarray, high: np.ndarray, activation: str = "tanh"):
         self.params = {k: np.asarray(v, dtype=np.float64) for k, v in params.items()}
+        self.activation = activation
         self.low, self.high = np.asarray(low, np.float64), np.asarray(high, np.float64)
         self.act_dim = self.params["log_std"].shape[0]
         self.obs_dim = self.params["w0"].shape[0]
@@ -35,7 +36,24 @@ class MeanGaussianPolicy:
         pass
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        return np.clip(mean_action(self.params, obs), self.low, self.high)
+        return np.clip(mean_action(self.params, obs, self.activation), self.low, self.high)
+
+
+MEMBERS = ("a", "b")  # the two policies of an ``algo = "repulsion"`` run (Alg. 8)
+
+
+def member_state(state: dict, member: str | None) -> dict:
+    """The state of one policy of a checkpoint: for a two-policy run (``policies``, Alg. 8)
+    member ``"a"`` or ``"b"`` as a one-policy state; any other state unchanged (``member``
+    must then be None). Raises ValueError naming what is wrong."""
+    if "policies" not in state:
+        if member is not None:
+            raise ValueError(f"member {member!r}: this run has one policy")
+        return state
+    if member not in MEMBERS:
+        raise ValueError(f"this run has two policies: choose member 'a' or 'b', got {member!r}")
+    rest = {k: v for k, v in state.items() if k != "policies"}
+    return {**rest, "policy": state["policies"][MEMBERS.index(member)]}
 
 
 def policy_from_state(state: dict, cfg: Config) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -52,7 +70,7 @@ def deterministic_policy(state: dict, cfg: Config):
     the ES policy of ``cfg``, or the mean action of a learner's Gaussian ``policy``."""
     if "policy" in state:
         _, _, low, high = env_spaces(cfg.env, cfg.env_kwargs)
-        return MeanGaussianPolicy(state["policy"], low, high)
+        return MeanGaussianPolicy(state["policy"], low, high, cfg.activation)
     return build_policy(cfg)
 
 
@@ -88,12 +106,17 @@ class TrainedPolicy:
     predict = __call__
 
 
-def load_policy(run_dir: str | Path, best: bool = False) -> TrainedPolicy:
+def load_policy(
+    run_dir: str | Path, best: bool = False, member: str | None = None
+) -> TrainedPolicy:
     """The policy of a run's latest checkpoint, or with ``best`` the one with the best eval
-    return (``checkpoints/best``). Raises :class:`~bges.checkpoint.CheckpointError`."""
+    return (``checkpoints/best``); of a two-policy run (``algo = "repulsion"``) the policy
+    ``member`` (``"a"`` or ``"b"``). Raises :class:`~bges.checkpoint.CheckpointError`, or
+    ValueError for a bad ``member``."""
     ckpt = best_dir(Path(run_dir)) if best else latest_checkpoint(Path(run_dir))
     iteration, state, meta = load_checkpoint(ckpt)
     cfg = validate(from_mapping(meta["config"]))
+    state = member_state(state, member)
     theta, mean, std = policy_from_state(state, cfg)
     return TrainedPolicy(cfg, theta, mean, std, iteration, ckpt, state)
 

@@ -5,21 +5,45 @@ import dataclasses
 import numpy as np
 import pytest
 
+from bges.algorithms import ES_ALGOS, make_algorithm
 from bges.config import PACKAGE_DIR, build_config, shipped_configs
 from bges.embeddings import get_embedding
 from bges.noise import NoiseTable, make_noise
 from bges.rollout import build_policy, rollout, rollout_ask, run_env
 from bges.strategy import BGES
+from bges.streams import collect_ask
 from bges.training import embedding_dim, load_expert
 
 TINY = ["num_perturbations=4", "horizon=20", "num_features=50", "dual_steps=5"]
+ES_CONFIGS = [n for n in shipped_configs() if build_config(n).algo in ES_ALGOS]
+PG_CONFIGS = [n for n in shipped_configs() if n not in ES_CONFIGS]
+# one or two tiny iterations of each policy-gradient config (whole episodes for repulsion)
+PG_TINY = {
+    "repulsion": ["steps_per_iteration=120", "num_streams=2", "dual_steps=5"],
+    "trpo": ["steps_per_iteration=256", "num_streams=4", "horizon=64", "wd_states=32"],
+    "ppo": ["steps_per_iteration=256", "num_streams=4", "horizon=64", "ppo_minibatches=4"],
+}
 
 
 def test_the_paper_experiments_are_shipped():
     assert {"swimmer", "point", "quadruped", "imitation"} <= set(shipped_configs())
 
 
-@pytest.mark.parametrize("name", shipped_configs())
+@pytest.mark.parametrize("name", PG_CONFIGS)
+def test_shipped_policy_gradient_config_runs_two_iterations(name):
+    algo = build_config(name).algo
+    cfg = build_config(name, [*PG_TINY[algo], "eval_every=1", "dual_steps=5"])
+    learner, _ = make_algorithm(cfg)
+    env = run_env(cfg)
+    theta0 = learner.theta.copy()
+    for it in range(2):
+        ask = learner.ask()
+        info = learner.tell(ask, collect_ask(env, ask, cfg.horizon))
+        assert info.iteration == it + 1 and np.isfinite(info.eval_return)
+    assert not np.array_equal(learner.theta, theta0)
+
+
+@pytest.mark.parametrize("name", ES_CONFIGS)
 @pytest.mark.parametrize("algo", ["bges", "es"])
 def test_shipped_config_runs_two_iterations(name, algo):
     cfg = build_config(name, [f"algo={algo}"])

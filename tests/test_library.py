@@ -28,7 +28,8 @@ def test_import_bges_registers_its_environments():
         "print(sorted(i for i in gymnasium.registry if i.startswith('bges/')))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
-    assert out.stdout.strip() == "['bges/Point-v0', 'bges/Quadruped-v0']", out.stderr
+    expected = "['bges/Multigoal-v0', 'bges/Point-v0', 'bges/Quadruped-v0']"
+    assert out.stdout.strip() == expected, out.stderr
 
 
 def test_train_and_load_policy(ray_session, tmp_path, capsys):

@@ -23,7 +23,7 @@ from ray.exceptions import ActorUnavailableError, RayActorError, WorkerCrashedEr
 
 from bges.config import Config
 from bges.strategy import Ask, Results
-from bges.streams import PGAsk, PGResults
+from bges.streams import PairAsk, PairResults, PGAsk, PGResults
 from workers.rollout_worker import RolloutWorker
 
 log = logging.getLogger("bges.pool")
@@ -69,9 +69,17 @@ class WorkerPool:
         size = self.cfg.chunk_pairs or math.ceil(num_pairs / (len(self.workers) * 16))
         return [np.arange(s, min(s + size, num_pairs)) for s in range(0, num_pairs, size)]
 
-    def _tasks(self, ask: Ask | PGAsk) -> list[tuple[int, str, tuple]]:
+    def _tasks(self, ask: Ask | PGAsk | PairAsk) -> list[tuple[int, str, tuple]]:
         """(chunk id, worker method, arguments) of every task of an iteration; the eval
-        rollout first (id CENTER), then the chunks in order."""
+        rollout first (id CENTER), then the chunks in order. For two policies (Alg. 8),
+        member k's eval has id CENTER − k and its stream j id k·num_streams + j."""
+        if isinstance(ask, PairAsk):
+            n = ask.members[0].num_streams
+            evals = [(CENTER - k, "run_eval", (k,)) for k in range(len(ask.members))]
+            streams = [
+                (k * n + j, "run_stream", (j, k)) for k in range(len(ask.members)) for j in range(n)
+            ]
+            return [*evals, *streams]
         if isinstance(ask, PGAsk):
             streams = [(j, "run_stream", (j,)) for j in range(ask.num_streams)]
             return [(CENTER, "run_eval", ()), *streams]
@@ -79,7 +87,15 @@ class WorkerPool:
         return [(CENTER, "run_center", ()), *pairs]
 
     @staticmethod
-    def _assemble(ask: Ask | PGAsk, done: dict[int, dict]) -> Results | PGResults:
+    def _assemble(ask: Ask | PGAsk | PairAsk, done: dict[int, dict]) -> Results | PGResults:
+        if isinstance(ask, PairAsk):
+            n = ask.members[0].num_streams
+            return PairResults(
+                [
+                    PGResults(chunks=[done[k * n + j] for j in range(n)], **done[CENTER - k])
+                    for k in range(len(ask.members))
+                ]
+            )
         center = done.pop(CENTER)
         parts = [done[c] for c in range(len(done))]
         if isinstance(ask, PGAsk):

@@ -4,7 +4,8 @@ Per task it receives the iteration's ask (put in the object store once per itera
 master) and the part of it to run: for ES (:class:`bges.strategy.Ask`: θ, σ, noise indices,
 env seeds) a list of pair ids or the unperturbed θ_t; for the policy-gradient learners
 (:class:`bges.streams.PGAsk`: the Gaussian policy, stream states, seeds) one stream's chunk or
-the eval episodes. It returns only arrays — never noise vectors — plus its busy time and the
+the eval episodes, and for two policies (:class:`bges.streams.PairAsk`, Alg. 8) the same for
+the member the task names. It returns only arrays — never noise vectors — plus its busy time and the
 number of rollouts (episodes, or one per chunk) it made. No JAX here.
 """
 
@@ -21,7 +22,7 @@ from bges.embeddings import get_embedding
 from bges.noise import NoiseTable
 from bges.rollout import build_policy, rollout_center, rollout_pairs, run_env
 from bges.strategy import Ask
-from bges.streams import PGAsk, collect_stream, run_eval
+from bges.streams import PairAsk, PGAsk, collect_stream, run_eval
 
 
 @ray.remote(max_restarts=-1, max_task_retries=0)
@@ -80,14 +81,19 @@ class RolloutWorker:
         out["rollouts"] = len(ask.eval_seeds)
         return out
 
-    def run_stream(self, ask: PGAsk, stream: int) -> dict:
-        """One stream's chunk of a policy-gradient iteration (:func:`bges.streams.collect`)."""
+    def run_stream(self, ask: PGAsk | PairAsk, stream: int, member: int | None = None) -> dict:
+        """One stream's chunk of a policy-gradient iteration (:func:`bges.streams.collect`);
+        of policy ``member`` of a :class:`PairAsk`."""
+        if member is not None:
+            ask = ask.members[member]
         out = self._timed(collect_stream, self.env, ask, stream, self.cfg.horizon)
         out["rollouts"] = 1
         return out
 
-    def run_eval(self, ask: PGAsk) -> dict:
-        """The mean-action eval episodes of a policy-gradient iteration."""
+    def run_eval(self, ask: PGAsk | PairAsk, member: int | None = None) -> dict:
+        """The mean-action eval episodes of a policy-gradient iteration (of ``member``)."""
+        if member is not None:
+            ask = ask.members[member]
         out = self._timed(run_eval, self.env, ask, self.cfg.horizon)
         out["rollouts"] = len(ask.eval_seeds)
         return out

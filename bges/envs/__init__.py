@@ -4,8 +4,10 @@
   past a U-shaped wall trap; horizon 50.
 * ``bges/Quadruped-v0`` (:class:`bges.envs.quadruped.QuadrupedEnv`): a MuJoCo ant must
   reach (15, 0) past a similar trap; horizon 400.
+* ``bges/Multigoal-v0`` (:class:`bges.envs.multigoal.MultigoalEnv`): a point on the plane
+  with two goals at (±5, 0), the repulsion / attraction task of Alg. 8; horizon 30.
 
-Both reward ``-||goal - xy||`` every step, so pushing straight at the goal ends in the
+The first two reward ``-||goal - xy||`` every step, so pushing straight at the goal ends in the
 trap's back wall: a local maximum that plain ES stays in (Pacchiano et al. 2020, App. B).
 The MuJoCo XML files ship as package data in ``bges/envs/assets``.
 
@@ -24,10 +26,13 @@ POINT_ID = "bges/Point-v0"
 QUADRUPED_ID = "bges/Quadruped-v0"
 POINT_HORIZON = 50
 QUADRUPED_HORIZON = 400
+MULTIGOAL_ID = "bges/Multigoal-v0"
+MULTIGOAL_HORIZON = 30
 
 _SPECS = (
     (POINT_ID, "bges.envs.point:PointEnv", POINT_HORIZON),
     (QUADRUPED_ID, "bges.envs.quadruped:QuadrupedEnv", QUADRUPED_HORIZON),
+    (MULTIGOAL_ID, "bges.envs.multigoal:MultigoalEnv", MULTIGOAL_HORIZON),
 )
 
 
@@ -53,7 +58,7 @@ def asset_path(name: str) -> str:
 
 
 def register_envs() -> None:
-    """Register both environments with gymnasium unless they already are."""
+    """Register the environments with gymnasium unless they already are."""
     for env_id, entry_point, horizon in _SPECS:
         if env_id in gymnasium.registry:
             continue
@@ -63,6 +68,8 @@ def register_envs() -> None:
 register_envs()
 
 __all__ = [
+    "MULTIGOAL_HORIZON",
+    "MULTIGOAL_ID",
     "POINT_HORIZON",
     "POINT_ID",
     "QUADRUPED_HORIZON",
