@@ -53,6 +53,10 @@ def _pg_learner(algo: str) -> type:
         from bges.ppo import PPO
 
         return PPO
+    if algo == "bgpg":
+        from bges.bgpg import BGPG
+
+        return BGPG
     if algo == "repulsion":
         from bges.repulsion import PairLearner
 

@@ -31,8 +31,9 @@ from bges.trust_regions import TRUST_REGIONS  # noqa: E402
 from bges.wasserstein import WARM_STARTS  # noqa: E402
 
 PACKAGE_DIR = Path(__file__).resolve().parent  # shipped configs and experts live here
-ALGOS = ("bges", "es", "trpo", "ppo", "repulsion")
-PG_ALGOS = ("trpo", "ppo", "repulsion")
+ALGOS = ("bges", "es", "trpo", "ppo", "bgpg", "repulsion")
+PG_ALGOS = ("trpo", "ppo", "bgpg", "repulsion")
+BGPG_EMBEDDINGS = ("off_policy", "on_policy")
 BETA_SCHEDULES = ("constant", "linear", "adaptive")
 POLICIES = ("linear", "mlp")
 EMBEDDING_NORMS = ("none", "expert", "obs")
@@ -71,12 +72,14 @@ class Config:
     algo: str = _key(
         "bges",
         "`bges`, or `es`: vanilla ES (β = 0) at the same budget; `trpo`, `ppo`: policy "
-        "gradients; `repulsion`: two policies that repel or attract (Alg. 8)",
+        "gradients; `bgpg`: behaviour-guided policy gradients (Alg. 5, 6); `repulsion`: two "
+        "policies that repel or attract (Alg. 8)",
     )
     beta: float = _key(
         0.5,
         "β ∈ [−1, 1] of Alg. 7: > 0 repels from the reference set, < 0 attracts; `trpo` `wd`: "
-        "the WD penalty (> 0); `repulsion`: any sign, > 0 repels the two policies",
+        "the WD penalty (> 0); `bgpg`: any sign (< 0: a trust region, > 0: repulsion from the "
+        "previous `num_prev` policies); `repulsion`: any sign, > 0 repels the two policies",
     )
     beta_schedule: str = _key(
         "linear",
@@ -169,6 +172,12 @@ class Config:
     policy_init: str = _key(
         "glorot", "policy gradients: `glorot` or `orthogonal` (gain √2) initial weights"
     )
+    bgpg_embedding: str = _key(
+        "off_policy",
+        "`bgpg`: `off_policy` (Alg. 6: (state, action) pairs at the batch's states, "
+        "reparameterised) or `on_policy` (Alg. 5: `embedding` of the batch's trajectories, "
+        "importance-weighted)",
+    )
     action_noise: float = _key(
         0.3,
         "`repulsion`: fixed std of the Gaussian noise added to the mean velocity (App. B.4 "
@@ -254,7 +263,7 @@ def validate(cfg: Config) -> Config:
             f"trust_region must be one of {TRUST_REGIONS}, got {cfg.trust_region!r}",
         )
         _check(
-            cfg.trust_region != "wd" or cfg.beta > 0,
+            cfg.algo != "trpo" or cfg.trust_region != "wd" or cfg.beta > 0,
             f"trust_region = 'wd' needs beta > 0 (B.1: 0.1, 1 or 10), got {cfg.beta}",
         )
         _check(cfg.policy == "mlp", f"algo = {cfg.algo!r} needs policy = 'mlp' (a Gaussian MLP)")
@@ -287,6 +296,24 @@ def validate(cfg: Config) -> Config:
             cfg.algo == "repulsion" or cfg.activation == "tanh",
             f"activation = {cfg.activation!r} is for algo = 'repulsion' (the others use tanh)",
         )
+        if cfg.algo == "bgpg":
+            _check(
+                cfg.bgpg_embedding in BGPG_EMBEDDINGS,
+                f"bgpg_embedding must be one of {BGPG_EMBEDDINGS}, got {cfg.bgpg_embedding!r}",
+            )
+            _check(math.isfinite(cfg.beta), f"beta must be finite, got {cfg.beta}")
+            if cfg.bgpg_embedding == "on_policy":
+                from bges.embeddings import fields_used, get_embedding
+
+                try:
+                    used = fields_used(get_embedding(cfg.embedding))
+                except ValueError as err:
+                    raise ConfigError(str(err)) from None
+                _check(
+                    "positions" not in used,
+                    f"bgpg_embedding = 'on_policy' embeds observations, actions or rewards; "
+                    f"embedding {cfg.embedding!r} reads positions",
+                )
         if cfg.algo == "repulsion":
             per_stream = cfg.steps_per_iteration // cfg.num_streams
             _check(
