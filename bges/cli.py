@@ -169,7 +169,9 @@ def eval_main(argv: list[str] | None = None) -> int:
 
 def bench_main(argv: list[str] | None = None) -> int:
     parser = _Parser(prog="bges-bench", description="Benchmarks; prints JSON.")
-    parser.add_argument("what", nargs="?", default="all", choices=["core", "service", "pg", "all"])
+    parser.add_argument(
+        "what", nargs="?", default="all", choices=["core", "service", "pg", "wd-trust", "all"]
+    )
     parser.add_argument("--iterations", type=int, default=4)
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     try:
@@ -188,6 +190,8 @@ def bench_main(argv: list[str] | None = None) -> int:
         from workers.bench import bench_service
 
         out["service"] = bench_service(cfg, args.iterations)
+    if args.what in ("wd-trust", "all"):
+        out["wd_trust"] = _bench_wd_trust_one_core()
     if args.what in ("pg", "all"):
         from workers.bench import bench_pg
 
@@ -196,6 +200,25 @@ def bench_main(argv: list[str] | None = None) -> int:
         )
     print(json.dumps(out, indent=1))
     return 0
+
+
+def _bench_wd_trust_one_core() -> dict:
+    """``bges.bench_wd.bench_wd_trust`` in a fresh process pinned to one CPU, with JAX's
+    thread pools at one thread (they are fixed when JAX is imported)."""
+    import os
+    import subprocess
+
+    from bges.bench_wd import ONE_CORE_XLA_FLAGS
+
+    code = (
+        "import json, os; os.sched_setaffinity(0, {min(os.sched_getaffinity(0))}); "
+        "from bges.bench_wd import bench_wd_trust; print(json.dumps(bench_wd_trust()))"
+    )
+    env = {**os.environ, "XLA_FLAGS": ONE_CORE_XLA_FLAGS}
+    done = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+    )
+    return json.loads(done.stdout.strip().splitlines()[-1])
 
 
 def plot_main(argv: list[str] | None = None) -> int:

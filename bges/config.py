@@ -132,7 +132,9 @@ class Config:
     trust_region: str = _key(
         "kl",
         "`trpo`: `kl` (natural gradient, KL ≤ `max_kl`), `wd` (surrogate − β·WD_γ by "
-        "`dual_steps` alternating steps), `none` (surrogate ascent)",
+        "`dual_steps` alternating steps, `ao_steps` test-function steps each), `wd_particles` "
+        "(the same with WD_γ by Sinkhorn on `wd_action_samples` particles per state, Fig. 9), "
+        "`none` (surrogate ascent)",
     )
     steps_per_iteration: int = _key(1024, "`trpo`: timesteps per iteration (all streams)")
     num_streams: int = _key(
@@ -154,6 +156,15 @@ class Config:
     )
     wd_states: int = _key(
         0, "`trpo` `wd`: states per iteration the WD term compares (0 = every state)"
+    )
+    ao_steps: int = _key(
+        1, "`trpo` `wd`: test-function ascent steps per policy step (Fig. 9's T ∈ {1, 5, 10})"
+    )
+    sinkhorn_iters: int = _key(50, "`trpo` `wd_particles`: Sinkhorn iterations per policy step")
+    max_wd: float = _key(
+        0.0,
+        "`trpo` `wd`, `wd_particles`: if > 0, a backtracking line search halves the update "
+        "until WD_γ(π_old, π_new) − WD_γ(π_old, π_old) ≤ `max_wd` and the surrogate improves",
     )
     wd_kernel_width: float = _key(
         0.1, "`trpo` `wd`: σ of the RBF kernel exp(−‖x − y‖²/σ²) of the test functions"
@@ -263,9 +274,13 @@ def validate(cfg: Config) -> Config:
             f"trust_region must be one of {TRUST_REGIONS}, got {cfg.trust_region!r}",
         )
         _check(
-            cfg.algo != "trpo" or cfg.trust_region != "wd" or cfg.beta > 0,
-            f"trust_region = 'wd' needs beta > 0 (B.1: 0.1, 1 or 10), got {cfg.beta}",
+            cfg.algo != "trpo" or not cfg.trust_region.startswith("wd") or cfg.beta > 0,
+            f"trust_region = {cfg.trust_region!r} needs beta > 0 (B.1: 0.1, 1 or 10), "
+            f"got {cfg.beta}",
         )
+        _check(cfg.ao_steps >= 1, f"ao_steps must be >= 1, got {cfg.ao_steps}")
+        _check(cfg.sinkhorn_iters >= 1, f"sinkhorn_iters must be >= 1, got {cfg.sinkhorn_iters}")
+        _check(cfg.max_wd >= 0, f"max_wd must be >= 0, got {cfg.max_wd}")
         _check(cfg.policy == "mlp", f"algo = {cfg.algo!r} needs policy = 'mlp' (a Gaussian MLP)")
         _check(not cfg.init, "init (a warm start from another run) works for ES runs only")
         _check(cfg.num_streams >= 1, f"num_streams must be >= 1, got {cfg.num_streams}")

@@ -123,9 +123,10 @@ class TRPO(PGLearner):
 
             def step(carry, _):
                 params, opt_state, duals, dual_state = carry
-                grads = jax.grad(lambda d: -jnp.sum(wd_of(params, d)))(duals)
-                updates, dual_state = self._dual_opt.update(grads, dual_state, duals)
-                duals = optax.apply_updates(duals, updates)
+                for _ in range(cfg.ao_steps):  # T test-function steps per policy step
+                    grads = jax.grad(lambda d: -jnp.sum(wd_of(params, d)))(duals)
+                    updates, dual_state = self._dual_opt.update(grads, dual_state, duals)
+                    duals = optax.apply_updates(duals, updates)
 
                 def loss(theta):
                     wd = jnp.mean(wd_of(theta, duals))
@@ -138,7 +139,46 @@ class TRPO(PGLearner):
             zeros = jnp.zeros((x.shape[0], w.shape[1]), x.dtype)
             duals = (zeros, zeros)  # (p1, p2) per state, from 0 every iteration
             init = (params, opt_state, duals, self._dual_opt.init(duals))
-            (params, opt_state, _, _), wds = jax.lax.scan(step, init, None, length=steps)
+            (params, opt_state, duals, _), wds = jax.lax.scan(step, init, None, length=steps)
+            return params, opt_state, wds[-1], duals
+
+        def ao_wd(theta, duals, batch, eps, states):
+            """The aggregated dual at given test functions (the AO line search's WD)."""
+            obs_k = batch["obs"][states]
+            x = batch["mean_old"][states][:, None, :] + jnp.exp(batch["log_std_old"]) * eps
+            y = mlp(theta, obs_k)[:, None, :] + jnp.exp(theta["log_std"]) * eps
+            return jnp.mean(dual_from_features(duals[0], duals[1], phi(x, w, b), x, y, w, b,
+                                               gamma))  # fmt: skip
+
+        def particles_of(theta, batch, eps, states):
+            return mlp(theta, batch["obs"][states])[:, None, :] + jnp.exp(theta["log_std"]) * eps
+
+        def particle_wd(theta, batch, eps, states):
+            """Mean over states of WD_γ(π_old, π_θ) by Sinkhorn on the particles."""
+            x = batch["mean_old"][states][:, None, :] + jnp.exp(batch["log_std_old"]) * eps
+            return jnp.mean(sinkhorn(x, particles_of(theta, batch, eps, states), gamma,
+                                     cfg.sinkhorn_iters)[1])  # fmt: skip
+
+        def particle_update(params, opt_state, batch, eps, states):
+            """``dual_steps`` policy steps on L − β·WD_γ, the WD's gradient by the particle
+            approximation (Zhang et al. 2018): M particles per state, the transport plan of
+            each state's entropic OT by Sinkhorn, the envelope gradient ∂WD/∂y_j =
+            2 Σ_i π_ij (y_j − x_i) smoothed by an RBF kernel whose width is the particles'
+            mean distance, pulled back to θ through the reparameterised particles."""
+            x = batch["mean_old"][states][:, None, :] + jnp.exp(batch["log_std_old"]) * eps
+
+            def step(carry, _):
+                params, opt_state = carry
+                y, pullback = jax.vjp(lambda t: particles_of(t, batch, eps, states), params)
+                plan, wd = sinkhorn(x, y, gamma, cfg.sinkhorn_iters)
+                force = 2.0 * (y * plan.sum(1)[..., None] - jnp.einsum("kij,kia->kja", plan, x))
+                (g_wd,) = pullback(rkhs_smooth(y, force) / y.shape[0])
+                g_sur = jax.grad(surrogate)(params, batch)
+                grads = jax.tree_util.tree_map(lambda s_, w_: -(s_ - beta * w_), g_sur, g_wd)
+                updates, opt_state = self._pi_opt.update(grads, opt_state, params)
+                return (optax.apply_updates(params, updates), opt_state), jnp.mean(wd)
+
+            (params, opt_state), wds = jax.lax.scan(step, (params, opt_state), None, length=steps)
             return params, opt_state, wds[-1]
 
         def adam_update(params, opt_state, batch):
@@ -153,6 +193,9 @@ class TRPO(PGLearner):
 
         self._wd_update = jax.jit(wd_update)
         self._adam_update = jax.jit(adam_update)
+        self._particle_update = jax.jit(particle_update)
+        self._ao_wd = jax.jit(ao_wd)
+        self._particle_wd = jax.jit(particle_wd)
 
     def update_policy(self, old: dict, batch: dict) -> tuple[dict, dict]:
         cfg = self.cfg
@@ -170,10 +213,43 @@ class TRPO(PGLearner):
         # the embedding's actions: one draw of ε per iteration, shared by π_old and π_θ
         shape = (k, cfg.wd_action_samples, batch["act"].shape[1])
         eps = jnp.asarray(self.rng.standard_normal(shape), jnp.float32)
-        params, self.pi_state, wd = self._wd_update(
-            old, self.pi_state, batch, eps, jnp.asarray(states)
-        )
-        return params, {"wd": float(wd), "beta": cfg.beta}
+        states = jnp.asarray(states)
+        if cfg.trust_region == "wd_particles":
+            params, self.pi_state, wd = self._particle_update(
+                old, self.pi_state, batch, eps, states
+            )
+
+            def wd_at(theta):
+                return float(self._particle_wd(theta, batch, eps, states))
+        else:
+            params, self.pi_state, wd, duals = self._wd_update(
+                old, self.pi_state, batch, eps, states
+            )
+
+            def wd_at(theta):
+                return float(self._ao_wd(theta, duals, batch, eps, states))
+
+        info = {"wd": float(wd), "beta": cfg.beta}
+        if cfg.max_wd > 0:
+            params, info["line_search_step"] = self._wd_line_search(old, params, batch, wd_at)
+        return params, info
+
+    def _wd_line_search(self, old: dict, new: dict, batch: dict, wd_at) -> tuple[dict, int]:
+        """Halve θ_new − θ_old until the surrogate improves on θ_old and WD_γ(π_old, π_θ) −
+        WD_γ(π_old, π_old) ≤ ``max_wd`` (WD by the update's own estimator); θ_old if no
+        halving passes (step −1)."""
+        cfg = self.cfg
+        flat0, _ = ravel_pytree(old)
+        delta = ravel_pytree(new)[0] - flat0
+        base, floor = float(self._flat_surrogate(flat0, batch)), wd_at(old)
+        for k in range(cfg.line_search_steps):
+            candidate = self._unravel(flat0 + (0.5**k) * delta)
+            if (
+                float(self._surrogate(candidate, batch)) > base
+                and wd_at(candidate) - floor <= cfg.max_wd
+            ):
+                return candidate, k
+        return old, -1
 
     def _natural_step(self, old: dict, batch: dict) -> dict:
         """TRPO's step: CG on Fisher-vector products, scaled to max_kl, line search."""
@@ -196,6 +272,40 @@ class TRPO(PGLearner):
                 self._last_line_search = k
                 return self._unravel(candidate)
         return old
+
+
+def sinkhorn(x: jnp.ndarray, y: jnp.ndarray, gamma: float, iters: int):
+    """Entropic OT between the particle sets of every state, in the log domain.
+
+    ``x``, ``y`` (S, M, a) with uniform weights, cost ‖x − y‖². Returns the plans (S, M, M)
+    after ``iters`` Sinkhorn iterations and WD_γ = ⟨π, C⟩ + γ KL(π ‖ μ⊗ν) per state (S,).
+    """
+    cost = jnp.sum((x[:, :, None, :] - y[:, None, :, :]) ** 2, axis=-1)
+    log_w = -math.log(x.shape[1])
+
+    def body(_, fg):
+        f, g = fg
+        f = -gamma * jax.nn.logsumexp((g[:, None, :] - cost) / gamma + log_w, axis=2)
+        g = -gamma * jax.nn.logsumexp((f[:, :, None] - cost) / gamma + log_w, axis=1)
+        return f, g
+
+    zeros = jnp.zeros(x.shape[:2], x.dtype)
+    f, g = jax.lax.fori_loop(0, iters, body, (zeros, zeros))
+    log_plan = (f[:, :, None] + g[:, None, :] - cost) / gamma + 2 * log_w
+    plan = jnp.exp(log_plan)
+    value = jnp.sum(plan * cost, axis=(1, 2)) + gamma * jnp.sum(plan * (log_plan - 2 * log_w),
+                                                                axis=(1, 2))  # fmt: skip
+    return plan, value
+
+
+def rkhs_smooth(y: jnp.ndarray, force: jnp.ndarray) -> jnp.ndarray:
+    """Kernel-average each state's per-particle gradients (S, M, a) with the RBF kernel
+    exp(−‖y_j − y_k‖²/h²), h = the mean distance between that state's particles."""
+    d2 = jnp.sum((y[:, :, None, :] - y[:, None, :, :]) ** 2, axis=-1)
+    m = y.shape[1]
+    h2 = (jnp.sum(jnp.sqrt(d2 + 1e-12), axis=(1, 2)) / (m * (m - 1))) ** 2 + 1e-12
+    kernel = jnp.exp(-d2 / h2[:, None, None])
+    return jnp.einsum("sjk,ska->sja", kernel, force) / jnp.sum(kernel, axis=2)[..., None]
 
 
 def _conjugate_gradient(matvec, b: jnp.ndarray, iters: int, tol: float = 1e-10) -> jnp.ndarray:

@@ -136,3 +136,62 @@ def test_the_learner_state_round_trips_bit_for_bit():
     assert a.result == b.result
     for key in a.policy:
         np.testing.assert_array_equal(a.policy[key], b.policy[key])
+
+
+def test_sinkhorn_on_the_particles_matches_the_exact_entropic_wd():
+    from bges.trpo import sinkhorn
+
+    rng = np.random.default_rng(2)
+    states, m, a, gamma = 4, 16, 3, 0.1
+    x = rng.standard_normal((states, m, a)) * 0.3
+    y = x + rng.standard_normal((states, m, a)) * 0.1 + np.array([0.2, 0.0, -0.1])
+    plan, values = sinkhorn(jnp.asarray(x), jnp.asarray(y), gamma, 200)
+    exact = np.array([_exact_entropic_wd(x[s], y[s], gamma) for s in range(states)])
+    np.testing.assert_allclose(values, exact, rtol=1e-3)
+    np.testing.assert_allclose(np.asarray(plan).sum(2), 1 / m, atol=1e-5)  # marginals
+
+
+def test_the_particle_gradient_points_where_the_exact_one_does():
+    """The envelope gradient 2 Σ_i π_ij (y_j − x_i), before smoothing, is ∂WD_γ/∂y (checked
+    against JAX's derivative of the converged Sinkhorn value); after the RKHS smoothing it
+    still descends (positive inner product)."""
+    from bges.trpo import rkhs_smooth, sinkhorn
+
+    rng = np.random.default_rng(3)
+    x = jnp.asarray(rng.standard_normal((2, 16, 2)) * 0.3)
+    y = jnp.asarray(rng.standard_normal((2, 16, 2)) * 0.3 + 0.5)
+    plan, _ = sinkhorn(x, y, 0.1, 300)
+    force = 2.0 * (y * plan.sum(1)[..., None] - jnp.einsum("kij,kia->kja", plan, x))
+    exact = jax.grad(lambda yy: jnp.sum(sinkhorn(x, yy, 0.1, 300)[1]))(y)
+    np.testing.assert_allclose(force, exact, rtol=1e-2, atol=1e-4)
+    assert float(jnp.sum(rkhs_smooth(y, force) * exact)) > 0
+
+
+@pytest.mark.parametrize("trust_region", ["wd", "wd_particles"])
+def test_the_wd_line_search_keeps_the_step_inside_max_wd(trust_region):
+    """With max_wd > 0 the accepted step's WD excess over WD_γ(π_old, π_old) is at most
+    max_wd (by the update's own estimator), and a tighter bound halves more."""
+    steps = {}
+    for bound in (0.05, 0.002):
+        learner, env = _learner(
+            f"trust_region={trust_region}", "beta=0.1", "wd_states=64", "dual_steps=20",
+            "wd_action_samples=16", f"max_wd={bound}", "ao_steps=5",
+        )  # fmt: skip
+        ask = learner.ask()
+        r = learner.tell(ask, collect_ask(env, ask, 1000))
+        steps[bound] = r.line_search_step
+    assert steps[0.002] == -1 or steps[0.002] > steps[0.05] >= 0, steps
+
+
+def test_more_test_function_steps_per_policy_step_tighten_the_estimate():
+    """AO with T = 5 test-function steps per policy step ends with a larger (tighter) WD
+    lower bound than T = 1 on the same batch, and the particle method's Sinkhorn value is
+    of the same size."""
+    wds = {}
+    for tr, t in (("wd", 1), ("wd", 5), ("wd_particles", 1)):
+        learner, env = _learner(f"trust_region={tr}", f"ao_steps={t}", "beta=1", "wd_states=64",
+                                "dual_steps=30", "wd_action_samples=16")  # fmt: skip
+        ask = learner.ask()
+        wds[(tr, t)] = learner.tell(ask, collect_ask(env, ask, 1000)).wd
+    assert wds[("wd", 5)] > wds[("wd", 1)], wds
+    assert 0.2 < wds[("wd", 5)] / wds[("wd_particles", 1)] < 5, wds
