@@ -9,7 +9,8 @@ where L(θ) = E[A · π_θ(a|s) / π_old(a|s)] is the surrogate of :mod:`bges.pg
 the previous ``num_prev`` policies π_{t−1}, …, π_{t−k} (the reference set, as in BGES; with
 ``num_prev = 1`` exactly Alg. 5/6's π_{t−1}). β < 0 keeps the new policy's behaviour close to
 theirs (a trust region, Alg. 5's input); β > 0 pushes it away (exploration); β = 0 is plain
-surrogate ascent. Each alternating step is an Adam ascent step (``dual_lr``) of the test
+surrogate ascent (β moves with ``beta_schedule``: ``constant``, or ``linear`` to 0). Each
+alternating step is an Adam ascent step (``dual_lr``) of the test
 functions λ1, λ2 on the exp-form dual (Alg. 1; gradient Lemma C.2), then an Adam step
 (``policy_lr``) of θ on −F. λ1 = φᵀp1 (ν's side), λ2 = φᵀp2 (μ_θ's side) are linear in D =
 ``num_features`` random Fourier features of the RBF kernel exp(−‖x − y‖²/σ²) (σ =
@@ -51,6 +52,7 @@ import optax
 from bges.embeddings import Trajectory, embed, get_embedding
 from bges.jax_dual import phi, wd_features
 from bges.pg import PGLearner, mlp
+from bges.schedules import make_beta_schedule
 from bges.streams import PGAsk, PGResults
 
 __all__ = ["BGPG", "BGPG_EMBEDDINGS", "segments", "weighted_dual"]
@@ -130,6 +132,7 @@ class BGPG(PGLearner):
         # batches' trajectory embeddings (on-policy), newest first
         self.previous: list = []
         self._dual_opt = optax.adam(cfg.dual_lr)
+        self.schedule = make_beta_schedule(cfg)  # `constant` or `linear` (β → 0)
         self._compile_bgpg()
 
     # -- the batch: the on-policy embeddings ---------------------------------------------
@@ -214,7 +217,8 @@ class BGPG(PGLearner):
     def update_policy(self, old: dict, batch: dict) -> tuple[dict, dict]:
         cfg = self.cfg
         duals = jnp.zeros((2, cfg.num_features), jnp.float32)  # (p1, p2) from 0
-        beta = jnp.float32(cfg.beta)
+        beta_t = self.schedule.step(self.iteration, None)
+        beta = jnp.float32(beta_t)
         if self.on_policy:
             refs = [self._pieces, *self.previous]
             pooled = np.concatenate([*refs, self._pieces])
@@ -238,7 +242,7 @@ class BGPG(PGLearner):
             )
             snapshot = {n_: np.asarray(v, np.float64) for n_, v in old.items()}
             self.previous = [snapshot, *self.previous][: cfg.num_prev - 1]
-        return params, {"wd": float(wd), "beta": cfg.beta}
+        return params, {"wd": float(wd), "beta": beta_t}
 
     # -- checkpoint state --------------------------------------------------------------------
     def extra_state(self) -> dict:

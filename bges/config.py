@@ -311,6 +311,10 @@ def validate(cfg: Config) -> Config:
             cfg.algo == "repulsion" or cfg.activation == "tanh",
             f"activation = {cfg.activation!r} is for algo = 'repulsion' (the others use tanh)",
         )
+        _check(
+            cfg.algo not in ("bgpg", "repulsion") or cfg.beta_schedule != "adaptive",
+            f"algo = {cfg.algo!r} takes beta_schedule 'constant' or 'linear', not 'adaptive'",
+        )
         if cfg.algo == "bgpg":
             _check(
                 cfg.bgpg_embedding in BGPG_EMBEDDINGS,
