@@ -1,14 +1,15 @@
 #!/usr/bin/env bash
 # Repulsion and attraction (Alg. 8, App. B.4, Figs. 11-12) on bges/Multigoal-v0: the shipped
-# multigoal config with β = 5 (repel), 0 (two independent learners) and -10 (attract), seeds
-# 0-11, into runs/multigoal/<variant>-s<seed>, then the table of experiments/multigoal_table.py.
+# multigoal config with β = 5 (repel), 2 (repel2), 10 (repel10), 0 (two independent learners)
+# and -10 (attract), seeds 0-11, into runs/multigoal/<variant>-s<seed>, then the table of
+# experiments/multigoal_table.py (results/multigoal).
 # One bges-train run after the other; finished runs are skipped.
 # Usage: [VARIANTS="repel independent attract"] experiments/multigoal.sh [SEEDS...] [-- SETS...]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source experiments/common.sh
 parse_args "0 1 2 3 4 5 6 7 8 9 10 11" "$@"
-read -r -a variants <<< "${VARIANTS:-repel independent attract}"
+read -r -a variants <<< "${VARIANTS:-repel repel2 repel10 independent attract}"
 for variant in "${variants[@]}"; do
     for seed in "${seeds[@]}"; do
         case $variant in

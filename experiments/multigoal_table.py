@@ -6,6 +6,8 @@ the right goal (5, 0), else the left one; metrics columns ``right_a``, ``right_b
 both policies' mean-action episodes), the median |embedding| (mean x-displacement; ≈ 4 for a
 policy that walks to its goal and stays) and the median final WD estimate.
 
+A second table gives each seed's outcome: ≠ (different goals) or = (the same goal).
+
 Usage: ``python experiments/multigoal_table.py RUNS_DIR`` (run directories
 ``<variant>-s<seed>`` as experiments/multigoal.sh names them).
 """
@@ -32,6 +34,7 @@ def summarise(runs_dir: Path) -> list[dict]:
     rows = []
     for variant, runs in groups.items():
         finals = []
+        runs = sorted(runs, key=lambda r: int(r.name.rsplit("-s", 1)[1]))
         for run in runs:
             met = read_metrics(run)
             finals.append(
@@ -40,6 +43,7 @@ def summarise(runs_dir: Path) -> list[dict]:
                     "eval": met["eval_return"][-1],
                     "emb": (abs(met["embedding_a"][-1]) + abs(met["embedding_b"][-1])) / 2,
                     "wd": met["wd_estimate"][-1],
+                    "seed": int(run.name.rsplit("-s", 1)[1]),
                 }
             )
         beta = from_mapping(load_toml(runs[0] / "config.toml")).beta
@@ -52,6 +56,7 @@ def summarise(runs_dir: Path) -> list[dict]:
                 "eval": float(np.median([f["eval"] for f in finals])),
                 "emb": float(np.median([f["emb"] for f in finals])),
                 "wd": float(np.median([f["wd"] for f in finals])),
+                "per_seed": {f["seed"]: f["different"] for f in finals},
             }
         )
     return sorted(rows, key=lambda r: -r["beta"])
@@ -68,6 +73,14 @@ def table(rows: list[dict]) -> str:
             f"| {r['variant']} | {r['beta']:g} | {r['seeds']} | {r['different']}/{r['seeds']} | "
             f"{r['eval']:.1f} | {r['emb']:.2f} | {r['wd']:.2f} |"
         )
+    seeds = sorted({s for r in rows for s in r["per_seed"]})
+    lines += ["", "| variant | " + " | ".join(f"s{s}" for s in seeds) + " |"]
+    lines.append("|---|" + "---|" * len(seeds))
+    for r in rows:
+        marks = [
+            "" if s not in r["per_seed"] else ("≠" if r["per_seed"][s] else "=") for s in seeds
+        ]
+        lines.append(f"| {r['variant']} | " + " | ".join(marks) + " |")
     return "\n".join(lines)
 
 
