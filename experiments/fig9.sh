@@ -1,0 +1,18 @@
+#!/usr/bin/env bash
+# Fig. 9 (App. B.1): the WD trust region computed by alternating optimisation (trust_region =
+# wd, T = 5 test-function steps per policy step) against the particle approximation
+# (trust_region = wd_particles), both with M = 16 actions (particles) per state at 128 states
+# per iteration, β = 1, on Hopper-v5, seeds 0-2, 150 iterations (154 k timesteps) each, into
+# runs/fig9/<method>-s<seed>. The timing half of Fig. 9 is `bges-bench wd-trust`.
+# Usage: experiments/fig9.sh [SEEDS...] [-- SETS...]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+source experiments/common.sh
+parse_args "0 1 2" "$@"
+common=(--set iterations=150 --set wd_action_samples=16 --set beta=1 --set wd_states=128)
+for seed in "${seeds[@]}"; do
+    train hopper-trpo "runs/fig9/ao5-s$seed" "$seed" "${common[@]}" \
+        --set trust_region=wd --set ao_steps=5
+    train hopper-trpo "runs/fig9/particles-s$seed" "$seed" "${common[@]}" \
+        --set trust_region=wd_particles
+done
