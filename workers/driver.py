@@ -139,6 +139,8 @@ def connect(address: str | None, cfg: Config) -> bool:
     """
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     if ray.is_initialized():
+        if address:  # inside a session an unreachable cluster is still an error
+            _probe(address)
         return False
     address = address or os.environ.get("RAY_ADDRESS")
     if address:
