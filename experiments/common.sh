@@ -16,17 +16,20 @@ parse_args() {
 
 # train CONFIG OUT SEED [ARGS...]: one run into OUT, skipped when OUT has already finished;
 # a finished run is continued (bges-train --resume, bit for bit) when the command line's
-# `-- iterations=N` asks for more iterations than it has, and an interrupted one (no
-# summary.json) from its latest checkpoint.
+# `-- iterations=N` asks for more iterations than it has, and an interrupted one (killed,
+# or stopped by a signal before its last iteration) from its latest checkpoint.
 train() {
     local config=$1 out=$2 seed=$3
     shift 3
     if [[ -e "$out/summary.json" ]]; then
         local want done
         want=$(requested_iterations)
+        # a run stopped by a signal also writes its summary: compare with its own iterations
+        [[ -n "$want" ]] || want=$(python -c 'import sys, tomllib
+print(tomllib.load(open(sys.argv[1], "rb"))["iterations"])' "$out/config.toml")
         done=$(python -c 'import json, sys; print(json.load(open(sys.argv[1]))["iteration"])' \
             "$out/summary.json")
-        [[ -n "$want" && "$want" -gt "$done" ]] || return 0
+        [[ "$want" -gt "$done" ]] || return 0
         bges-train --resume "$out" --set "iterations=$want" --no-progress
         return
     fi
