@@ -44,9 +44,11 @@ def _train(tmp_path, stub_path, out: Path, cli_args: str) -> list[str]:
     return log.read_text().splitlines() if log.exists() else []
 
 
-def _finished(run_dir: Path, iterations: int) -> Path:
+def _finished(run_dir: Path, iterations: int, planned: int | None = None) -> Path:
+    """A run directory whose summary says ``iterations`` of its ``planned`` (default: all)."""
     run_dir.mkdir()
     (run_dir / "summary.json").write_text(json.dumps({"iteration": iterations}))
+    (run_dir / "config.toml").write_text(f"iterations = {planned or iterations}\n")
     return run_dir
 
 
@@ -67,6 +69,19 @@ def test_a_finished_run_is_skipped_unless_more_iterations_are_asked_for(tmp_path
     calls = _train(tmp_path, stub_path, out, "3 -- iterations=100")
     assert calls == [f"--resume {out} --set iterations=100 --no-progress"]
     assert (out / "summary.json").exists()  # continued, not deleted
+
+
+def test_an_interrupted_run_is_resumed_not_restarted(tmp_path, stub_path):
+    # stopped by a signal at iteration 29 of 100: it wrote its summary
+    stopped = _finished(tmp_path / "stopped", 29, planned=100)
+    calls = _train(tmp_path, stub_path, stopped, "3")
+    assert calls == [f"--resume {stopped} --set iterations=100 --no-progress"]
+    # killed: no summary, but a checkpoint
+    killed = tmp_path / "killed"
+    (killed / "checkpoints" / "ckpt-000010").mkdir(parents=True)
+    (tmp_path / "calls.log").unlink()
+    assert _train(tmp_path, stub_path, killed, "3") == [f"--resume {killed} --no-progress"]
+    assert (killed / "checkpoints" / "ckpt-000010").is_dir()  # nothing deleted
 
 
 def _run_script(tmp_path, stub_path, name: str, variants: str, seed: str) -> list[str]:
