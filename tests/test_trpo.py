@@ -195,3 +195,14 @@ def test_more_test_function_steps_per_policy_step_tighten_the_estimate():
         wds[(tr, t)] = learner.tell(ask, collect_ask(env, ask, 1000)).wd
     assert wds[("wd", 5)] > wds[("wd", 1)], wds
     assert 0.2 < wds[("wd", 5)] / wds[("wd_particles", 1)] < 5, wds
+
+
+def test_the_wd_trust_benchmark_reports_both_methods_at_each_size():
+    from bges.bench_wd import bench_wd_trust
+
+    out = bench_wd_trust(states=(64, 128), policy_steps=1, repeats=1)
+    for s in ("64", "128"):
+        row = out[s]
+        assert {"ao_1_s", "ao_5_s", "ao_10_s", "particles_s"} <= set(row)
+        assert all(v > 0 for v in row.values())
+        assert row["particles_over_ao_5"] == pytest.approx(row["particles_s"] / row["ao_5_s"])
