@@ -51,7 +51,7 @@ import optax
 
 from bges.embeddings import Trajectory, embed, get_embedding
 from bges.jax_dual import phi, wd_features
-from bges.pg import PGLearner, mlp
+from bges.pg import PGLearner, log_prob, mlp
 from bges.schedules import make_beta_schedule
 from bges.streams import PGAsk, PGResults
 
@@ -194,8 +194,6 @@ class BGPG(PGLearner):
         def piece_weights(theta, batch, y_mask):
             """Self-normalised importance weights of the batch's pieces under π_θ (M,);
             padding pieces (``y_mask`` False) get weight 0."""
-            from bges.pg import log_prob
-
             log_ratio = log_prob(theta, batch["obs"], batch["act"]) - batch["logp_old"]
             per_piece = jax.ops.segment_sum(log_ratio, batch["piece"], num_segments=y_mask.shape[0])
             return jax.nn.softmax(jnp.where(y_mask, per_piece, -jnp.inf))
