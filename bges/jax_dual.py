@@ -6,16 +6,22 @@ exp(−‖x − y‖²/σ²), λ = φ(x)ᵀp (Sec. 3.2, Eq. 5); :func:`dual_per_
 the dual (Eq. 12 with β = 1), whose gradient in p is Lemma C.2's, for a batch of independent
 problems (one per state) at once. The NumPy estimator of :mod:`bges.dual` is the one BGES
 uses; ``tests/test_trpo.py`` checks this one against an exact entropic OT solver.
+
+The features' cosines are most of a WD trust-region step's time, and XLA's CPU cosine (and
+sine, in the gradient) costs ≈ 7 ns an element: :func:`fast_cos` is a range reduction and a
+polynomial that XLA fuses and vectorises, ≈ 10 × faster, within 1e-6 of ``jnp.cos``
+(``tests/test_trpo.py``).
 """
 
 from __future__ import annotations
 
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["dual_from_features", "dual_per_state", "phi", "wd_features"]
+__all__ = ["dual_from_features", "dual_per_state", "fast_cos", "phi", "wd_features"]
 
 _EXP_CAP = 50.0  # the exp-form dual's exponent is capped here (e^50 ≈ 5e21): no overflow
 
@@ -30,8 +36,48 @@ def wd_features(
     return w, b
 
 
+# 2π as a short head (8 significant bits: k·head is exact for |k| < 2^15) and its tail, so
+# that z − 2πk loses nothing to rounding (Cody and Waite's reduction)
+_TWO_PI_HEAD = 6.28125
+_TWO_PI_TAIL = 2.0 * math.pi - _TWO_PI_HEAD
+# Taylor coefficients in r² of cos r (to r^20) and of sin(r)/r (to r^18): on [−π, π] the
+# truncation errors are below 4e-9 and 4e-10
+_COS = [(-1.0) ** n / math.factorial(2 * n) for n in range(11)]
+_SIN = [(-1.0) ** n / math.factorial(2 * n + 1) for n in range(10)]
+
+
+def _reduce(z: jnp.ndarray) -> jnp.ndarray:
+    """z − 2πk ∈ [−π, π] with k the nearest integer to z / 2π (|z| < 2e5)."""
+    k = jnp.round(z * (1.0 / (2.0 * math.pi)))
+    return (z - k * _TWO_PI_HEAD) - k * _TWO_PI_TAIL
+
+
+def _horner(coefficients: list[float], r2: jnp.ndarray) -> jnp.ndarray:
+    out = jnp.full_like(r2, coefficients[-1])
+    for c in reversed(coefficients[:-1]):
+        out = out * r2 + c
+    return out
+
+
+@jax.custom_jvp
+def fast_cos(z: jnp.ndarray) -> jnp.ndarray:
+    """cos z for |z| < 2e5, elementwise: within 1e-6 of ``jnp.cos`` in float32 (its
+    derivative, −sin z, likewise)."""
+    r = _reduce(z)
+    return _horner(_COS, r * r)
+
+
+@fast_cos.defjvp
+def _fast_cos_jvp(primals, tangents):
+    (z,), (dz,) = primals, tangents
+    r = _reduce(z)
+    r2 = r * r
+    return _horner(_COS, r2), -(r * _horner(_SIN, r2)) * dz
+
+
 def phi(z: jnp.ndarray, w: jnp.ndarray, b: jnp.ndarray) -> jnp.ndarray:
-    return jnp.sqrt(2.0 / w.shape[1]) * jnp.cos(z @ w + b)
+    """φ(z) = sqrt(2/D) cos(zW + b), (..., a) → (..., D)."""
+    return jnp.sqrt(2.0 / w.shape[1]) * fast_cos(z @ w + b)
 
 
 def dual_per_state(

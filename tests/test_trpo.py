@@ -13,7 +13,7 @@ import pytest
 
 from bges.config import build_config
 from bges.gaussian import init_params, log_prob, mean_action
-from bges.jax_dual import dual_per_state, wd_features
+from bges.jax_dual import dual_per_state, fast_cos, wd_features
 from bges.pg import gae as _gae
 from bges.streams import StreamState, collect, collect_ask
 from bges.trpo import TRPO
@@ -121,6 +121,19 @@ def test_the_per_state_dual_reaches_the_exact_entropic_wd():
     exact = np.array([_exact_entropic_wd(x[s], y[s], gamma) for s in range(states)])
     assert (values <= exact * (1 + 1e-3)).all()
     np.testing.assert_allclose(values, exact, rtol=0.03)
+
+
+def test_the_features_fast_cosine_and_its_derivative_match_numpy():
+    """fast_cos replaces XLA's cosine in φ: within 1e-6 of cos and of −sin (float64 NumPy)
+    over the range of zW + b (|W| ~ 14 at σ = 0.1), reduction included; a wrong reduction
+    or coefficient breaks it by orders of magnitude."""
+    z = np.random.default_rng(0).uniform(-2000.0, 2000.0, 200_000).astype(np.float32)
+    z = np.concatenate([z, np.float32([0.0, np.pi, -np.pi, 1e4, -1e4])])
+    exact = np.asarray(z, np.float64)
+    value = np.asarray(fast_cos(jnp.asarray(z)), np.float64)
+    slope = np.asarray(jax.vmap(jax.grad(fast_cos))(jnp.asarray(z)), np.float64)
+    assert np.max(np.abs(value - np.cos(exact))) < 1e-6
+    assert np.max(np.abs(slope + np.sin(exact))) < 1e-6
 
 
 def test_the_learner_state_round_trips_bit_for_bit():
