@@ -61,6 +61,8 @@ from bges.trust_regions import TRUST_REGIONS
 
 __all__ = ["TRPO", "TRUST_REGIONS"]
 
+_CG_RESIDUAL = 1e-5  # CG stops early once ‖r‖ is below this (‖r‖² < 1e-10)
+
 
 class TRPO(PGLearner):
     """The learner of ``algo = "trpo"``; ``cfg`` is a validated Config.
@@ -95,16 +97,37 @@ class TRPO(PGLearner):
         def flat_kl(flat, old_log_std, batch):
             return mean_kl(unravel(flat), old_log_std, batch)
 
-        def fisher_vector(flat0, v, old_log_std, batch):
-            """(∇² KL(π_old ‖ π_θ) at θ_old) v + damping · v: the Fisher-vector product."""
-            grad_kl = jax.grad(flat_kl)
-            hv = jax.jvp(lambda f: grad_kl(f, old_log_std, batch), (flat0,), (v,))[1]
-            return hv + cfg.cg_damping * v
+        def natural_step(flat0, old_log_std, batch):
+            """TRPO's step, compiled whole: the natural gradient F⁻¹g by CG on Fisher-vector
+            products (F = ∇² KL(π_old ‖ π_θ) at θ_old, plus damping), scaled to KL =
+            max_kl, then every halving of the line search at once; the first that keeps KL
+            within 1.5 · max_kl and improves the surrogate wins. Returns (θ (flat), its
+            halving k, or −1 and θ_old when none passes)."""
+            g = jax.grad(flat_surrogate)(flat0, batch)
+            _, hessian_vector = jax.linearize(
+                jax.grad(lambda f: flat_kl(f, old_log_std, batch)), flat0
+            )
+
+            def fisher_vector(v):
+                return hessian_vector(v) + cfg.cg_damping * v
+
+            step, _ = jax.scipy.sparse.linalg.cg(
+                fisher_vector, g, tol=0.0, atol=_CG_RESIDUAL, maxiter=cfg.cg_iters
+            )
+            shs = 0.5 * step @ fisher_vector(step)
+            full = step * jnp.sqrt(cfg.max_kl / jnp.where(shs > 0, shs, 1.0))
+            halvings = 0.5 ** jnp.arange(cfg.line_search_steps, dtype=flat0.dtype)
+            candidates = flat0 + halvings[:, None] * full
+            kls = jax.vmap(flat_kl, (0, None, None))(candidates, old_log_std, batch)
+            gains = jax.vmap(flat_surrogate, (0, None))(candidates, batch)
+            passes = (kls <= 1.5 * cfg.max_kl) & (gains > flat_surrogate(flat0, batch))
+            passes = passes & (shs > 0)  # a NaN or non-positive curvature: no step
+            k = jnp.argmax(passes)
+            found = jnp.any(passes)
+            return jnp.where(found, candidates[k], flat0), jnp.where(found, k, -1)
 
         self._flat_surrogate = jax.jit(flat_surrogate)
-        self._flat_surrogate_grad = jax.jit(jax.grad(flat_surrogate))
-        self._flat_kl = jax.jit(flat_kl)
-        self._fisher_vector = jax.jit(fisher_vector)
+        self._natural_step = jax.jit(natural_step)
 
         w, b = jnp.asarray(self.wd_w, jnp.float32), jnp.asarray(self.wd_b, jnp.float32)
         gamma, beta, steps = cfg.gamma, cfg.beta, cfg.dual_steps
@@ -200,9 +223,8 @@ class TRPO(PGLearner):
     def update_policy(self, old: dict, batch: dict) -> tuple[dict, dict]:
         cfg = self.cfg
         if cfg.trust_region == "kl":
-            self._last_line_search = -1
-            params = self._natural_step(old, batch)
-            return params, {"line_search_step": self._last_line_search}
+            flat, k = self._natural_step(ravel_pytree(old)[0], old["log_std"], batch)
+            return self._unravel(flat), {"line_search_step": int(k)}
         if cfg.trust_region == "none":
             params, self.pi_state = self._adam_update(old, self.pi_state, batch)
             return params, {}
@@ -251,28 +273,6 @@ class TRPO(PGLearner):
                 return candidate, k
         return old, -1
 
-    def _natural_step(self, old: dict, batch: dict) -> dict:
-        """TRPO's step: CG on Fisher-vector products, scaled to max_kl, line search."""
-        cfg = self.cfg
-        flat0, _ = ravel_pytree(old)
-        log_std0 = old["log_std"]
-        g = self._flat_surrogate_grad(flat0, batch)
-        step = _conjugate_gradient(
-            lambda v: self._fisher_vector(flat0, v, log_std0, batch), g, cfg.cg_iters
-        )
-        shs = 0.5 * float(step @ self._fisher_vector(flat0, step, log_std0, batch))
-        if not shs > 0:
-            return old
-        full = step * math.sqrt(cfg.max_kl / shs)
-        base = float(self._flat_surrogate(flat0, batch))
-        for k in range(cfg.line_search_steps):
-            candidate = flat0 + (0.5**k) * full
-            kl = float(self._flat_kl(candidate, log_std0, batch))
-            if kl <= 1.5 * cfg.max_kl and float(self._flat_surrogate(candidate, batch)) > base:
-                self._last_line_search = k
-                return self._unravel(candidate)
-        return old
-
 
 def sinkhorn(x: jnp.ndarray, y: jnp.ndarray, gamma: float, iters: int):
     """Entropic OT between the particle sets of every state, in the log domain.
@@ -306,22 +306,3 @@ def rkhs_smooth(y: jnp.ndarray, force: jnp.ndarray) -> jnp.ndarray:
     h2 = (jnp.sum(jnp.sqrt(d2 + 1e-12), axis=(1, 2)) / (m * (m - 1))) ** 2 + 1e-12
     kernel = jnp.exp(-d2 / h2[:, None, None])
     return jnp.einsum("sjk,ska->sja", kernel, force) / jnp.sum(kernel, axis=2)[..., None]
-
-
-def _conjugate_gradient(matvec, b: jnp.ndarray, iters: int, tol: float = 1e-10) -> jnp.ndarray:
-    """Solve A x = b for symmetric positive definite A given by ``matvec`` (CG)."""
-    x = jnp.zeros_like(b)
-    r = b
-    p = b
-    rr = float(r @ r)
-    for _ in range(iters):
-        ap = matvec(p)
-        alpha = rr / float(p @ ap)
-        x = x + alpha * p
-        r = r - alpha * ap
-        rr_new = float(r @ r)
-        if rr_new < tol:
-            break
-        p = r + (rr_new / rr) * p
-        rr = rr_new
-    return x

@@ -29,6 +29,9 @@ from workers.rollout_worker import RolloutWorker
 log = logging.getLogger("bges.pool")
 
 INFLIGHT = 2  # tasks queued per worker: hides the ~1 ms round trip behind compute
+# an ask up to this size (pickled) travels inside every task, as Ray inlines small
+# arguments (its max_direct_call_object_size); a larger one goes to the object store once
+INLINE_ASK_BYTES = 100 * 1024
 MAX_ATTEMPTS = 20  # a chunk failing this often means the cluster is broken, not a worker
 FAILURES = (RayActorError, ActorUnavailableError, WorkerCrashedError)
 CENTER = -1  # chunk id of the unperturbed rollout of θ_t
@@ -107,7 +110,10 @@ class WorkerPool:
         policy gradients: every stream's chunk and the eval episodes); blocks until done."""
         start = time.perf_counter()
         stats = PoolStats(busy_s=[0.0] * len(self.workers))
-        ask_ref = ray.put(ask)  # the policy and the seeds: one object per iteration
+        # the policy and the seeds, once per iteration: fetching an object-store argument
+        # costs a task ≈ 5 ms on a local node, deserialising an inlined one ≈ 50 µs
+        small = len(pickle.dumps(ask, protocol=5)) <= INLINE_ASK_BYTES
+        ask_ref = ask if small else ray.put(ask)
         tasks = self._tasks(ask)
         queue = deque(tasks)
         attempts = {cid: 0 for cid, _, _ in tasks}
