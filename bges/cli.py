@@ -195,9 +195,7 @@ def bench_main(argv: list[str] | None = None) -> int:
     if args.what in ("pg", "all"):
         from workers.bench import bench_pg
 
-        out["pg"] = bench_pg(
-            build_config("hopper-trpo", ["wd_states=128", *args.set]), args.iterations
-        )
+        out["pg"] = bench_pg(build_config("hopper-trpo", args.set), args.iterations)
     print(json.dumps(out, indent=1))
     return 0
 

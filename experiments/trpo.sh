@@ -10,7 +10,7 @@ cd "$(dirname "$0")/.."
 source experiments/common.sh
 parse_args "0 1 2" "$@"
 read -r -a envs <<< "${ENVS:-hopper halfcheetah walker2d}"
-wd=(--set trust_region=wd)  # the configs' wd_states = 128
+wd=(--set trust_region=wd)  # the configs' wd_states = 64
 run() {  # run ENV VARIANT SEED ARGS...
     local env=$1 variant=$2 seed=$3
     shift 3
