@@ -124,3 +124,17 @@ def test_a_ppo_run_through_the_service_and_its_resume(ray_session, tmp_path):
     assert iteration == 2 and b["iteration"] == [3]
     assert a["kl"][2] == b["kl"][0] and a["eval_return"][2] == b["eval_return"][0]
     assert a["line_search_step"] == [None] * 3 and all(v > 0 for v in a["value_loss"])
+
+
+def test_the_pg_benchmark_reports_both_trust_regions_against_the_bare_loop(ray_session):
+    """bges-bench pg on the live session: steps/s, the learner's share and the ratio to two
+    bare loops for KL and WD, each from measured times (positive, shares below 1)."""
+    from workers.bench import bench_pg
+
+    out = bench_pg(build_config("hopper-trpo", [*TINY, "num_workers=2"]), iterations=1)
+    assert out["bare_steps_per_s"] > 0 and out["steps_per_iteration"] == 256
+    for trust_region in ("kl", "wd"):
+        r = out[trust_region]
+        assert r["steps_per_s"] > 0 and 0 < r["learner_frac"] < 1
+        assert r["efficiency"] == pytest.approx(r["steps_per_s"] / (2 * out["bare_steps_per_s"]))
+    assert out["wd"]["wd_states"] == 32 and out["kl"]["wd_states"] is None
