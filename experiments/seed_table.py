@@ -1,11 +1,13 @@
 """Markdown table of final eval returns per seed, one row per variant.
 
 Run directories are named ``<variant>-s<seed>`` (as the experiment scripts name them); the
-final eval return is the last evaluated iteration's. Columns: every seed, the median, the
-number of runs at or above ``--threshold`` (optional) and the wd_flat total (iterations
-whose behaviour scores all tied), when the runs have that column.
+final eval return is the last evaluated iteration's. With ``--rewards N`` the value is
+instead the mean ``reward_mean`` (the training episodes' return) of the last N iterations,
+what the policy-gradient literature reports. Columns: every seed, the median, the number of
+runs at or above ``--threshold`` (optional) and the wd_flat total (iterations whose
+behaviour scores all tied), when the runs have that column.
 
-Usage: ``python experiments/seed_table.py RUN_DIR ... [--threshold 300]``
+Usage: ``python experiments/seed_table.py RUN_DIR ... [--threshold 300] [--rewards 50]``
 """
 
 from __future__ import annotations
@@ -19,9 +21,15 @@ import numpy as np
 from bges.metrics import read_metrics
 
 
-def final(run: Path) -> tuple[float, int | None]:
+def final(run: Path, rewards: int | None = None) -> tuple[float, int | None]:
     m = read_metrics(run)
-    evals = [v for v in m["eval_return"] if v is not None]
+    if rewards is not None:
+        tail = [v for v in m["reward_mean"][-rewards:] if v is not None and np.isfinite(v)]
+        evals = [float(np.mean(tail))] if tail else []
+    else:
+        evals = [v for v in m["eval_return"] if v is not None]
+    if not evals:
+        raise ValueError(f"{run}: no returns to report")
     flat = m.get("wd_flat")
     flat_total = (
         None
@@ -31,13 +39,15 @@ def final(run: Path) -> tuple[float, int | None]:
     return float(evals[-1]), flat_total
 
 
-def table(run_dirs: list[str], threshold: float | None = None) -> str:
+def table(
+    run_dirs: list[str], threshold: float | None = None, rewards: int | None = None
+) -> str:
     rows: dict[str, dict[int, tuple[float, int | None]]] = {}
     for d in run_dirs:
         match = re.fullmatch(r"(.+)-s(\d+)", Path(d).name)
         if not match:
             raise ValueError(f"{d}: not named <variant>-s<seed>")
-        rows.setdefault(match.group(1), {})[int(match.group(2))] = final(Path(d))
+        rows.setdefault(match.group(1), {})[int(match.group(2))] = final(Path(d), rewards)
     seeds = sorted({s for r in rows.values() for s in r})
     head = ["variant", *[f"s{s}" for s in seeds], "median"]
     if threshold is not None:
@@ -60,9 +70,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run_dirs", nargs="+")
     parser.add_argument("--threshold", type=float, default=None)
+    parser.add_argument(
+        "--rewards", type=int, default=None, metavar="N",
+        help="mean training-episode return of the last N iterations instead of the final eval",
+    )  # fmt: skip
     args = parser.parse_args()
     try:
-        print(table(args.run_dirs, args.threshold), end="")
+        print(table(args.run_dirs, args.threshold, args.rewards), end="")
     except (OSError, ValueError) as err:
         parser.error(str(err))
 

@@ -218,3 +218,27 @@ def test_trpo_beta_picks_the_run_with_the_best_final_eval_returns(tmp_path, caps
     finally:
         sys.argv = argv
     assert capsys.readouterr().out.strip() == "1"
+
+
+def test_seed_table_reports_final_evals_or_the_last_training_returns(tmp_path):
+    """experiments/seed_table.py: one row per variant, one column per seed; the final eval
+    by default, the mean reward_mean of the last N iterations with rewards=N."""
+    for name, rewards, evals in (
+        ("kl-s0", [10.0, 20.0, 30.0, 50.0], [None, 5.0, None, 7.0]),
+        ("kl-s1", [1.0, 2.0, 3.0, 4.0], [None, 9.0, None, 3.0]),
+        ("none-s0", [0.0, float("nan"), 6.0, 8.0], [None, 1.0, None, 2.0]),
+    ):
+        rows = [
+            {"iteration": i + 1, "reward_mean": r, "eval_return": e}
+            for i, (r, e) in enumerate(zip(rewards, evals, strict=True))
+        ]
+        (tmp_path / name).mkdir()
+        pq.write_table(pa.Table.from_pylist(rows), tmp_path / name / "metrics.parquet")
+    runs = [str(tmp_path / n) for n in ("kl-s0", "kl-s1", "none-s0")]
+    script = _load_script("seed_table")
+    evals = script.table(runs, threshold=5.0).splitlines()
+    assert evals[0].startswith("| variant | s0 | s1 | median | ≥ 5 |")
+    assert evals[2].startswith("| kl | 7.0 | 3.0 | 5.0 | 1/2 |")
+    last2 = script.table(runs, rewards=2).splitlines()
+    assert last2[2].startswith("| kl | 40.0 | 3.5 | 21.8 |")
+    assert last2[3].startswith("| none | 7.0 |  | 7.0 |")  # NaN iterations are skipped
