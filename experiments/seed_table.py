@@ -39,9 +39,7 @@ def final(run: Path, rewards: int | None = None) -> tuple[float, int | None]:
     return float(evals[-1]), flat_total
 
 
-def table(
-    run_dirs: list[str], threshold: float | None = None, rewards: int | None = None
-) -> str:
+def table(run_dirs: list[str], threshold: float | None = None, rewards: int | None = None) -> str:
     rows: dict[str, dict[int, tuple[float, int | None]]] = {}
     for d in run_dirs:
         match = re.fullmatch(r"(.+)-s(\d+)", Path(d).name)
