@@ -230,6 +230,12 @@ def plot_main(argv: list[str] | None = None) -> int:
         help="also draw the latest policies' paths (bges/Point-v0 runs)",
     )
     parser.add_argument(
+        "--metric",
+        choices=["eval_return", "reward_mean"],
+        default="eval_return",
+        help="the curves' y: the eval return, or the training episodes' mean return",
+    )
+    parser.add_argument(
         "--multigoal",
         action="store_true",
         help="instead: one algo = repulsion run's two policies and test functions (Figs. 11-12)",
@@ -253,7 +259,7 @@ def plot_main(argv: list[str] | None = None) -> int:
             return 0
         from bges.plot import plot_runs, results_table
 
-        plot_runs(run_dirs, Path(args.output), args.trajectories)
+        plot_runs(run_dirs, Path(args.output), args.trajectories, args.metric)
         if args.table:
             Path(args.table).write_text(results_table(run_dirs))
     except (UsageError, ConfigError, CheckpointError) as err:

@@ -2,9 +2,10 @@
 
 Runs are grouped by environment (one panel each) and, within one, by their resolved config
 with the seed (and settings that do not change results, such as the worker count) left out;
-each group is one curve: the median eval return over seeds against timesteps, with the
-min–max range shaded. Curves of different seeds are put on a common timestep grid by linear
-interpolation.
+each group is one curve: the median eval return (or, with ``metric = "reward_mean"``, the
+training episodes' mean return) over seeds against timesteps, with the min–max range shaded.
+Iterations without a value (no eval that iteration, no episode ended) are skipped, and curves
+of different seeds are put on a common timestep grid by linear interpolation.
 """
 
 from __future__ import annotations
@@ -111,6 +112,22 @@ def group_runs(runs: list[tuple[Path, dict, dict]]) -> dict[str, list[tuple[Path
     return groups
 
 
+METRICS = {
+    "eval_return": "eval return",
+    "reward_mean": "training episodes' mean return",
+}
+
+
+def metric_curve(run_dir: Path, metrics: dict, metric: str) -> tuple[np.ndarray, np.ndarray]:
+    """(timesteps, values) of ``metric`` at the iterations that have a value (policy-gradient
+    runs evaluate every ``eval_every`` iterations; an iteration may end no episode)."""
+    x, y = metrics["timesteps_total"], np.asarray(metrics[metric], dtype=float)
+    keep = np.isfinite(y)
+    if not keep.any():
+        raise ConfigError(f"{run_dir} has no values of {metric}")
+    return x[keep], y[keep]
+
+
 def _band(curves: list[tuple[np.ndarray, np.ndarray]], points: int = 100):
     end = min(x[-1] for x, _ in curves)
     start = max(x[0] for x, _ in curves)
@@ -166,8 +183,8 @@ def plot_trajectories(ax, runs: list[tuple[Path, dict, dict]], episodes: int = 3
 def results_table(run_dirs: list[Path]) -> str:
     """A markdown table, one row per config group: final eval return over seeds and cost.
 
-    Final eval return = the eval return of each run's last iteration; timesteps and wall
-    time are the medians over the group's runs.
+    Final eval return = the eval return of each run's last evaluated iteration; timesteps
+    and wall time are the medians over the group's runs.
     """
     runs = [(d, *load_run(d)) for d in run_dirs]
     lines = [
@@ -176,7 +193,7 @@ def results_table(run_dirs: list[Path]) -> str:
         "|---|---|---|---|---|---|---|",
     ]
     for label, members in sorted(group_runs(runs).items()):
-        finals = np.array([m["eval_return"][-1] for _, _, m in members])
+        finals = np.array([metric_curve(d, m, "eval_return")[1][-1] for d, _, m in members])
         seeds = sorted(int(cfg.get("seed", 0)) for _, cfg, _ in members)
         its = int(np.median([len(m["iteration"]) for _, _, m in members]))
         steps = float(np.median([m["timesteps_total"][-1] for _, _, m in members]))
@@ -212,10 +229,10 @@ def expert_levels(specs) -> dict[float, list[str]]:
     return levels
 
 
-def _curves(ax, runs: list[tuple[Path, dict, dict]]) -> None:
-    """Median and min–max eval return over seeds for each config group of one env."""
+def _curves(ax, runs: list[tuple[Path, dict, dict]], metric: str) -> None:
+    """Median and min–max ``metric`` over seeds for each config group of one env."""
     for i, (label, members) in enumerate(sorted(group_runs(runs).items())):
-        curves = [(m["timesteps_total"], m["eval_return"]) for _, _, m in members]
+        curves = [metric_curve(d, m, metric) for d, _, m in members]
         grid, med, lo, hi = _band(curves)
         ax.plot(grid, med, color=f"C{i % 10}", label=f"{label} (n={len(members)})")
         ax.fill_between(grid, lo, hi, color=f"C{i % 10}", alpha=0.2)
@@ -224,15 +241,21 @@ def _curves(ax, runs: list[tuple[Path, dict, dict]]) -> None:
         label = f"expert {', '.join(names)} ({level:.1f})"
         ax.axhline(level, color="k", ls="--", lw=1, label=label)
     ax.set_xlabel("timesteps")
-    ax.set_ylabel("eval return (median, min–max over seeds)")
+    ax.set_ylabel(f"{METRICS[metric]} (median, min–max over seeds)")
     ax.set_title(runs[0][1].get("env", ""), fontsize=10)
     ax.grid(alpha=0.3)
 
 
-def plot_runs(run_dirs: list[Path], output: Path, trajectories: bool = False) -> None:
-    """Write a PNG with the learning curves of ``run_dirs``, one panel per environment
-    (grouped by config within it), and with ``trajectories`` the policies' paths of every
-    environment whose runs move a body in the plane (the mazes)."""
+def plot_runs(
+    run_dirs: list[Path],
+    output: Path,
+    trajectories: bool = False,
+    metric: str = "eval_return",
+) -> None:
+    """Write a PNG with the learning curves of ``run_dirs`` (``metric``: a key of
+    :data:`METRICS`), one panel per environment (grouped by config within it), and with
+    ``trajectories`` the policies' paths of every environment whose runs move a body in the
+    plane (the mazes)."""
     runs = [(d, *load_run(d)) for d in run_dirs]
     by_env: dict[str, list] = {}
     for run in runs:
@@ -243,7 +266,7 @@ def plot_runs(run_dirs: list[Path], output: Path, trajectories: bool = False) ->
     fig, axes = plt.subplots(len(panels), 1, figsize=(7.5, 4.6 * len(panels)), squeeze=False)
     for ax, (kind, _, members) in zip(axes[:, 0], panels, strict=True):
         if kind == "curves":
-            _curves(ax, members)
+            _curves(ax, members, metric)
             # the legend below the axes, so long group labels never hide the curves
             ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2)
         else:

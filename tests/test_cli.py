@@ -297,3 +297,46 @@ def test_one_plot_line_per_expert_level(tmp_path):
     levels = expert_levels([*specs, str(tmp_path / "bare.npz")])
     assert sorted(levels) == [15.0, 360.8]
     assert levels[360.8] == ["swimmer", "swimmer-states"] and levels[15.0] == ["other"]
+
+
+def test_plot_curves_skip_iterations_without_a_value(tmp_path, capsys):
+    """Policy-gradient runs evaluate every eval_every iterations: the curve is drawn through
+    the evaluated ones (not lost to the gaps); --metric reward_mean draws the training
+    returns; a run with no value at all is one line and exit 2."""
+    import pyarrow as pa
+
+    from bges.cli import plot_main
+    from bges.config import build_config, to_toml
+    from bges.plot import load_run, metric_curve
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.toml").write_text(to_toml(build_config("hopper-trpo", [])))
+    rows = [
+        {
+            "iteration": i,
+            "timesteps_total": 1024 * i,
+            "wall_s": 0.5 * i,
+            "eval_return": float(10 * i) if i % 3 == 0 else None,
+            "reward_mean": float("nan") if i == 2 else float(i),
+        }
+        for i in range(1, 10)
+    ]
+    pq.write_table(pa.Table.from_pylist(rows), run / "metrics.parquet")
+    _, metrics = load_run(run)
+    x, y = metric_curve(run, metrics, "eval_return")
+    assert x.tolist() == [3072, 6144, 9216] and y.tolist() == [30.0, 60.0, 90.0]
+    assert metric_curve(run, metrics, "reward_mean")[1].tolist() == [1, 3, 4, 5, 6, 7, 8, 9]
+    assert (
+        plot_main([str(run), "-o", str(tmp_path / "a.png"), "--table", str(tmp_path / "t.md")]) == 0
+    )
+    assert "| 90.0 |" in (tmp_path / "t.md").read_text()  # the last evaluated iteration's
+    assert plot_main([str(run), "-o", str(tmp_path / "b.png"), "--metric", "reward_mean"]) == 0
+    assert (tmp_path / "a.png").stat().st_size > 0 and (tmp_path / "b.png").stat().st_size > 0
+    pq.write_table(
+        pa.Table.from_pylist([{**r, "eval_return": None} for r in rows]), run / "metrics.parquet"
+    )
+    capsys.readouterr()
+    assert plot_main([str(run), "-o", str(tmp_path / "c.png")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "has no values of eval_return" in err
