@@ -9,6 +9,7 @@ never the raw trajectory.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -25,11 +26,27 @@ Policy = LinearPolicy | MLPPolicy
 def make_env(env_id: str, horizon: int, env_kwargs: dict | None = None) -> gym.Env:
     """``gymnasium.make(env_id, max_episode_steps=horizon, **env_kwargs)``.
 
-    ``import bges`` has registered the bges envs; a ``module:EnvId`` id imports ``module``.
+    ``import bges`` has registered the bges envs; a ``module:EnvId`` id imports ``module``
+    (``shimmy:dm_control/cheetah-run-v0`` is a DeepMind Control task). A ``Dict``
+    observation space (dm_control's named observations) is flattened in key order by
+    ``gymnasium.wrappers.FlattenObservation``, so every policy sees one ``(obs_dim,)`` vector.
+    For a dm_control id the task's own time limit is lifted (``task_kwargs``
+    ``time_limit = inf`` unless given), so that an episode is ``horizon`` steps (1000 for the
+    suite's 1000-step tasks), and ``MUJOCO_GL`` defaults to ``disable``: rollouts never
+    render, so no OpenGL context is looked for on a headless node.
     """
     import bges.envs  # noqa: F401  (registers the bges environments)
 
-    return gym.make(env_id, max_episode_steps=horizon, **(env_kwargs or {}))
+    kwargs = dict(env_kwargs or {})
+    if "dm_control/" in env_id:
+        os.environ.setdefault("MUJOCO_GL", "disable")
+        # the episode length is `horizon`, kept by TimeLimit here and by the PG streams
+        # (which continue an episode across iterations on any worker's env instance)
+        kwargs["task_kwargs"] = {"time_limit": float("inf"), **kwargs.get("task_kwargs", {})}
+    env = gym.make(env_id, max_episode_steps=horizon, **kwargs)
+    if isinstance(env.observation_space, gym.spaces.Dict):
+        env = gym.wrappers.FlattenObservation(env)
+    return env
 
 
 def run_env(cfg) -> gym.Env:

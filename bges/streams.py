@@ -11,7 +11,10 @@ function of (policy, stream state, seeds): a re-dispatched chunk, or one run on 
 worker, gives the same data, and a run is deterministic for a seed whatever the worker count.
 
 Envs are stepped through ``env.unwrapped`` with the time limit (``horizon``) kept here.
-For envs that are not MuJoCo envs (no ``unwrapped.data``) the physics state cannot be saved:
+The physics state is MuJoCo's (``mj_getState``) of a gymnasium MuJoCo env or of a DeepMind
+Control task through shimmy (whose ``Dict`` observations are flattened as
+``gymnasium.wrappers.FlattenObservation`` does, and whose own time limit
+:func:`bges.rollout.make_env` lifts). For other envs the physics state cannot be saved:
 their streams start a new episode at every iteration.
 """
 
@@ -127,27 +130,63 @@ def episode_seed(run_seed: int, stream: int, episode: int) -> int:
     return int(np.random.SeedSequence([run_seed, stream, episode, 0x5EED]).generate_state(1)[0])
 
 
-def _physics(env: gym.Env) -> np.ndarray:
+def _mujoco(env: gym.Env):
+    """(MjModel, MjData, dm_control physics or None) of a MuJoCo env, else None.
+
+    A gymnasium MuJoCo env has ``model`` and ``data``; a dm_control task through shimmy has a
+    ``physics`` (shimmy forwards attributes to the dm_control environment) whose ``ptr``s are
+    the same MuJoCo structs.
+    """
     u = env.unwrapped
-    if getattr(u, "data", None) is None:
+    if getattr(u, "data", None) is not None:
+        return u.model, u.data, None
+    physics = getattr(u, "physics", None)
+    if physics is not None and hasattr(physics, "model"):
+        return physics.model.ptr, physics.data.ptr, physics
+    return None
+
+
+def _flat(env: gym.Env, obs) -> np.ndarray:
+    """An observation of ``env.unwrapped`` as one float64 vector (a ``Dict`` flattened)."""
+    space = env.unwrapped.observation_space
+    if isinstance(space, gym.spaces.Dict):
+        obs = gym.spaces.flatten(space, obs)
+    return np.asarray(obs, dtype=np.float64)
+
+
+def _physics(env: gym.Env) -> np.ndarray:
+    handles = _mujoco(env)
+    if handles is None:
         return np.zeros(0)
-    state = np.empty(mujoco.mj_stateSize(u.model, _STATE_SPEC))
-    mujoco.mj_getState(u.model, u.data, state, _STATE_SPEC)
+    model, data, _ = handles
+    state = np.empty(mujoco.mj_stateSize(model, _STATE_SPEC))
+    mujoco.mj_getState(model, data, state, _STATE_SPEC)
     return state
 
 
-def _restore(env: gym.Env, state: StreamState) -> bool:
-    """Put the env where ``state`` left it; False when it cannot (not MuJoCo, or no state)."""
-    u = env.unwrapped
-    if state.physics.size == 0 or getattr(u, "data", None) is None:
+def _restore(env: gym.Env, state: StreamState, run_seed: int, stream: int) -> bool:
+    """Put the env where ``state`` left it; False when it cannot (not MuJoCo, or no state).
+
+    A dm_control environment is first reset (seeded by the episode's seed, so that it is in
+    an episode and its task's random state is a function of ``state``), then given the
+    physics state and its derived quantities (``physics.forward()``, which dm_control's
+    step assumes).
+    """
+    handles = _mujoco(env)
+    if state.physics.size == 0 or handles is None:
         return False
-    mujoco.mj_setState(u.model, u.data, state.physics, _STATE_SPEC)
+    model, data, physics = handles
+    if physics is not None:
+        env.unwrapped.reset(seed=episode_seed(run_seed, stream, state.episode - 1))
+    mujoco.mj_setState(model, data, state.physics, _STATE_SPEC)
+    if physics is not None:
+        physics.forward()
     return True
 
 
 def _reset(env: gym.Env, run_seed: int, stream: int, episode: int) -> StreamState:
     obs, _ = env.unwrapped.reset(seed=episode_seed(run_seed, stream, episode))
-    return StreamState(np.zeros(0), np.asarray(obs, dtype=np.float64), 0, episode + 1, 0.0)
+    return StreamState(np.zeros(0), _flat(env, obs), 0, episode + 1, 0.0)
 
 
 def _normalise(obs, mean, inv_std, clip):
@@ -192,7 +231,7 @@ def collect(
         ``episode_lengths`` of the episodes that ended in the chunk; ``obs_stat`` the packed
         :class:`RunningStat` of ``obs``; ``state`` the stream's :class:`StreamState` dict.
     """
-    if state is None or not _restore(env, state):
+    if state is None or not _restore(env, state, run_seed, stream):
         state = _reset(env, run_seed, stream, 0 if state is None else state.episode)
     d, a = state.obs.shape[0], params["log_std"].shape[0]
     space = env.action_space
@@ -215,7 +254,7 @@ def collect(
         z = _normalise(obs, obs_mean, inv_std, obs_clip)
         action, logp = sample(params, z, rng, activation)
         next_obs, reward, terminated, _, _ = env.unwrapped.step(np.clip(action, low, high))
-        next_obs = np.asarray(next_obs, dtype=np.float64)
+        next_obs = _flat(env, next_obs)
         elapsed += 1
         ep_return += float(reward)
         truncated = elapsed >= horizon and not terminated
@@ -259,7 +298,7 @@ def run_mean_episode(
     obs, _ = env.unwrapped.reset(seed=int(seed))
     total, inv_std = 0.0, 1.0 / obs_std
     for t in range(horizon):
-        z = _normalise(np.asarray(obs, np.float64), obs_mean, inv_std, obs_clip)
+        z = _normalise(_flat(env, obs), obs_mean, inv_std, obs_clip)
         obs, reward, terminated, _, _ = env.unwrapped.step(
             np.clip(mean_action(params, z, activation), low, high)
         )

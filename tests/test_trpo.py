@@ -15,6 +15,7 @@ from bges.config import build_config
 from bges.gaussian import init_params, log_prob, mean_action
 from bges.jax_dual import dual_per_state, fast_cos, wd_features
 from bges.pg import gae as _gae
+from bges.rollout import make_env
 from bges.streams import StreamState, collect, collect_ask
 from bges.trpo import TRPO
 
@@ -47,6 +48,30 @@ def test_a_stream_continues_its_episode_bit_for_bit_in_another_env_instance():
     np.testing.assert_allclose(
         whole["logp"], log_prob(mean_action(params, norm), params["log_std"], whole["actions"])
     )
+
+
+def test_a_deepmind_control_stream_continues_bit_for_bit_with_flat_observations():
+    """The same for a DeepMind Control task through shimmy: its Dict observations arrive
+    flattened, its episodes are ``horizon`` long (its own time limit lifted), and a chunk
+    continued in a fresh env instance gives the steps of one uninterrupted chunk."""
+    env_id, horizon = "shimmy:dm_control/cheetah-run-v0", 250
+    env = make_env(env_id, horizon)
+    obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
+    assert (obs_dim, act_dim) == (17, 6)  # position 8 + velocity 9, flattened
+    params = init_params(np.random.default_rng(0), obs_dim, act_dim, (16,), log_std=-0.5)
+    mean, std = np.zeros(obs_dim), np.ones(obs_dim)
+    whole = collect(env, params, mean, std, 600, horizon, 0, 3, None, np.random.default_rng(5))
+    rng = np.random.default_rng(5)
+    a = collect(make_env(env_id, horizon), params, mean, std, 300, horizon, 0, 3, None, rng)
+    state = StreamState.from_dict(a["state"])
+    b = collect(make_env(env_id, horizon), params, mean, std, 300, horizon, 0, 3, state, rng)
+    for key in ("obs", "actions", "rewards", "truncated", "next_obs"):
+        np.testing.assert_array_equal(whole[key], np.concatenate([a[key], b[key]]))
+    # episodes of exactly `horizon` steps, cut by the stream, not by dm_control
+    assert np.flatnonzero(whole["truncated"]).tolist() == [249, 499]
+    np.testing.assert_array_equal(whole["episode_lengths"], [horizon, horizon])
+    assert not whole["terminated"].any() and (whole["rewards"] >= 0).all()
+    assert np.ptp(whole["obs"][:, 8:], axis=0).min() > 0  # the velocities move
 
 
 def test_gae_bootstraps_at_truncation_and_chunk_end_and_not_after_termination():
