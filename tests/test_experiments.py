@@ -242,3 +242,22 @@ def test_seed_table_reports_final_evals_or_the_last_training_returns(tmp_path):
     last2 = script.table(runs, rewards=2).splitlines()
     assert last2[2].startswith("| kl | 40.0 | 3.5 | 21.8 |")
     assert last2[3].startswith("| none | 7.0 |  | 7.0 |")  # NaN iterations are skipped
+
+
+def test_pg_stats_quotes_the_last_returns_and_median_kl_and_times(tmp_path):
+    """experiments/pg_stats.py: a run's row from its metrics (missing values skipped)."""
+    rows = [
+        {"iteration": i + 1, "reward_mean": r, "eval_return": e, "kl": k, "entropy": h,
+         "rollout_s": 0.1 * (i + 1), "update_s": 0.02}
+        for i, (r, e, k, h) in enumerate(
+            [(1.0, None, 0.5, 2.0), (3.0, 10.0, 0.01, 1.0), (None, None, 0.03, 0.5),
+             (5.0, 20.0, 0.02, 0.25)]
+        )
+    ]  # fmt: skip
+    (tmp_path / "kl-s0").mkdir()
+    pq.write_table(pa.Table.from_pylist(rows), tmp_path / "kl-s0" / "metrics.parquet")
+    script = _load_script("pg_stats")
+    cells = script.row(tmp_path / "kl-s0", rewards=3)
+    assert cells == ["kl-s0", "4", "4", "15", "0.025", "0.25", "0.25", "0.02"]
+    with pytest.raises(OSError):
+        script.row(tmp_path / "missing")
