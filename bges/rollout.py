@@ -38,8 +38,8 @@ def make_env(env_id: str, horizon: int, env_kwargs: dict | None = None) -> gym.E
     import bges.envs  # noqa: F401  (registers the bges environments)
 
     kwargs = dict(env_kwargs or {})
+    headless(env_id)
     if "dm_control/" in env_id:
-        os.environ.setdefault("MUJOCO_GL", "disable")
         # the episode length is `horizon`, kept by TimeLimit here and by the PG streams
         # (which continue an episode across iterations on any worker's env instance)
         kwargs["task_kwargs"] = {"time_limit": float("inf"), **kwargs.get("task_kwargs", {})}
@@ -47,6 +47,13 @@ def make_env(env_id: str, horizon: int, env_kwargs: dict | None = None) -> gym.E
     if isinstance(env.observation_space, gym.spaces.Dict):
         env = gym.wrappers.FlattenObservation(env)
     return env
+
+
+def headless(env_id: str) -> None:
+    """Before dm_control is imported for ``env_id``: ``MUJOCO_GL`` defaults to ``disable``
+    (rollouts never render, and dm_control otherwise looks for a display at import)."""
+    if "dm_control/" in env_id:
+        os.environ.setdefault("MUJOCO_GL", "disable")
 
 
 def run_env(cfg) -> gym.Env:

@@ -60,9 +60,10 @@ def check_env(cfg: Config) -> None:
     import gymnasium as gym
 
     import bges.envs  # noqa: F401  (registers the bges environments)
-    from bges.rollout import env_spaces
+    from bges.rollout import env_spaces, headless
 
     module, _, name = cfg.env.rpartition(":")  # gymnasium's "module:EnvId" form
+    headless(cfg.env)
     try:
         if module:
             importlib.import_module(module)

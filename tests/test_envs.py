@@ -307,3 +307,27 @@ def test_quadruped_wall_blocks_the_straight_path(quadruped, y, vx):
 
 def test_quadruped_passes_outside_the_trap(quadruped):
     assert _shove(quadruped, 3.5, 10.0) > 6.0  # same throw beside the trap: no wall
+
+
+def test_a_deepmind_control_id_validates_headless_without_display_warnings():
+    """``shimmy:dm_control/...`` passes the config's env check and builds flat spaces in a
+    fresh process without a display, and dm_control's renderer lookup stays silent."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "from bges.config import build_config\n"
+        "from bges.rollout import env_spaces\n"
+        "from bges.training import check_env\n"
+        "cfg = build_config('cheetah-run-trpo')\n"
+        "check_env(cfg)\n"
+        "print(env_spaces(cfg.env)[:2])\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "MUJOCO_GL")}
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "(17, 6)"
+    assert "GLFW" not in out.stderr and "DISPLAY" not in out.stderr, out.stderr
