@@ -11,6 +11,7 @@ of different seeds are put on a common timestep grid by linear interpolation.
 from __future__ import annotations
 
 import functools
+import re
 from pathlib import Path
 
 import matplotlib
@@ -87,6 +88,9 @@ def load_run(run_dir: Path) -> tuple[dict, dict[str, np.ndarray]]:
     return cfg, {name: table.column(name).to_numpy() for name in table.column_names}
 
 
+MAX_LABEL = 80  # longer config-difference labels give way to the run directories' names
+
+
 def group_runs(runs: list[tuple[Path, dict, dict]]) -> dict[str, list[tuple[Path, dict, dict]]]:
     """Group runs by config minus seed; labels name only the keys that differ."""
 
@@ -109,7 +113,18 @@ def group_runs(runs: list[tuple[Path, dict, dict]]) -> dict[str, list[tuple[Path
         shown = [k for k in varying if d[k] != "-"]
         label = " ".join(f"{k}={d[k]}" for k in shown) or d.get("algo", "run")
         groups.setdefault(label, []).append(run)
-    return groups
+    if all(len(label) <= MAX_LABEL for label in groups):
+        return groups
+    # runs of different algorithms differ in many keys: name each group by its run
+    # directories instead, less the experiment scripts' seed suffix (``<variant>-s<seed>``)
+    named: dict[str, list] = {}
+    for label, members in groups.items():
+        if len(label) > MAX_LABEL:
+            label = ", ".join(sorted({re.sub(r"-s\d+$", "", Path(m[0]).name) for m in members}))
+        while label in named:
+            label += "'"
+        named[label] = members
+    return named
 
 
 METRICS = {

@@ -340,3 +340,32 @@ def test_plot_curves_skip_iterations_without_a_value(tmp_path, capsys):
     assert plot_main([str(run), "-o", str(tmp_path / "c.png")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "has no values of eval_return" in err
+
+
+def test_plot_names_groups_of_very_different_configs_by_their_run_directories():
+    """PPO, TRPO and BGPG runs differ in many keys: their groups are named by the run
+    directories less the seed suffix, not by a line of every differing key."""
+    from bges.config import build_config
+    from bges.plot import group_runs
+
+    def run(name, config, *sets):
+        return (f"runs/{name}", build_config(config, list(sets)).to_dict(), {})
+
+    runs = [
+        run("hopper-ppo-s0", "hopper-ppo"),
+        run("hopper-ppo-s1", "hopper-ppo", "seed=1"),
+        run("hopper-kl-s0", "hopper-trpo"),
+        run("hopper-on-s0", "hopper-bgpg", "bgpg_embedding=on_policy"),
+        run("hopper-on-s1", "hopper-bgpg", "bgpg_embedding=on_policy", "seed=1"),
+    ]
+    groups = group_runs(runs)
+    assert {k: len(v) for k, v in groups.items()} == {
+        "hopper-ppo": 2,
+        "hopper-kl": 1,
+        "hopper-on": 2,
+    }
+    # configs that differ in one key keep the key=value label
+    assert set(group_runs(runs[3:] + [run("x-s0", "hopper-bgpg")])) == {
+        "bgpg_embedding=on_policy",
+        "bgpg_embedding=off_policy",
+    }
