@@ -146,12 +146,13 @@ def _mujoco(env: gym.Env):
     return None
 
 
-def _flat(env: gym.Env, obs) -> np.ndarray:
-    """An observation of ``env.unwrapped`` as one float64 vector (a ``Dict`` flattened)."""
+def _flattener(env: gym.Env):
+    """obs ↦ one float64 vector for observations of ``env.unwrapped`` (a ``Dict`` flattened);
+    looked up once per chunk, not per step."""
     space = env.unwrapped.observation_space
     if isinstance(space, gym.spaces.Dict):
-        obs = gym.spaces.flatten(space, obs)
-    return np.asarray(obs, dtype=np.float64)
+        return lambda obs: np.asarray(gym.spaces.flatten(space, obs), dtype=np.float64)
+    return lambda obs: np.asarray(obs, dtype=np.float64)
 
 
 def _physics(env: gym.Env) -> np.ndarray:
@@ -186,7 +187,7 @@ def _restore(env: gym.Env, state: StreamState, run_seed: int, stream: int) -> bo
 
 def _reset(env: gym.Env, run_seed: int, stream: int, episode: int) -> StreamState:
     obs, _ = env.unwrapped.reset(seed=episode_seed(run_seed, stream, episode))
-    return StreamState(np.zeros(0), _flat(env, obs), 0, episode + 1, 0.0)
+    return StreamState(np.zeros(0), _flattener(env)(obs), 0, episode + 1, 0.0)
 
 
 def _normalise(obs, mean, inv_std, clip):
@@ -234,6 +235,7 @@ def collect(
     if state is None or not _restore(env, state, run_seed, stream):
         state = _reset(env, run_seed, stream, 0 if state is None else state.episode)
     d, a = state.obs.shape[0], params["log_std"].shape[0]
+    flat = _flattener(env)
     space = env.action_space
     low, high = np.asarray(space.low, np.float64), np.asarray(space.high, np.float64)
     out = {
@@ -254,7 +256,7 @@ def collect(
         z = _normalise(obs, obs_mean, inv_std, obs_clip)
         action, logp = sample(params, z, rng, activation)
         next_obs, reward, terminated, _, _ = env.unwrapped.step(np.clip(action, low, high))
-        next_obs = _flat(env, next_obs)
+        next_obs = flat(next_obs)
         elapsed += 1
         ep_return += float(reward)
         truncated = elapsed >= horizon and not terminated
@@ -297,8 +299,9 @@ def run_mean_episode(
     low, high = np.asarray(space.low, np.float64), np.asarray(space.high, np.float64)
     obs, _ = env.unwrapped.reset(seed=int(seed))
     total, inv_std = 0.0, 1.0 / obs_std
+    flat = _flattener(env)
     for t in range(horizon):
-        z = _normalise(_flat(env, obs), obs_mean, inv_std, obs_clip)
+        z = _normalise(flat(obs), obs_mean, inv_std, obs_clip)
         obs, reward, terminated, _, _ = env.unwrapped.step(
             np.clip(mean_action(params, z, activation), low, high)
         )
