@@ -138,7 +138,7 @@ class Config:
     )
     steps_per_iteration: int = _key(1024, "`trpo`: timesteps per iteration (all streams)")
     num_streams: int = _key(
-        8, "`trpo`: environment streams the batch is split into (one worker task each)"
+        8, "`trpo`: environment streams the batch is split into (each its own env episode)"
     )
     discount: float = _key(0.99, "`trpo`: γ of the returns")
     gae_lambda: float = _key(0.98, "`trpo`: λ of GAE")
@@ -214,6 +214,14 @@ class Config:
     )
     cpus_per_worker: float = _key(1.0, "CPUs each rollout worker reserves")
     chunk_pairs: int = _key(0, "antithetic pairs per worker task; 0 = automatic")
+    learner_threads: int = _key(
+        1,
+        "CPU threads of the policy-gradient learner's XLA runtime (0: one per core); its "
+        "small operations lose more to hand-offs between threads than they gain",
+    )
+    chunk_streams: int = _key(
+        0, "policy-gradient streams per worker task; 0 = automatic (two tasks per worker)"
+    )
     seed: int = _key(0, "seed of every random draw of the run")
     noise_size: int = _key(25_000_000, "float32 entries of the shared noise table")
     checkpoint_every: int = _key(10, "iterations between checkpoints (and at the end)")
@@ -429,6 +437,8 @@ def validate(cfg: Config) -> Config:
     )
     _check(cfg.cpus_per_worker > 0, f"cpus_per_worker must be > 0, got {cfg.cpus_per_worker}")
     _check(cfg.chunk_pairs >= 0, f"chunk_pairs must be >= 0, got {cfg.chunk_pairs}")
+    _check(cfg.learner_threads >= 0, f"learner_threads must be >= 0, got {cfg.learner_threads}")
+    _check(cfg.chunk_streams >= 0, f"chunk_streams must be >= 0, got {cfg.chunk_streams}")
     _check(cfg.noise_size >= 1000, f"noise_size must be >= 1000, got {cfg.noise_size}")
     _check(cfg.checkpoint_every >= 1, "checkpoint_every must be >= 1")
     _check(cfg.eval_episodes >= 1, "eval_episodes must be >= 1")

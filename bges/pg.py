@@ -67,7 +67,10 @@ def value(vparams: dict, obs: jnp.ndarray) -> jnp.ndarray:
 
 
 def to_jax(tree: dict) -> dict:
-    return {k: jnp.asarray(v, dtype=jnp.float32) for k, v in tree.items()}
+    """A dict of arrays as float32 JAX arrays, in its key order (cast by NumPy, moved in one
+    transfer)."""
+    leaves = jax.device_put([np.asarray(v, dtype=np.float32) for v in tree.values()])
+    return dict(zip(tree, leaves, strict=True))
 
 
 def to_numpy(tree: dict) -> dict:
@@ -171,14 +174,12 @@ class PGLearner:
             z = (o - ask.obs_mean) / ask.obs_std
             return z if ask.obs_clip is None else np.clip(z, -ask.obs_clip, ask.obs_clip)
 
-        obs = np.concatenate([c["obs"] for c in res.chunks])
-        next_obs = np.concatenate([c["next_obs"] for c in res.chunks])
-        actions = np.concatenate([c["actions"] for c in res.chunks])
-        vparams = to_jax(self.value)
-        values = np.asarray(self._value(vparams, jnp.asarray(norm(obs), jnp.float32)), np.float64)
-        next_values = np.asarray(
-            self._value(vparams, jnp.asarray(norm(next_obs), jnp.float32)), np.float64
-        )
+        obs = norm(np.concatenate([c["obs"] for c in res.chunks])).astype(np.float32)
+        next_obs = norm(np.concatenate([c["next_obs"] for c in res.chunks])).astype(np.float32)
+        actions = np.concatenate([c["actions"] for c in res.chunks]).astype(np.float32)
+        n = obs.shape[0]
+        both = self._value(to_jax(self.value), np.concatenate([obs, next_obs]))
+        values, next_values = np.split(np.asarray(both, np.float64), [n])
         adv, start = [], 0
         for c, rewards in zip(res.chunks, self.scaled_rewards(res), strict=True):
             end = start + rewards.shape[0]
@@ -188,17 +189,20 @@ class PGLearner:
         adv = np.concatenate(adv)
         targets = adv + values
         adv_n = (adv - adv.mean()) / (adv.std() + 1e-8)
-        batch = {
-            "obs": jnp.asarray(norm(obs), jnp.float32),
-            "act": jnp.asarray(actions, jnp.float32),
-            "adv": jnp.asarray(adv_n, jnp.float32),
-            "adv_raw": jnp.asarray(adv, jnp.float32),
-            "values": jnp.asarray(values, jnp.float32),
-            "returns": jnp.asarray(targets, jnp.float32),
-        }
-        old = to_jax(self.policy)
-        batch["logp_old"] = self._logp(old, batch["obs"], batch["act"])
-        batch["mean_old"] = mlp(old, batch["obs"])
+        f32 = np.float32
+        batch = to_jax(
+            {
+                "obs": obs,
+                "act": actions,
+                "adv": adv_n.astype(f32),
+                "adv_raw": adv.astype(f32),
+                "values": values.astype(f32),
+                "returns": targets.astype(f32),
+            }
+        )
+        batch["logp_old"], batch["mean_old"] = self._old_policy(
+            to_jax(self.policy), batch["obs"], batch["act"]
+        )
         return batch, targets
 
     def update_policy(self, old: dict, batch: dict) -> tuple[dict, dict]:
@@ -262,6 +266,8 @@ class PGLearner:
     def _compile_common(self) -> None:
         self._value = jax.jit(value)
         self._logp = jax.jit(log_prob)
+        # log π_old(a|s) and the old policy's mean action, at once
+        self._old_policy = jax.jit(lambda p, o, a: (log_prob(p, o, a), mlp(p, o)))
 
         def surrogate(params, batch):
             ratio = jnp.exp(log_prob(params, batch["obs"], batch["act"]) - batch["logp_old"])

@@ -74,6 +74,57 @@ def test_the_worker_count_does_not_change_a_run(ray_session, tmp_path):
     assert one["eval_return"] == two["eval_return"]
 
 
+def test_stream_groups_do_not_change_a_run(ray_session, tmp_path):
+    """A task runs a group of streams (by default two tasks per worker); one stream per
+    task gives the same run."""
+    grouped, _ = _train(tmp_path / "grouped", 2, "num_workers=2")
+    single, _ = _train(tmp_path / "single", 2, "num_workers=2", "chunk_streams=1")
+    assert _metrics(tmp_path / "grouped")["kl"] == _metrics(tmp_path / "single")["kl"]
+    assert grouped["eval_return"] == single["eval_return"]
+
+
+def test_a_killed_worker_s_streams_are_re_dispatched_and_the_iteration_is_unchanged(
+    ray_session,
+):
+    """SIGKILL a rollout worker in the middle of a policy-gradient iteration: Ray restarts
+    it, its group of streams runs again, and the iteration is the one without the fault."""
+    import os
+    import signal
+    import time
+
+    import ray
+
+    from workers.master import Master
+
+    cfg = build_config(
+        "hopper-trpo",
+        ["steps_per_iteration=16384", "num_streams=8", "num_workers=2", "eval_every=1000"],
+    )
+
+    def two_iterations(kill: bool):
+        master = Master.remote(cfg)
+        try:
+            ray.get(master.run_iteration.remote())  # compiles the learner
+            victim = ray.get(master.worker_locations.remote())[0]["pid"]
+            ref = master.run_iteration.remote()
+            if kill:
+                time.sleep(0.3)  # 16384 steps on two workers take over a second
+                os.kill(victim, signal.SIGKILL)
+            out = ray.get(ref, timeout=120)
+            pids = {loc["pid"] for loc in ray.get(master.worker_locations.remote())}
+            return out, ray.get(master.theta.remote()), victim, pids
+        finally:
+            ray.kill(master)
+
+    expected, expected_theta, _, _ = two_iterations(kill=False)
+    out, theta, victim, pids = two_iterations(kill=True)
+    assert out.worker_failures >= 1
+    assert victim not in pids and len(pids) == 2  # Ray restarted the process
+    assert out.result.reward_mean == expected.result.reward_mean
+    assert out.result.kl == expected.result.kl
+    np.testing.assert_array_equal(theta, expected_theta)
+
+
 def test_bad_trpo_settings_are_one_line(capsys, tmp_path):
     cases = [
         (["--set", "trust_region=ppo"], "trust_region must be one of"),
@@ -81,6 +132,8 @@ def test_bad_trpo_settings_are_one_line(capsys, tmp_path):
         (["--set", "steps_per_iteration=1000", "--set", "num_streams=3"], "multiple of"),
         (["--set", "policy=linear"], "needs policy = 'mlp'"),
         (["--set", "env=CartPole-v1"], "continuous (Box) action"),
+        (["--set", "chunk_streams=-1"], "chunk_streams must be >= 0"),
+        (["--set", "learner_threads=-2"], "learner_threads must be >= 0"),
     ]
     for args, needle in cases:
         out = tmp_path / "run"

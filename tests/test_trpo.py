@@ -161,6 +161,33 @@ def test_the_features_fast_cosine_and_its_derivative_match_numpy():
     assert np.max(np.abs(slope + np.sin(exact))) < 1e-6
 
 
+def test_the_learner_starts_jax_with_the_thread_pool_it_is_given():
+    """``learner_threads`` sizes XLA's CPU pool through the affinity at backend start-up:
+    in a fresh process the limit applies once, the process keeps all its cores, and a
+    pool of one thread has fewer threads than the default pool."""
+    import os
+    import subprocess
+    import sys
+
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("needs two cores")
+    probe = (
+        "import os, sys, jax; from bges.jax_threads import limit_cpu_threads as f; "
+        "cores = os.sched_getaffinity(0); applied = f(int(sys.argv[1])); jax.devices(); "
+        "print(applied, f(1), os.sched_getaffinity(0) == cores, len(os.listdir('/proc/self/task')))"
+    )
+
+    def run(threads: int) -> list[str]:
+        out = subprocess.run([sys.executable, "-c", probe, str(threads)], capture_output=True,
+                             text=True, timeout=120, check=True)  # fmt: skip
+        return out.stdout.split()
+
+    one, default = run(1), run(0)
+    assert one[:3] == ["True", "False", "True"], one  # applied once, affinity restored
+    assert default[:3] == ["False", "False", "True"], default
+    assert int(one[3]) < int(default[3]), (one, default)
+
+
 def test_the_learner_state_round_trips_bit_for_bit():
     a, env = _learner("trust_region=wd", "wd_states=64")
     for _ in range(2):

@@ -72,37 +72,53 @@ class WorkerPool:
         size = self.cfg.chunk_pairs or math.ceil(num_pairs / (len(self.workers) * 16))
         return [np.arange(s, min(s + size, num_pairs)) for s in range(0, num_pairs, size)]
 
+    def stream_groups(self, num_streams: int) -> list[tuple[int, ...]]:
+        """The streams of a policy-gradient iteration split into consecutive worker tasks:
+        ``chunk_streams`` each, or by default as many as gives every worker ``INFLIGHT``
+        tasks (fewer, larger tasks: each costs a round trip of a few ms)."""
+        tasks = len(self.workers) * INFLIGHT
+        size = self.cfg.chunk_streams or math.ceil(num_streams / tasks)
+        return [tuple(range(s, min(s + size, num_streams))) for s in range(0, num_streams, size)]
+
     def _tasks(self, ask: Ask | PGAsk | PairAsk) -> list[tuple[int, str, tuple]]:
         """(chunk id, worker method, arguments) of every task of an iteration; the eval
-        rollout first (id CENTER), then the chunks in order. For two policies (Alg. 8),
-        member k's eval has id CENTER − k and its stream j id k·num_streams + j."""
-        if isinstance(ask, PairAsk):
-            n = ask.members[0].num_streams
-            evals = [(CENTER - k, "run_eval", (k,)) for k in range(len(ask.members))]
+        rollout first (id CENTER; for policy gradients only in iterations that evaluate),
+        then the chunks in order. A policy-gradient task runs a group of streams and has the
+        id of its first; for two policies (Alg. 8), member k's eval has id CENTER − k and its
+        stream j id k·num_streams + j."""
+        if isinstance(ask, PGAsk | PairAsk):
+            members = ask.members if isinstance(ask, PairAsk) else (ask,)
+            one = not isinstance(ask, PairAsk)
+            n = members[0].num_streams
+            evals = [
+                (CENTER - k, "run_eval", () if one else (k,))
+                for k, m in enumerate(members)
+                if len(m.eval_seeds)
+            ]
             streams = [
-                (k * n + j, "run_stream", (j, k)) for k in range(len(ask.members)) for j in range(n)
+                (k * n + group[0], "run_streams", (group,) if one else (group, k))
+                for k in range(len(members))
+                for group in self.stream_groups(n)
             ]
             return [*evals, *streams]
-        if isinstance(ask, PGAsk):
-            streams = [(j, "run_stream", (j,)) for j in range(ask.num_streams)]
-            return [(CENTER, "run_eval", ()), *streams]
         pairs = [(c, "run_pairs", (ids,)) for c, ids in enumerate(self.chunks(ask.num_pairs))]
         return [(CENTER, "run_center", ()), *pairs]
 
     @staticmethod
     def _assemble(ask: Ask | PGAsk | PairAsk, done: dict[int, dict]) -> Results | PGResults:
-        if isinstance(ask, PairAsk):
-            n = ask.members[0].num_streams
-            return PairResults(
-                [
-                    PGResults(chunks=[done[k * n + j] for j in range(n)], **done[CENTER - k])
-                    for k in range(len(ask.members))
-                ]
-            )
+        if isinstance(ask, PGAsk | PairAsk):
+            members = ask.members if isinstance(ask, PairAsk) else (ask,)
+            n = members[0].num_streams
+            no_eval = {"eval_returns": np.zeros(0), "eval_lengths": np.zeros(0, np.int64)}
+            results = [
+                PGResults(
+                    chunks=[done[k * n + j] for j in range(n)], **done.get(CENTER - k, no_eval)
+                )
+                for k in range(len(members))
+            ]
+            return PairResults(results) if isinstance(ask, PairAsk) else results[0]
         center = done.pop(CENTER)
         parts = [done[c] for c in range(len(done))]
-        if isinstance(ask, PGAsk):
-            return PGResults(chunks=parts, **center)
         return Results(**{k: np.concatenate([p[k] for p in parts]) for k in parts[0]}, **center)
 
     def rollout(self, ask: Ask | PGAsk) -> tuple[Results | PGResults, PoolStats]:
@@ -146,10 +162,13 @@ class WorkerPool:
                 queue.appendleft(task)
                 submit(w)  # the restarted actor takes it (calls wait for the restart)
                 continue
-            done[cid] = out
             stats.busy_s[w] += out.pop("busy_s")
             n = out.pop("rollouts")
             stats.bytes_returned += _nbytes(out)
+            if "chunks" in out:  # a group of streams: each chunk under its stream's id
+                done.update(zip(range(cid, cid + n), out["chunks"], strict=True))
+            else:
+                done[cid] = out
             stats.rollouts += n
             node = self.locations[w]["node_id"]
             stats.rollouts_per_node[node] = stats.rollouts_per_node.get(node, 0) + n

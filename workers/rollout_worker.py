@@ -3,7 +3,7 @@
 Per task it receives the iteration's ask (put in the object store once per iteration by the
 master) and the part of it to run: for ES (:class:`bges.strategy.Ask`: θ, σ, noise indices,
 env seeds) a list of pair ids or the unperturbed θ_t; for the policy-gradient learners
-(:class:`bges.streams.PGAsk`: the Gaussian policy, stream states, seeds) one stream's chunk or
+(:class:`bges.streams.PGAsk`: the Gaussian policy, stream states, seeds) a few streams' chunks or
 the eval episodes, and for two policies (:class:`bges.streams.PairAsk`, Alg. 8) the same for
 the member the task names. It returns only arrays — never noise vectors — plus its busy time and the
 number of rollouts (episodes, or one per chunk) it made. No JAX here.
@@ -81,13 +81,20 @@ class RolloutWorker:
         out["rollouts"] = len(ask.eval_seeds)
         return out
 
-    def run_stream(self, ask: PGAsk | PairAsk, stream: int, member: int | None = None) -> dict:
-        """One stream's chunk of a policy-gradient iteration (:func:`bges.streams.collect`);
-        of policy ``member`` of a :class:`PairAsk`."""
+    def run_streams(
+        self, ask: PGAsk | PairAsk, streams: tuple[int, ...], member: int | None = None
+    ) -> dict:
+        """The chunks of ``streams`` of a policy-gradient iteration, in that order
+        (:func:`bges.streams.collect`, one after another on this worker's env); of policy
+        ``member`` of a :class:`PairAsk`."""
         if member is not None:
             ask = ask.members[member]
-        out = self._timed(collect_stream, self.env, ask, stream, self.cfg.horizon)
-        out["rollouts"] = 1
+
+        def collect_all() -> dict:
+            return {"chunks": [collect_stream(self.env, ask, j, self.cfg.horizon) for j in streams]}
+
+        out = self._timed(collect_all)
+        out["rollouts"] = len(streams)
         return out
 
     def run_eval(self, ask: PGAsk | PairAsk, member: int | None = None) -> dict:
