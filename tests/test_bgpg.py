@@ -40,7 +40,7 @@ def _pendulum_learner(*sets: str):
     return _learner("env=Pendulum-v1", "hidden_sizes=[4]", "horizon=200", *sets)[0]
 
 
-def _directional_check(f, params, rng, h=1e-2):
+def _directional_check(f, params, rng, h=1e-3):
     """d/dt f(params + t v) at 0 by JAX against a central difference, for 3 directions v."""
     grad = jax.grad(f)(params)
     for _ in range(3):
