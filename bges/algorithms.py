@@ -11,11 +11,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from bges.config import PG_ALGOS, Config
+from bges.config import Config
 from bges.noise import NoiseTable, make_noise, noise_seed
 from bges.policies import RunningStat
 from bges.rollout import build_policy, env_spaces, initial_theta
 from bges.strategy import BGES
+from bges.validation import PG_ALGOS
 
 __all__ = ["ES_ALGOS", "PG_ALGOS", "make_algorithm", "policy_snapshot"]
 

@@ -197,8 +197,8 @@ def test_state_dict_round_trip_continues_identically(name):
 def test_registry_builds_every_regularizer_from_one_run_config():
     """regularizer_for reads the keys each regulariser uses from one config; the registry's
     names are the ones config validation accepts."""
-    from bges.config import REGULARIZERS as CONFIG_NAMES
     from bges.config import Config
+    from bges.validation import REGULARIZERS as CONFIG_NAMES
 
     expected = {
         "wd": WassersteinRegularizer,
