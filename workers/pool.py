@@ -87,16 +87,20 @@ class WorkerPool:
         id of its first; for two policies (Alg. 8), member k's eval has id CENTER − k and its
         stream j id k·num_streams + j."""
         if isinstance(ask, PGAsk | PairAsk):
-            members = ask.members if isinstance(ask, PairAsk) else (ask,)
-            one = not isinstance(ask, PairAsk)
+            pair = isinstance(ask, PairAsk)
+            members = ask.members if pair else (ask,)
+
+            def member(k: int) -> tuple:  # a PairAsk's tasks name their member
+                return (k,) if pair else ()
+
             n = members[0].num_streams
             evals = [
-                (CENTER - k, "run_eval", () if one else (k,))
+                (CENTER - k, "run_eval", member(k))
                 for k, m in enumerate(members)
                 if len(m.eval_seeds)
             ]
             streams = [
-                (k * n + group[0], "run_streams", (group,) if one else (group, k))
+                (k * n + group[0], "run_streams", (group, *member(k)))
                 for k in range(len(members))
                 for group in self.stream_groups(n)
             ]
