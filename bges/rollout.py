@@ -8,6 +8,7 @@ never the raw trajectory.
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 from dataclasses import dataclass
@@ -33,12 +34,14 @@ def make_env(env_id: str, horizon: int, env_kwargs: dict | None = None) -> gym.E
     For a dm_control id the task's own time limit is lifted (``task_kwargs``
     ``time_limit = inf`` unless given), so that an episode is ``horizon`` steps (1000 for the
     suite's 1000-step tasks), and ``MUJOCO_GL`` defaults to ``disable``: rollouts never
-    render, so no OpenGL context is looked for on a headless node.
+    render, so no OpenGL context is looked for on a headless node. MuJoCo's warnings go to
+    the ``bges.mujoco`` logger (:func:`log_mujoco_warnings`).
     """
     import bges.envs  # noqa: F401  (registers the bges environments)
 
     kwargs = dict(env_kwargs or {})
     headless(env_id)
+    log_mujoco_warnings()
     if "dm_control/" in env_id:
         # the episode length is `horizon`, kept by TimeLimit here and by the PG streams
         # (which continue an episode across iterations on any worker's env instance)
@@ -54,6 +57,29 @@ def headless(env_id: str) -> None:
     (rollouts never render, and dm_control otherwise looks for a display at import)."""
     if "dm_control/" in env_id:
         os.environ.setdefault("MUJOCO_GL", "disable")
+
+
+_mujoco_warnings_seen: set[str] = set()
+
+
+def _log_mujoco_warning(message: str) -> None:
+    if message not in _mujoco_warnings_seen:
+        _mujoco_warnings_seen.add(message)
+        logging.getLogger("bges.mujoco").warning("MuJoCo: %s", message)
+
+
+def log_mujoco_warnings() -> None:
+    """Send MuJoCo's warnings to the ``bges.mujoco`` logger, each distinct text once a process.
+
+    MuJoCo's default handler prints every warning and appends it to ``MUJOCO_LOG.TXT`` in the
+    working directory; gymnasium's HalfCheetah model warns at each compile (its deprecated
+    ``settotalmass``), so without this every env instance of every worker would add a copy.
+    A handler installed by someone else (dm_control installs its own) is left in place.
+    """
+    import mujoco
+
+    if mujoco.get_mju_user_warning() is None:
+        mujoco.set_mju_user_warning(_log_mujoco_warning)
 
 
 def run_env(cfg) -> gym.Env:

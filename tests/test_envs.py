@@ -331,3 +331,24 @@ def test_a_deepmind_control_id_validates_headless_without_display_warnings():
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "(17, 6)"
     assert "GLFW" not in out.stderr and "DISPLAY" not in out.stderr, out.stderr
+
+
+def test_mujoco_warnings_are_logged_once_and_leave_no_log_file(tmp_path):
+    """gymnasium's HalfCheetah model warns at each compile (``settotalmass``); MuJoCo's own
+    handler would print every copy and append it to ``MUJOCO_LOG.TXT`` in the working
+    directory. bges logs each distinct warning once a process and writes no file."""
+    import subprocess
+    import sys
+
+    code = (
+        "from bges.rollout import make_env\n"
+        "for seed in range(3):\n"
+        "    make_env('HalfCheetah-v5', 10).reset(seed=seed)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
+    assert (out.stdout + out.stderr).count("settotalmass") == 1, out.stdout + out.stderr
+    assert "MuJoCo: compiler attribute 'settotalmass'" in out.stderr
