@@ -261,3 +261,17 @@ def test_pg_stats_quotes_the_last_returns_and_median_kl_and_times(tmp_path):
     assert cells == ["kl-s0", "4", "4", "15", "0.025", "0.25", "0.25", "0.02"]
     with pytest.raises(OSError):
         script.row(tmp_path / "missing")
+
+
+def test_bgpg_probe_weights_are_even_only_at_the_old_policy():
+    """experiments/bgpg_one_update.py's weight spread on a real Hopper batch: at π_old (δ = 0)
+    every piece weighs the same (ESS = number of pieces, padding weighs nothing), any log-std
+    shift or the β = 0 update's mean makes them uneven."""
+    probe = _load_script("bgpg_one_update")
+    spread = probe.weight_spread(warmup=0)
+    pieces, at_old = spread["pieces"][0], spread["old"][probe.DELTAS.index(0.0)]
+    assert pieces > 1
+    assert at_old == pytest.approx(pieces, rel=1e-4)
+    assert max(spread["old"]) == at_old
+    assert sorted(spread["old"]).count(at_old) == 1
+    assert max(spread["moved"]) < pieces
