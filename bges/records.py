@@ -61,7 +61,9 @@ class IterationResult:
     )
     kl: float | None = _optional("policy gradients: mean KL(π_old ‖ π_new) over the batch's states")
     wd: float | None = _optional(
-        "`trust_region = wd`: the WD_γ estimate between π_old and π_new, averaged over states"
+        "`trust_region = wd`, `wd_particles`: the WD_γ estimate between π_old and π_new, "
+        "averaged over states; `bgpg`: the dual's WD_γ lower bound between the reference "
+        "policies' behaviour and the new policy's at the last alternating step"
     )
     policy_loss: float | None = _optional("policy gradients: −surrogate at the new policy")
     value_loss: float | None = _optional("policy gradients: value network's MSE after its fit")
