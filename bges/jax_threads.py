@@ -3,10 +3,9 @@
 XLA's CPU client sizes its thread pool from the process's CPU affinity when the backend
 starts, and offers no other knob (``XLA_FLAGS`` intra-op settings do not reach the pool). A
 policy-gradient update is a long chain of small operations (T = 100 alternating steps on a
-few thousand numbers each), where handing work between threads costs more than it saves:
-on this project's 2-core machine one thread made the Hopper WD update ≈ 25 % faster
-(results/performance.md). :func:`limit_cpu_threads` narrows the affinity for the moment the
-backend starts, then restores it, so the process may still run on any core.
+few thousand numbers each), where handing work between threads can cost more than it saves
+(results/performance.md has the measurements). :func:`limit_cpu_threads` narrows the affinity
+for the moment the backend starts, then restores it, so the process may still run on any core.
 """
 
 from __future__ import annotations
