@@ -2,18 +2,31 @@
 # Issue 20 (App. B.1, Algorithms 5 and 6): BGPG with off-policy (Alg. 6) and on-policy
 # (Alg. 5) embeddings, β = −1 as a trust region, against PPO-clip on Hopper-v5, HalfCheetah-v5
 # and Walker2d-v5, 1 M timesteps each (the shipped <env>-bgpg and <env>-ppo configs), into
-# runs/bgpg/<env>-<variant>-s<seed>; KL-TRPO's runs are experiments/trpo.sh's. One bges-train
-# run after the other, seed by seed; finished runs are skipped, interrupted ones resumed.
-# Usage: [ENVS="hopper halfcheetah walker2d"] experiments/bgpg.sh [SEEDS...] [-- SETS...]
+# runs/bgpg/<env>-<variant>-s<seed>; KL-TRPO's runs are experiments/trpo.sh's. Variants:
+#   off, on, ppo  BGPG off-policy, BGPG on-policy, PPO-clip (the default set)
+#   off-b<β>      BGPG off-policy with β instead of −1 (off-b-10: β = −10, off-b-0.1: −0.1)
+# One bges-train run after the other, seed by seed; finished runs are skipped, interrupted
+# ones resumed.
+# Usage: [ENVS="hopper halfcheetah walker2d"] [VARIANTS="off on ppo"] experiments/bgpg.sh
+#        [SEEDS...] [-- SETS...]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source experiments/common.sh
 parse_args "0 1 2" "$@"
 read -r -a envs <<< "${ENVS:-hopper halfcheetah walker2d}"
+read -r -a variants <<< "${VARIANTS:-off on ppo}"
+check_variants "off on ppo off-b*" "${variants[@]}"
 for seed in "${seeds[@]}"; do
     for env in "${envs[@]}"; do
-        train "$env-bgpg" "runs/bgpg/$env-off-s$seed" "$seed"
-        train "$env-bgpg" "runs/bgpg/$env-on-s$seed" "$seed" --set bgpg_embedding=on_policy
-        train "$env-ppo" "runs/bgpg/$env-ppo-s$seed" "$seed"
+        for variant in "${variants[@]}"; do
+            config=$env-bgpg
+            case $variant in
+                off) args=() ;;
+                on) args=(--set bgpg_embedding=on_policy) ;;
+                ppo) config=$env-ppo args=() ;;
+                off-b*) args=(--set "beta=${variant#off-b}") ;;
+            esac
+            train "$config" "runs/bgpg/$env-$variant-s$seed" "$seed" "${args[@]}"
+        done
     done
 done

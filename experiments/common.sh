@@ -14,6 +14,22 @@ parse_args() {
     fi
 }
 
+# check_variants "PATTERNS" VARIANT...: exits 2, before any run starts, naming the first
+# variant that none of the space-separated bash glob PATTERNS matches.
+check_variants() {
+    local known=${1//$'\n'/ } patterns variant pattern
+    read -r -a patterns <<< "$known"
+    shift
+    for variant in "$@"; do
+        for pattern in "${patterns[@]}"; do
+            # shellcheck disable=SC2053  # the pattern is a glob on purpose
+            [[ $variant == $pattern ]] && continue 2
+        done
+        echo "$(basename "$0"): unknown variant '$variant' (known: $known)" >&2
+        exit 2
+    done
+}
+
 # train CONFIG OUT SEED [ARGS...]: one run into OUT, skipped when OUT has already finished;
 # a finished run is continued (bges-train --resume, bit for bit) when the command line's
 # `-- iterations=N` asks for more iterations than it has, and an interrupted one (killed,

@@ -18,6 +18,8 @@ cd "$(dirname "$0")/.."
 source experiments/common.sh
 parse_args "0 1 2 3 4" "$@"
 read -r -a variants <<< "${VARIANTS:-bges es states zscore zscore-es beta09}"
+check_variants "bges es states zscore zscore-es beta09 rtg-norm steps02 steps02-es \
+    states-steps02" "${variants[@]}"
 steps02=(--set sigma=0.02 --set lr=0.02)
 for variant in "${variants[@]}"; do
     for seed in "${seeds[@]}"; do

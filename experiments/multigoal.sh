@@ -10,6 +10,7 @@ cd "$(dirname "$0")/.."
 source experiments/common.sh
 parse_args "0 1 2 3 4 5 6 7 8 9 10 11" "$@"
 read -r -a variants <<< "${VARIANTS:-repel repel2 repel10 independent attract}"
+check_variants "repel repel2 repel10 independent attract attract5" "${variants[@]}"
 for variant in "${variants[@]}"; do
     for seed in "${seeds[@]}"; do
         case $variant in

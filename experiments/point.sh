@@ -9,6 +9,7 @@ cd "$(dirname "$0")/.."
 source experiments/common.sh
 parse_args "0 1 2 3 4" "$@"
 read -r -a variants <<< "${VARIANTS:-bges es final rtg prev1 prev5}"
+check_variants "bges es rtg final prev1 prev5 function cold" "${variants[@]}"
 for variant in "${variants[@]}"; do
     for seed in "${seeds[@]}"; do
         case $variant in

@@ -10,6 +10,7 @@ cd "$(dirname "$0")/.."
 source experiments/common.sh
 parse_args "0 1 2 3 4" "$@"
 read -r -a variants <<< "${VARIANTS:-bges es}"
+check_variants "bges es positions" "${variants[@]}"
 for variant in "${variants[@]}"; do
     for seed in "${seeds[@]}"; do
         case $variant in

@@ -15,6 +15,10 @@ cd "$(dirname "$0")/.."
 source experiments/common.sh
 parse_args "0 1 2 3 4" "$@"
 read -r -a variants <<< "${VARIANTS:-bges es hellinger js kl tv dual100 rtg rtg-linear}"
+regularizers="hellinger js kl tv"
+check_variants "bges es dual100 rtg rtg-linear beta25 b3steps es-b3steps obsnorm function cold \
+    $regularizers ${regularizers// /-beta25 }-beta25 ${regularizers// /-b3steps }-b3steps \
+    ${regularizers// /-obsnorm }-obsnorm" "${variants[@]}"
 # the reward-to-go runs of results/swimmer's "What we tried" were made with the paper's 100 dual steps
 rtg=(--set embedding=reward_to_go --set save_embeddings=true --set dual_steps=100)
 b3steps=(--set sigma=0.01 --set lr=0.1)

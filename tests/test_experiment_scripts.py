@@ -142,3 +142,51 @@ def test_imitation_variants_map_to_their_settings(tmp_path, stub_path):
         f"--config imitation-states --set seed=2 {steps} "
         f"--out runs/imitation/states-steps02-s2 {tail}",
     ]
+
+
+def test_bgpg_variants_map_to_their_settings(tmp_path, stub_path):
+    calls = _run_script(tmp_path, stub_path, "bgpg.sh", "off on ppo off-b-10 off-b-0.1", "1")
+    expected = []
+    for env in ("hopper", "halfcheetah", "walker2d"):
+        for variant, sets in (
+            ("off", ""),
+            ("on", " --set bgpg_embedding=on_policy"),
+            ("ppo", ""),
+            ("off-b-10", " --set beta=-10"),
+            ("off-b-0.1", " --set beta=-0.1"),
+        ):
+            config = f"{env}-ppo" if variant == "ppo" else f"{env}-bgpg"
+            expected.append(
+                f"--config {config} --set seed=1{sets} "
+                f"--out runs/bgpg/{env}-{variant}-s1 --no-progress"
+            )
+    assert calls == expected
+
+
+@pytest.mark.parametrize(
+    "script, known",
+    [
+        ("bgpg.sh", "off-b-10"),
+        ("imitation.sh", "states"),
+        ("multigoal.sh", "repel"),
+        ("point.sh", "cold"),
+        ("quadruped.sh", "positions"),
+        ("swimmer.sh", "tv-obsnorm"),
+    ],
+)
+def test_an_unknown_variant_stops_a_script_before_any_run(tmp_path, stub_path, script, known):
+    """A misspelt variant after a good one is refused up front (exit 2, one line naming it)
+    instead of being run under another variant's settings or failing hours later."""
+    copy = tmp_path / "project" / "experiments"
+    copy.mkdir(parents=True)
+    for name in (script, "common.sh"):
+        (copy / name).write_text((COMMON.parent / name).read_text())
+    log = tmp_path / "calls.log"
+    env = _stub_env(stub_path, log, VARIANTS=f"{known} misspelt")
+    out = subprocess.run(
+        ["bash", str(copy / script), "1"], env=env, capture_output=True, text=True, timeout=30
+    )
+    assert out.returncode == 2
+    assert out.stderr.startswith(f"{script}: unknown variant 'misspelt' (known: ")
+    assert len(out.stderr.splitlines()) == 1
+    assert not log.exists()
