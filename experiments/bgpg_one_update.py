@@ -61,9 +61,9 @@ def one_update(embedding: str, warmup: int) -> dict[float, tuple[np.ndarray, flo
     return out
 
 
-def weight_spread(warmup: int) -> dict[str, list[float]]:
-    """ESS of the on-policy piece weights at log-std + δ (δ in DELTAS), with the mean of
-    π_old ("old") and with the mean after the β = 0 update ("moved")."""
+def weight_spread(warmup: int) -> tuple[int, dict[str, list[float]]]:
+    """(number of pieces M, ESS of the on-policy piece weights at log-std + δ for δ in DELTAS,
+    with the mean of π_old ("old") and with the mean after the β = 0 update ("moved"))."""
     base, ask, res, sets = warmed_up("on_policy", warmup)
     moved, _ = updated(base, ask, res, sets, 0.0)
     batch, _ = base.batch(ask, res)  # logp_old of π_old, and the pieces of this batch
@@ -77,8 +77,7 @@ def weight_spread(warmup: int) -> dict[str, list[float]]:
             w = np.asarray(base.piece_weights(theta, batch, y_mask), np.float64)
             ess.append(float(1.0 / np.sum(w**2)))
         out[name] = ess
-    out["pieces"] = [float(base._pieces.shape[0])]
-    return out
+    return base._pieces.shape[0], out
 
 
 def main() -> None:
@@ -89,8 +88,8 @@ def main() -> None:
         for beta, (dlog_std, kl, wd) in one_update(embedding, args.warmup).items():
             print(f"{embedding} beta={beta:+g}: d log_std {np.round(dlog_std, 4).tolist()} "
                   f"KL {kl:.4f} WD {wd:.4f}")  # fmt: skip
-    spread = weight_spread(args.warmup)
-    print(f"on_policy piece weights, ESS of {spread['pieces'][0]:.0f} pieces at log_std + delta "
+    pieces, spread = weight_spread(args.warmup)
+    print(f"on_policy piece weights, ESS of {pieces} pieces at log_std + delta "
           f"for delta {list(DELTAS)}:")  # fmt: skip
     for name in ("old", "moved"):
         print(f"  {name} mean: {np.round(spread[name], 2).tolist()}")

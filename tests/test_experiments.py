@@ -268,8 +268,8 @@ def test_bgpg_probe_weights_are_even_only_at_the_old_policy():
     every piece weighs the same (ESS = number of pieces, padding weighs nothing), any log-std
     shift or the β = 0 update's mean makes them uneven."""
     probe = _load_script("bgpg_one_update")
-    spread = probe.weight_spread(warmup=0)
-    pieces, at_old = spread["pieces"][0], spread["old"][probe.DELTAS.index(0.0)]
+    pieces, spread = probe.weight_spread(warmup=0)
+    at_old = spread["old"][probe.DELTAS.index(0.0)]
     assert pieces > 1
     assert at_old == pytest.approx(pieces, rel=1e-4)
     assert max(spread["old"]) == at_old
