@@ -84,15 +84,22 @@ def test_an_interrupted_run_is_resumed_not_restarted(tmp_path, stub_path):
     assert (killed / "checkpoints" / "ckpt-000010").is_dir()  # nothing deleted
 
 
-def _run_script(tmp_path, stub_path, name: str, variants: str, seed: str) -> list[str]:
-    """Run experiments/NAME from a copy (no real run directory is touched) for one seed."""
+def _copy_script(tmp_path, name: str) -> Path:
+    """experiments/NAME and common.sh copied under tmp_path (so no real run directory is
+    touched); the copy's path."""
     copy = tmp_path / "project" / "experiments"
     copy.mkdir(parents=True)
     for script in (name, "common.sh"):
         (copy / script).write_text((COMMON.parent / script).read_text())
+    return copy / name
+
+
+def _run_script(tmp_path, stub_path, name: str, variants: str, seed: str) -> list[str]:
+    """Run experiments/NAME from a copy for one seed; the bges-train calls it made."""
+    script = _copy_script(tmp_path, name)
     log = tmp_path / "calls.log"
     env = _stub_env(stub_path, log, VARIANTS=variants)
-    subprocess.run(["bash", str(copy / name), seed], check=True, env=env, timeout=30)
+    subprocess.run(["bash", str(script), seed], check=True, env=env, timeout=30)
     return log.read_text().splitlines()
 
 
@@ -177,14 +184,11 @@ def test_bgpg_variants_map_to_their_settings(tmp_path, stub_path):
 def test_an_unknown_variant_stops_a_script_before_any_run(tmp_path, stub_path, script, known):
     """A misspelt variant after a good one is refused up front (exit 2, one line naming it)
     instead of being run under another variant's settings or failing hours later."""
-    copy = tmp_path / "project" / "experiments"
-    copy.mkdir(parents=True)
-    for name in (script, "common.sh"):
-        (copy / name).write_text((COMMON.parent / name).read_text())
     log = tmp_path / "calls.log"
     env = _stub_env(stub_path, log, VARIANTS=f"{known} misspelt")
+    copy = _copy_script(tmp_path, script)
     out = subprocess.run(
-        ["bash", str(copy / script), "1"], env=env, capture_output=True, text=True, timeout=30
+        ["bash", str(copy), "1"], env=env, capture_output=True, text=True, timeout=30
     )
     assert out.returncode == 2
     assert out.stderr.startswith(f"{script}: unknown variant 'misspelt' (known: ")
