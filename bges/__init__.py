@@ -7,14 +7,17 @@
 - :func:`bges.load_policy` — a trained policy from a run directory, callable on
   observations.
 
-The algorithm itself is plain NumPy with no Ray import (:class:`bges.strategy.BGES`, an
+The algorithm itself is plain NumPy with no Ray import (:class:`bges.es.strategy.BGES`, an
 ask/tell object); ``workers`` holds the Ray actors that move data. The stable public API is
 listed in ``docs/api.md``.
 """
 
+from bges import _moved
 from bges import envs as _envs  # noqa: F401  (registers the environments with gymnasium)
-from bges.trained import TrainedPolicy, load_policy
-from bges.training import train
+from bges.app.trained import TrainedPolicy, load_policy
+from bges.app.training import train
+
+_moved.install()  # the module paths of 0.2 (bges.strategy, bges.trpo, …) stay importable
 
 __version__ = "0.2.0"
 

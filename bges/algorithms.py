@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from bges.config import Config
-from bges.noise import NoiseTable, make_noise, noise_seed
-from bges.policies import RunningStat
-from bges.rollout import build_policy, env_spaces, initial_theta
-from bges.strategy import BGES
-from bges.validation import PG_ALGOS
+from bges.common.config import Config
+from bges.common.running_stat import RunningStat
+from bges.config import PG_ALGOS
+from bges.envs.make import env_spaces
+from bges.es.noise import NoiseTable, make_noise, noise_seed
+from bges.es.rollout import build_policy, initial_theta
+from bges.es.strategy import BGES
 
 __all__ = ["ES_ALGOS", "PG_ALGOS", "make_algorithm", "policy_snapshot"]
 
@@ -31,7 +32,7 @@ def make_algorithm(
     ``init`` (θ and packed observation statistics of another run) warm-starts ES runs.
     """
     if cfg.algo in PG_ALGOS:
-        from bges.jax_threads import limit_cpu_threads
+        from bges.pg.jax_threads import limit_cpu_threads
 
         limit_cpu_threads(cfg.learner_threads)
         obs_dim, act_dim, _, _ = env_spaces(cfg.env, cfg.env_kwargs)
@@ -54,25 +55,25 @@ def make_algorithm(
 def _pg_learner(algo: str) -> type:
     """The JAX learner class of a policy-gradient ``algo`` (imports JAX)."""
     if algo == "ppo":
-        from bges.ppo import PPO
+        from bges.pg.ppo import PPO
 
         return PPO
     if algo == "bgpg":
-        from bges.bgpg import BGPG
+        from bges.pg.bgpg import BGPG
 
         return BGPG
     if algo == "repulsion":
-        from bges.repulsion import PairLearner
+        from bges.pg.repulsion import PairLearner
 
         return PairLearner
-    from bges.trpo import TRPO
+    from bges.pg.trpo import TRPO
 
     return TRPO
 
 
 def policy_snapshot(ask) -> dict:
     """What a checkpoint of the policy an ask rolled out keeps (besides its statistics):
-    ES ``theta`` (P,), policy gradients the Gaussian ``policy`` (bges.gaussian), Alg. 8 both
+    ES ``theta`` (P,), policy gradients the Gaussian ``policy`` (bges.pg.gaussian), Alg. 8 both
     ``policies``."""
     if hasattr(ask, "theta"):
         return {"theta": np.asarray(ask.theta)}

@@ -1,364 +1,238 @@
-"""Run configuration: one frozen dataclass, validated once at the edge.
+"""A run's configuration, built and validated once at the edge.
 
-Sources, later ones winning: the defaults below, a TOML file (``--config``: a path, or the
-name of a config shipped in ``bges/configs``), then ``--set key=value`` overrides whose
-values are parsed as TOML literals (``beta=-0.5``, ``env="bges/Point-v0"`` or plain
-``env=bges/Point-v0``).
-The rules the values must satisfy, and the names of the choices, are :mod:`bges.validation`.
+:func:`build_config` resolves defaults ← TOML file ← ``--set`` overrides and
+:func:`validate` names the first value that breaks a rule, as a :class:`ConfigError` of one
+line (``bges-train`` prints it and exits 2). The keys, their defaults and meanings and the
+TOML loading are :mod:`bges.common.config` (re-exported here); the names of the choices
+come from the modules that implement them.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import json
-import os
-import sys
-from dataclasses import dataclass
-from pathlib import Path
-from typing import Any
+import math
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
-
-from bges.validation import (  # noqa: E402  (ConfigError re-exported)
+from bges.behavior.geometry import COSTS
+from bges.behavior.regularizers import REGULARIZERS
+from bges.behavior.wasserstein import WARM_STARTS
+from bges.common.config import (
+    FIELDS,
+    PACKAGE_DIR,
+    Config,
     ConfigError,
-    validate,
+    from_mapping,
+    key_docs,
+    load_toml,
+    parse_set,
+    resolve_config_path,
+    resolve_expert_path,
+    shipped_configs,
+    to_toml,
 )
+from bges.common.optim import OPTIMIZERS
+from bges.es.estimator import SHAPINGS
+from bges.pg.gaussian import ACTIVATIONS
+from bges.pg.trust_regions import TRUST_REGIONS
 
-PACKAGE_DIR = Path(__file__).resolve().parent  # shipped configs and experts live here
+__all__ = [
+    "FIELDS", "PACKAGE_DIR", "Config", "ConfigError", "build_config", "from_mapping",
+    "key_docs", "load_toml", "parse_set", "resolve_config_path", "resolve_expert_path",
+    "shipped_configs", "to_toml", "validate",
+]  # fmt: skip
 
-
-def _key(default: Any, doc: str, *, factory: bool = False) -> Any:
-    """A config field with its meaning; ``doc`` is the one description of the key (``bges-train
-    --list-keys`` and ``docs/configuration.md`` are made from it)."""
-    if factory:
-        return dataclasses.field(default_factory=default, metadata={"doc": doc})
-    return dataclasses.field(default=default, metadata={"doc": doc})
-
-
-@dataclass(frozen=True)
-class Config:
-    """Hyper-parameters of a run; names follow the paper (Alg. 7, B.2) where it has them.
-
-    The defaults are the recommended BGES setup of the Swimmer experiment (Fig. 6; see
-    ``results/swimmer``); the shipped configs in ``bges/configs`` set what differs.
-    """
-
-    env: str = _key(
-        "Swimmer-v5",
-        "gymnasium id; `bges/Point-v0`, `bges/Quadruped-v0`, `bges/Multigoal-v0` are "
-        "registered by `import bges`; "
-        "`module:EnvId` imports `module` first",
-    )
-    env_kwargs: dict = _key(
-        dict, "keyword arguments for `gymnasium.make` (a TOML table)", factory=True
-    )
-    algo: str = _key(
-        "bges",
-        "`bges`, or `es`: vanilla ES (β = 0) at the same budget; `trpo`, `ppo`: policy "
-        "gradients; `bgpg`: behaviour-guided policy gradients (Alg. 5, 6); `repulsion`: two "
-        "policies that repel or attract (Alg. 8)",
-    )
-    beta: float = _key(
-        0.5,
-        "β ∈ [−1, 1] of Alg. 7: > 0 repels from the reference set, < 0 attracts; `trpo` `wd`: "
-        "the WD penalty (> 0); `bgpg`: any sign (< 0: a trust region, > 0: repulsion from the "
-        "previous `num_prev` policies); `repulsion`: any sign, > 0 repels the two policies",
-    )
-    beta_schedule: str = _key(
-        "linear",
-        "`constant`; `linear`: β_t = β·max(0, 1 − t/`beta_decay_iters`); `adaptive`: β ∈ [0, β] "
-        "up by `beta_step` after `beta_patience` iterations without a new best eval return, "
-        "down at each new best (NSRA-ES style)",
-    )
-    beta_decay_iters: int = _key(100, "`linear`: iterations over which β falls to 0")
-    beta_patience: int = _key(10, "`adaptive`: iterations without a new best before β rises")
-    beta_step: float = _key(0.05, "`adaptive`: change of β per adjustment")
-    sigma: float = _key(0.02, "σ, standard deviation of the parameter noise")
-    lr: float = _key(0.02, "η, step size of the optimizer")
-    optimizer: str = _key("adam", "`adam` or `sgd` (momentum 0.9)")
-    l2: float = _key(0.005, "L2 weight decay coefficient")
-    num_perturbations: int = _key(
-        80, "n perturbed policies per iteration (n/2 antithetic pairs; App. A.1 uses 80)"
-    )
-    horizon: int = _key(1000, "H, the episode length limit")
-    iterations: int = _key(100, "T, iterations of the run")
-    embedding: str = _key(
-        "states",
-        "behavioural embedding Φ(τ): `states` (s_1 … s_H), `final_state`, `reward_to_go`, "
-        "`actions`, `positions` (the body's (x, y) at t = 1 … H), `x_displacement`, or "
-        "`module:function` taking `(Trajectory, horizon)`",
-    )
-    regularizer: str = _key("wd", "`wd`, or a Fig. 6 baseline: `hellinger`, `js`, `kl`, `tv`")
-    gamma: float = _key(
-        1.0, "γ of WD_γ, in cost units (a fraction of the mean pairwise cost with `relative_gamma`)"
-    )
-    relative_gamma: bool = _key(False, "γ in units of the mean pairwise cost")
-    cost: str = _key("sqeuclidean", "ground cost of the WD: `sqeuclidean`, `l1`, `l2`")
-    num_features: int = _key(1000, "D random features of λ1, λ2 (B.2: 1000)")
-    dual_steps: int = _key(1000, "warm-started Alg. 1 steps per iteration (B.2: 100)")
-    dual_warm_start: str = _key(
-        "relative",
-        "how Alg. 1 starts each iteration: `relative` (the previous coefficients in a frame "
-        "refitted to the new data: λ moves with the data), `function` (the previous λ1, λ2 "
-        "as the same functions of the embedding), `none` (from 0)",
-    )
-    num_prev: int = _key(2, "reference set: embeddings of the previous k policies (B.2: 2)")
-    expert: str = _key(
-        "", "imitation (β < 0): `.npz` path or shipped name whose `embeddings` (m, k) are ν"
-    )
-    embedding_norm: str = _key(
-        "none",
-        "`expert`: standardise every coordinate of Φ by the expert set's mean and std (needs "
-        "`expert`); `obs`: each observation in a `states` / `final_state` embedding by the "
-        "running observation mean and std (runs that the replay scripts cannot replay)",
-    )
-    trust_region: str = _key(
-        "kl",
-        "`trpo`: `kl` (natural gradient, KL ≤ `max_kl`), `wd` (surrogate − β·WD_γ by "
-        "`dual_steps` alternating steps, `ao_steps` test-function steps each), `wd_particles` "
-        "(the same with WD_γ by Sinkhorn on `wd_action_samples` particles per state, Fig. 9), "
-        "`none` (surrogate ascent)",
-    )
-    steps_per_iteration: int = _key(1024, "`trpo`: timesteps per iteration (all streams)")
-    num_streams: int = _key(
-        8, "`trpo`: environment streams the batch is split into (each its own env episode)"
-    )
-    discount: float = _key(0.99, "`trpo`: γ of the returns")
-    gae_lambda: float = _key(0.98, "`trpo`: λ of GAE")
-    max_kl: float = _key(0.01, "`trpo` `kl`: trust-region bound on the mean KL")
-    cg_iters: int = _key(10, "`trpo` `kl`: conjugate-gradient iterations")
-    cg_damping: float = _key(0.1, "`trpo` `kl`: damping added to the Fisher-vector products")
-    line_search_steps: int = _key(10, "`trpo` `kl`: halvings of the backtracking line search")
-    vf_epochs: int = _key(5, "`trpo`: epochs of the value-network fit per iteration")
-    vf_lr: float = _key(1e-3, "`trpo`: Adam step of the value network")
-    vf_batch_size: int = _key(64, "`trpo`: minibatch of the value-network fit")
-    policy_lr: float = _key(3e-4, "`trpo` `wd` / `none`: Adam step of the policy")
-    dual_lr: float = _key(0.01, "`trpo` `wd`: ascent step of the test functions (B.1: 0.01)")
-    wd_action_samples: int = _key(
-        10, "`trpo` `wd`: actions sampled per state and policy (the embedding, B.1: 10)"
-    )
-    wd_states: int = _key(
-        0, "`trpo` `wd`: states per iteration the WD term compares (0 = every state)"
-    )
-    ao_steps: int = _key(
-        1, "`trpo` `wd`: test-function ascent steps per policy step (Fig. 9's T ∈ {1, 5, 10})"
-    )
-    sinkhorn_iters: int = _key(50, "`trpo` `wd_particles`: Sinkhorn iterations per policy step")
-    max_wd: float = _key(
-        0.0,
-        "`trpo` `wd`, `wd_particles`: if > 0, a backtracking line search halves the update "
-        "until WD_γ(π_old, π_new) − WD_γ(π_old, π_old) ≤ `max_wd` and the surrogate improves",
-    )
-    wd_kernel_width: float = _key(
-        0.1, "`trpo` `wd`: σ of the RBF kernel exp(−‖x − y‖²/σ²) of the test functions"
-    )
-    ppo_epochs: int = _key(10, "`ppo`: epochs over the batch per iteration")
-    ppo_minibatches: int = _key(32, "`ppo`: minibatches per epoch")
-    clip_coef: float = _key(0.2, "`ppo`: clip range of the probability ratio (and the value)")
-    vf_coef: float = _key(0.5, "`ppo`: weight of the value loss in the joint loss")
-    ent_coef: float = _key(0.0, "`ppo`: weight of the entropy bonus")
-    max_grad_norm: float = _key(0.5, "`ppo`: global gradient-norm clip")
-    anneal_lr: bool = _key(True, "`ppo`: the step size falls linearly to 0 over the run")
-    reward_scaling: bool = _key(
-        False, "policy gradients: divide rewards by the running std of the discounted return"
-    )
-    obs_clip: float = _key(0.0, "policy gradients: clip normalised observations (0 = off)")
-    policy_init: str = _key(
-        "glorot", "policy gradients: `glorot` or `orthogonal` (gain √2) initial weights"
-    )
-    bgpg_embedding: str = _key(
-        "off_policy",
-        "`bgpg`: `off_policy` (Alg. 6: (state, action) pairs at the batch's states, "
-        "reparameterised) or `on_policy` (Alg. 5: `embedding` of the batch's trajectories, "
-        "importance-weighted)",
-    )
-    action_noise: float = _key(
-        0.3,
-        "`repulsion`: fixed std of the Gaussian noise added to the mean velocity (App. B.4 "
-        "gives none)",
-    )
-    activation: str = _key(
-        "tanh", "`repulsion`: hidden units of the policies' mean networks, `tanh` or `relu`"
-    )
-    init: str = _key(
-        "",
-        "warm start: a run directory (its latest checkpoint) or a checkpoint directory whose θ "
-        "and observation statistics start this run",
-    )
-    fitness_shaping: str = _key(
-        "centered_rank", "`centered_rank`, `zscore` or `none` (raw R_k − R_t and WD_k)"
-    )
-    policy: str = _key("linear", "`linear` or `mlp` (tanh)")
-    hidden_sizes: tuple[int, ...] = _key((64, 64), "`mlp`: hidden layer sizes")
-    policy_bias: bool = _key(False, "`linear`: add a bias term")
-    obs_norm: bool = _key(True, "running observation normalisation, merged exactly from workers")
-    num_workers: int | str = _key(
-        "auto", "rollout worker actors; `auto`: the CPUs Ray reports ÷ `cpus_per_worker`"
-    )
-    cpus_per_worker: float = _key(1.0, "CPUs each rollout worker reserves")
-    chunk_pairs: int = _key(0, "antithetic pairs per worker task; 0 = automatic")
-    learner_threads: int = _key(
-        1,
-        "CPU threads of the policy-gradient learner's XLA runtime (0: one per core); its "
-        "small operations lose more to hand-offs between threads than they gain",
-    )
-    chunk_streams: int = _key(
-        0, "policy-gradient streams per worker task; 0 = automatic (two tasks per worker)"
-    )
-    seed: int = _key(0, "seed of every random draw of the run")
-    noise_size: int = _key(25_000_000, "float32 entries of the shared noise table")
-    checkpoint_every: int = _key(10, "iterations between checkpoints (and at the end)")
-    save_embeddings: bool = _key(
-        False, "write `embeddings.parquet/` (n·k floats per iteration; ≈ 3 MB on Swimmer states)"
-    )
-    eval_episodes: int = _key(1, "episodes of the unperturbed θ_t per iteration (eval_return)")
-    eval_every: int = _key(
-        1, "`trpo`: iterations between eval episodes (and at the last); ES evaluates every one"
-    )
-
-    @property
-    def num_pairs(self) -> int:
-        return self.num_perturbations // 2
-
-    @property
-    def effective_beta(self) -> float:
-        return 0.0 if self.algo == "es" else self.beta
-
-    def worker_count(self, cpus: float | None = None) -> int:
-        """Rollout workers: ``num_workers``, or for ``"auto"`` ``cpus`` (default: this
-        machine's) ÷ ``cpus_per_worker``, at least 1."""
-        if self.num_workers != "auto":
-            return int(self.num_workers)
-        if cpus is None:
-            cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
-            cpus = cpus or os.cpu_count() or 1
-        return max(1, int(cpus // self.cpus_per_worker))
-
-    def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        d["hidden_sizes"] = list(self.hidden_sizes)
-        return d
+ALGOS = ("bges", "es", "trpo", "ppo", "bgpg", "repulsion")
+PG_ALGOS = ("trpo", "ppo", "bgpg", "repulsion")
+BGPG_EMBEDDINGS = ("off_policy", "on_policy")
+BETA_SCHEDULES = ("constant", "linear", "adaptive")
+POLICIES = ("linear", "mlp")
+EMBEDDING_NORMS = ("none", "expert", "obs")
+OBSERVATION_EMBEDDINGS = ("states", "final_state")  # vectors made of whole observations
 
 
-FIELDS = {f.name: f for f in dataclasses.fields(Config)}
+def _check(cond: bool, message: str) -> None:
+    if not cond:
+        raise ConfigError(message)
 
 
-def key_docs() -> list[tuple[str, str, str]]:
-    """(key, default as TOML, meaning) of every config key, in declaration order."""
-    defaults = Config().to_dict()
-    return [(name, _toml_value(defaults[name]), f.metadata["doc"]) for name, f in FIELDS.items()]
-
-
-_TOML_TYPES = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}
-
-
-def _coerce(name: str, value: Any) -> Any:
-    """Convert a TOML value to the field's type, or raise ConfigError naming what it expects."""
-    default = Config().to_dict()[name]
-    if name == "num_workers":
-        if value == "auto" or (isinstance(value, int) and not isinstance(value, bool)):
-            return value
-        raise ConfigError(f'config key {name!r} expects an integer or "auto", got {value!r}')
-    if isinstance(default, bool):
-        if isinstance(value, bool):
-            return value
-    elif isinstance(default, int):
-        if isinstance(value, int) and not isinstance(value, bool):
-            return value
-        if isinstance(value, float) and value.is_integer():
-            return int(value)
-    elif isinstance(default, float):
-        if isinstance(value, int | float) and not isinstance(value, bool):
-            return float(value)
-    elif isinstance(default, str):
-        if isinstance(value, str):
-            return value
-    elif isinstance(default, list):  # hidden_sizes
-        if isinstance(value, list | tuple) and all(
-            isinstance(v, int) and not isinstance(v, bool) for v in value
-        ):
-            return tuple(value)
-        raise ConfigError(
-            f"config key {name!r} expects a list of integers such as [64, 64], got {value!r}"
+def validate(cfg: Config) -> Config:
+    """Raise ``ConfigError`` naming the first bad value; return ``cfg`` unchanged."""
+    _check(cfg.algo in ALGOS, f"algo must be one of {ALGOS}, got {cfg.algo!r}")
+    _check(math.isfinite(cfg.sigma) and cfg.sigma > 0, f"sigma must be > 0, got {cfg.sigma}")
+    _check(math.isfinite(cfg.lr) and cfg.lr > 0, f"lr must be > 0, got {cfg.lr}")
+    if cfg.algo in PG_ALGOS:
+        _check(
+            cfg.trust_region in TRUST_REGIONS,
+            f"trust_region must be one of {TRUST_REGIONS}, got {cfg.trust_region!r}",
         )
-    elif isinstance(default, dict):  # env_kwargs
-        if isinstance(value, dict):
-            return dict(value)
-        raise ConfigError(
-            f"config key {name!r} expects a table such as {{goal = [20.0, 0.0]}}, got {value!r}"
+        _check(
+            cfg.algo != "trpo" or not cfg.trust_region.startswith("wd") or cfg.beta > 0,
+            f"trust_region = {cfg.trust_region!r} needs beta > 0 (B.1: 0.1, 1 or 10), "
+            f"got {cfg.beta}",
         )
-    expected = _TOML_TYPES[type(default)]
-    raise ConfigError(f"config key {name!r} expects {expected}, got {value!r}")
+        _check(cfg.ao_steps >= 1, f"ao_steps must be >= 1, got {cfg.ao_steps}")
+        _check(cfg.sinkhorn_iters >= 1, f"sinkhorn_iters must be >= 1, got {cfg.sinkhorn_iters}")
+        _check(cfg.max_wd >= 0, f"max_wd must be >= 0, got {cfg.max_wd}")
+        _check(cfg.policy == "mlp", f"algo = {cfg.algo!r} needs policy = 'mlp' (a Gaussian MLP)")
+        _check(not cfg.init, "init (a warm start from another run) works for ES runs only")
+        _check(cfg.num_streams >= 1, f"num_streams must be >= 1, got {cfg.num_streams}")
+        _check(
+            cfg.steps_per_iteration >= cfg.num_streams
+            and cfg.steps_per_iteration % cfg.num_streams == 0,
+            f"steps_per_iteration ({cfg.steps_per_iteration}) must be a multiple of "
+            f"num_streams ({cfg.num_streams})",
+        )
+        _check(
+            1 <= cfg.vf_batch_size <= cfg.steps_per_iteration,
+            f"vf_batch_size must be in [1, steps_per_iteration], got {cfg.vf_batch_size}",
+        )
+        for name in ("max_kl", "cg_damping", "vf_lr", "policy_lr", "dual_lr", "wd_kernel_width"):
+            value = getattr(cfg, name)
+            _check(math.isfinite(value) and value > 0, f"{name} must be > 0, got {value}")
+        _check(cfg.wd_states >= 0, f"wd_states must be >= 0, got {cfg.wd_states}")
+        _check(
+            cfg.policy_init in ("glorot", "orthogonal"),
+            f"policy_init must be 'glorot' or 'orthogonal', got {cfg.policy_init!r}",
+        )
+        _check(cfg.obs_clip >= 0, f"obs_clip must be >= 0, got {cfg.obs_clip}")
+        _check(
+            cfg.activation in ACTIVATIONS,
+            f"activation must be one of {ACTIVATIONS}, got {cfg.activation!r}",
+        )
+        _check(
+            cfg.algo == "repulsion" or cfg.activation == "tanh",
+            f"activation = {cfg.activation!r} is for algo = 'repulsion' (the others use tanh)",
+        )
+        _check(
+            cfg.algo not in ("bgpg", "repulsion") or cfg.beta_schedule != "adaptive",
+            f"algo = {cfg.algo!r} takes beta_schedule 'constant' or 'linear', not 'adaptive'",
+        )
+        if cfg.algo == "bgpg":
+            _check(
+                cfg.bgpg_embedding in BGPG_EMBEDDINGS,
+                f"bgpg_embedding must be one of {BGPG_EMBEDDINGS}, got {cfg.bgpg_embedding!r}",
+            )
+            _check(math.isfinite(cfg.beta), f"beta must be finite, got {cfg.beta}")
+            if cfg.bgpg_embedding == "on_policy":
+                from bges.behavior.embeddings import fields_used, get_embedding
 
+                try:
+                    used = fields_used(get_embedding(cfg.embedding))
+                except ValueError as err:
+                    raise ConfigError(str(err)) from None
+                _check(
+                    "positions" not in used,
+                    f"bgpg_embedding = 'on_policy' embeds observations, actions or rewards; "
+                    f"embedding {cfg.embedding!r} reads positions",
+                )
+        if cfg.algo == "repulsion":
+            per_stream = cfg.steps_per_iteration // cfg.num_streams
+            _check(
+                per_stream % cfg.horizon == 0,
+                f"algo = 'repulsion' rolls out whole episodes: steps_per_iteration / "
+                f"num_streams ({per_stream}) must be a multiple of horizon ({cfg.horizon})",
+            )
+            _check(
+                cfg.steps_per_iteration // cfg.horizon >= 2,
+                "algo = 'repulsion' needs at least 2 episodes per policy per iteration",
+            )
+            _check(math.isfinite(cfg.beta), f"beta must be finite, got {cfg.beta}")
+            _check(
+                math.isfinite(cfg.action_noise) and cfg.action_noise > 0,
+                f"action_noise must be > 0, got {cfg.action_noise}",
+            )
+        _check(
+            cfg.ppo_epochs >= 1 and cfg.ppo_minibatches >= 1,
+            "ppo_epochs and ppo_minibatches must be >= 1",
+        )
+        _check(
+            cfg.algo != "ppo" or cfg.steps_per_iteration % cfg.ppo_minibatches == 0,
+            f"steps_per_iteration ({cfg.steps_per_iteration}) must be a multiple of "
+            f"ppo_minibatches ({cfg.ppo_minibatches})",
+        )
+        for name in ("cg_iters", "line_search_steps", "vf_epochs", "wd_action_samples"):
+            _check(getattr(cfg, name) >= 1, f"{name} must be >= 1, got {getattr(cfg, name)}")
+        _check(0 < cfg.discount <= 1, f"discount must be in (0, 1], got {cfg.discount}")
+        _check(0 <= cfg.gae_lambda <= 1, f"gae_lambda must be in [0, 1], got {cfg.gae_lambda}")
+    else:
+        _check(-1.0 <= cfg.beta <= 1.0, f"beta must be in [-1, 1], got {cfg.beta}")
+    _check(
+        cfg.beta_schedule in BETA_SCHEDULES,
+        f"beta_schedule must be one of {BETA_SCHEDULES}, got {cfg.beta_schedule!r}",
+    )
+    _check(
+        cfg.beta_schedule != "adaptive" or cfg.beta > 0,
+        "beta_schedule = 'adaptive' needs beta > 0 (its upper bound)",
+    )
+    _check(cfg.beta_decay_iters >= 1, f"beta_decay_iters must be >= 1, got {cfg.beta_decay_iters}")
+    _check(cfg.beta_patience >= 1, f"beta_patience must be >= 1, got {cfg.beta_patience}")
+    _check(cfg.beta_step > 0, f"beta_step must be > 0, got {cfg.beta_step}")
+    _check(cfg.l2 >= 0, f"l2 must be >= 0, got {cfg.l2}")
+    _check(
+        cfg.num_perturbations >= 2 and cfg.num_perturbations % 2 == 0,
+        f"num_perturbations must be an even number >= 2 (antithetic pairs), "
+        f"got {cfg.num_perturbations}",
+    )
+    _check(cfg.horizon >= 1, f"horizon must be >= 1, got {cfg.horizon}")
+    _check(cfg.iterations >= 1, f"iterations must be >= 1, got {cfg.iterations}")
+    _check(
+        cfg.optimizer in OPTIMIZERS,
+        f"optimizer must be one of {OPTIMIZERS}, got {cfg.optimizer!r}",
+    )
+    _check(
+        cfg.regularizer in REGULARIZERS,
+        f"unknown regularizer {cfg.regularizer!r}; expected one of {', '.join(REGULARIZERS)}",
+    )
+    _check(cfg.cost in COSTS, f"cost must be one of {COSTS}, got {cfg.cost!r}")
+    _check(cfg.gamma > 0, f"gamma must be > 0, got {cfg.gamma}")
+    _check(cfg.num_features >= 1, f"num_features must be >= 1, got {cfg.num_features}")
+    _check(cfg.dual_steps >= 0, f"dual_steps must be >= 0, got {cfg.dual_steps}")
+    _check(
+        cfg.dual_warm_start in WARM_STARTS,
+        f"dual_warm_start must be one of {WARM_STARTS}, got {cfg.dual_warm_start!r}",
+    )
+    _check(cfg.num_prev >= 1, f"num_prev must be >= 1, got {cfg.num_prev}")
+    _check(
+        cfg.embedding_norm in EMBEDDING_NORMS,
+        f"embedding_norm must be one of {EMBEDDING_NORMS}, got {cfg.embedding_norm!r}",
+    )
+    _check(
+        cfg.embedding_norm != "expert" or bool(cfg.expert),
+        "embedding_norm = 'expert' needs an expert (expert = NAME or PATH)",
+    )
+    _check(
+        cfg.embedding_norm != "obs" or cfg.embedding in OBSERVATION_EMBEDDINGS,
+        f"embedding_norm = 'obs' needs an embedding made of observations "
+        f"({' or '.join(OBSERVATION_EMBEDDINGS)}), got {cfg.embedding!r}",
+    )
+    _check(
+        cfg.fitness_shaping in SHAPINGS,
+        f"fitness_shaping must be one of {SHAPINGS}, got {cfg.fitness_shaping!r}",
+    )
+    _check(cfg.policy in POLICIES, f"policy must be one of {POLICIES}, got {cfg.policy!r}")
+    _check(all(h >= 1 for h in cfg.hidden_sizes), "hidden_sizes must be positive")
+    _check(
+        cfg.num_workers == "auto" or (isinstance(cfg.num_workers, int) and cfg.num_workers >= 1),
+        f'num_workers must be >= 1 or "auto", got {cfg.num_workers!r}',
+    )
+    _check(
+        all(isinstance(k, str) for k in cfg.env_kwargs),
+        "env_kwargs must be a table of keyword arguments",
+    )
+    _check(cfg.cpus_per_worker > 0, f"cpus_per_worker must be > 0, got {cfg.cpus_per_worker}")
+    _check(cfg.chunk_pairs >= 0, f"chunk_pairs must be >= 0, got {cfg.chunk_pairs}")
+    _check(cfg.learner_threads >= 0, f"learner_threads must be >= 0, got {cfg.learner_threads}")
+    _check(cfg.chunk_streams >= 0, f"chunk_streams must be >= 0, got {cfg.chunk_streams}")
+    _check(cfg.noise_size >= 1000, f"noise_size must be >= 1000, got {cfg.noise_size}")
+    _check(cfg.checkpoint_every >= 1, "checkpoint_every must be >= 1")
+    _check(cfg.eval_episodes >= 1, "eval_episodes must be >= 1")
+    _check(cfg.eval_every >= 1, f"eval_every must be >= 1, got {cfg.eval_every}")
+    _check(cfg.seed >= 0, f"seed must be >= 0, got {cfg.seed}")
+    from bges.behavior.embeddings import get_embedding  # local: embeddings imports nothing heavy
 
-def from_mapping(values: dict[str, Any], base: Config | None = None) -> Config:
-    """Apply ``values`` over ``base`` (default: the defaults), rejecting unknown keys."""
-    changes = {}
-    for key, value in values.items():
-        if key not in FIELDS:
-            raise ConfigError(f"unknown config key {key!r}")
-        changes[key] = _coerce(key, value)
-    return dataclasses.replace(base or Config(), **changes)
-
-
-def shipped_configs() -> list[str]:
-    """Names of the TOML configs shipped in ``bges/configs``."""
-    folder = PACKAGE_DIR / "configs"
-    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
-
-
-def _file_or_shipped(spec: str, folder: str, suffix: str) -> Path | None:
-    """``spec`` if it is a file, else the package's ``folder/spec+suffix`` if that is one."""
-    path = Path(spec)
-    if path.is_file():
-        return path
-    shipped = PACKAGE_DIR / folder / f"{spec.removesuffix(suffix)}{suffix}"
-    return shipped if shipped.is_file() else None
-
-
-def resolve_config_path(spec: str) -> Path:
-    """A path to a TOML file, or the name of a shipped config (``point`` → point.toml)."""
-    path = _file_or_shipped(spec, "configs", ".toml")
-    if path is not None:
-        return path
-    names = ", ".join(shipped_configs())
-    raise ConfigError(f"config {spec!r} is not a file nor a shipped config ({names})")
-
-
-def resolve_expert_path(spec: str) -> Path:
-    """A path to an expert .npz, or the name of a shipped expert (``swimmer`` → swimmer.npz)."""
-    path = _file_or_shipped(spec, "experts", ".npz")
-    if path is not None:
-        return path
-    raise ConfigError(f"expert {spec!r} is not a file nor a shipped expert")
-
-
-def load_toml(path: Path) -> dict[str, Any]:
     try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"malformed TOML in {path}: {err}") from None
-    except OSError as err:
-        raise ConfigError(f"cannot read config {path}: {err.strerror}") from None
-
-
-def parse_set(items: list[str]) -> dict[str, Any]:
-    """``["beta=0.5", "env=Swimmer-v5"]`` → values; a value that is not TOML is a string."""
-    out: dict[str, Any] = {}
-    for item in items:
-        key, sep, raw = item.partition("=")
-        key = key.strip()
-        if not sep or not key:
-            raise ConfigError(f"--set expects key=value, got {item!r}")
-        try:
-            out[key] = tomllib.loads(f"v = {raw.strip()}")["v"]
-        except tomllib.TOMLDecodeError:
-            out[key] = raw.strip()
-    return out
+        get_embedding(cfg.embedding)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+    return cfg
 
 
 def build_config(config: str | None = None, overrides: list[str] | None = None) -> Config:
@@ -368,22 +242,3 @@ def build_config(config: str | None = None, overrides: list[str] | None = None) 
         cfg = from_mapping(load_toml(resolve_config_path(config)), cfg)
     cfg = from_mapping(parse_set(overrides or []), cfg)
     return validate(cfg)
-
-
-def _toml_value(value: Any) -> str:
-    """One value as a TOML literal (bool, number, string, list or inline table)."""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, str):
-        return json.dumps(value)
-    if isinstance(value, list | tuple):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
-    if isinstance(value, dict):
-        items = ", ".join(f"{json.dumps(str(k))} = {_toml_value(v)}" for k, v in value.items())
-        return "{" + items + "}" if items else "{}"
-    return repr(value)
-
-
-def to_toml(cfg: Config) -> str:
-    """The resolved config as TOML (written to the run directory)."""
-    return "".join(f"{key} = {_toml_value(value)}\n" for key, value in cfg.to_dict().items())

@@ -22,11 +22,11 @@ import argparse
 import numpy as np
 
 from bges.algorithms import make_algorithm
-from bges.bgpg import _padded
 from bges.config import build_config
-from bges.pg import to_jax
-from bges.rollout import run_env
-from bges.streams import collect_ask
+from bges.envs.make import run_env
+from bges.pg.bgpg import _padded
+from bges.pg.learner import to_jax
+from bges.pg.streams import collect_ask
 
 DELTAS = (-0.1, -0.05, -0.025, 0.0, 0.025, 0.05, 0.1)
 

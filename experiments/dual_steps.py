@@ -13,12 +13,12 @@ near-converged dual). Printed per measured iteration:
   the scores (``fitness_shaping = "centered_rank"``), so only their order reaches θ: a
   correlation near 1 means that more dual steps would not change the update;
 * which candidate the update kept (ascent end, its start, or p = 0, which makes every score
-  tie; see :attr:`bges.wasserstein.WassersteinRegularizer.kept`).
+  tie; see :attr:`bges.behavior.wasserstein.WassersteinRegularizer.kept`).
 
 ``--grid 10,30,100,...`` asks instead whether the warm start pays: for each step count k and
 each warm start (``function``, ``relative``, ``none`` = cold; see
-:mod:`bges.wasserstein`) it replays a chain with k steps per iteration and prints the median
-Spearman against the ``--steps`` fit, with the number of measured iterations whose update
+:mod:`bges.behavior.wasserstein`) it replays a chain with k steps per iteration and prints the
+median Spearman against the ``--steps`` fit, with the number of measured iterations whose update
 kept p = 0.
 
 Usage: ``python experiments/dual_steps.py RUN_DIR [--every N] [--steps S] [--iterations T]
@@ -35,12 +35,12 @@ from pathlib import Path
 
 import numpy as np
 
+from bges.app.training import load_expert
+from bges.behavior.regularizers import regularizer_for
+from bges.behavior.wasserstein import WARM_STARTS
+from bges.common.metrics import read_embeddings
 from bges.config import Config, build_config
-from bges.metrics import read_embeddings
-from bges.regularizers import regularizer_for
-from bges.strategy import behaviour_space
-from bges.training import load_expert
-from bges.wasserstein import WARM_STARTS
+from bges.es.strategy import behaviour_space
 
 
 def _ranks(a: np.ndarray) -> np.ndarray:
@@ -119,7 +119,7 @@ def warm_versus_cold(
 ) -> list[tuple[int, dict[str, float], dict[str, int]]]:
     """Rows (k, {warm start: median Spearman}, {warm start: iterations that kept p = 0}).
 
-    For each warm start of :data:`bges.wasserstein.WARM_STARTS` a chain runs k steps at
+    For each warm start of :data:`bges.behavior.wasserstein.WARM_STARTS` a chain runs k steps at
     every iteration, as a run with dual_steps = k would (``"none"`` is a cold fit). Spearman
     is against a ``steps``-step cold fit on the same μ, ν, at every ``every``-th iteration.
     """

@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from bges.common.metrics import read_metrics
 from bges.config import from_mapping, load_toml
-from bges.metrics import read_metrics
 
 
 def summarise(runs_dir: Path) -> list[dict]:

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bges.metrics import read_metrics
+from bges.common.metrics import read_metrics
 
 
 def _values(m: dict, key: str) -> np.ndarray:

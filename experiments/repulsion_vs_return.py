@@ -27,10 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
+from bges.behavior.regularizers import regularizer_for
+from bges.common.metrics import read_embeddings
 from bges.config import build_config, resolve_expert_path
-from bges.metrics import read_embeddings
-from bges.regularizers import regularizer_for
-from bges.strategy import behaviour_space
+from bges.es.strategy import behaviour_space
 
 
 def _ranks(a: np.ndarray) -> np.ndarray:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bges.metrics import read_metrics
+from bges.common.metrics import read_metrics
 
 
 def final(run: Path, rewards: int | None = None) -> tuple[float, int | None]:

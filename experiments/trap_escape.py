@@ -19,11 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from bges.checkpoint import latest_checkpoint, load_checkpoint
+from bges.app.trained import run_episodes
+from bges.common.checkpoint import latest_checkpoint, load_checkpoint
 from bges.config import build_config
 from bges.envs import wall_boxes
-from bges.rollout import make_env
-from bges.trained import run_episodes
+from bges.envs.make import make_env
 
 FIRST_SEED = 10_000
 

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from bges.common.metrics import read_metrics
 from bges.config import build_config
-from bges.metrics import read_metrics
 
 
 def final_return(run_dir: str) -> float:

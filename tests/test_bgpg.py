@@ -1,4 +1,4 @@
-"""BGPG (bges.bgpg, Algorithms 5 and 6): the behaviour term's gradients, both signs of β, the
+"""BGPG (bges.pg.bgpg, Algorithms 5 and 6): the behaviour term's gradients, both signs of β, the
 estimators' variance, and a resumed run through the service."""
 
 from __future__ import annotations
@@ -11,14 +11,14 @@ import pyarrow.parquet as pq
 import pytest
 
 from bges.algorithms import make_algorithm
-from bges.bgpg import weighted_dual
-from bges.checkpoint import load_checkpoint
-from bges.cli import train_main
+from bges.app.cli import train_main
+from bges.behavior.jax_dual import phi, wd_features
+from bges.common.checkpoint import load_checkpoint
 from bges.config import build_config
-from bges.gaussian import init_params
-from bges.jax_dual import phi, wd_features
-from bges.pg import log_prob, mlp, to_jax
-from bges.streams import collect_ask
+from bges.pg.bgpg import weighted_dual
+from bges.pg.gaussian import init_params
+from bges.pg.learner import log_prob, mlp, to_jax
+from bges.pg.streams import collect_ask
 
 TINY = ["steps_per_iteration=256", "num_streams=4", "wd_states=32", "dual_steps=10"]
 

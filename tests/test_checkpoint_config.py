@@ -3,7 +3,7 @@ import json
 import numpy as np
 import pytest
 
-from bges.checkpoint import (
+from bges.common.checkpoint import (
     CheckpointError,
     latest_checkpoint,
     load_checkpoint,

@@ -11,7 +11,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from bges.cli import eval_main, train_main
+from bges.app.cli import eval_main, train_main
 
 TINY = [
     "--set", "embedding=reward_to_go", "--set", "save_embeddings=true",
@@ -166,7 +166,7 @@ def test_eval_saves_an_expert_file_that_training_accepts(ray_session, capsys, tm
 def test_init_warm_starts_theta_and_observation_statistics(ray_session, capsys, tmp_path):
     import numpy as np
 
-    from bges.checkpoint import checkpoint_dir, load_checkpoint
+    from bges.common.checkpoint import checkpoint_dir, load_checkpoint
 
     source = tmp_path / "source"
     assert train_main([*TINY, "--set", "lr=0.5", "--out", str(source)]) == 0
@@ -194,7 +194,7 @@ def test_init_warm_starts_theta_and_observation_statistics(ray_session, capsys, 
 
 
 def test_plot_curves_trajectories_and_table(ray_session, capsys, tmp_path):
-    from bges.cli import plot_main
+    from bges.app.cli import plot_main
 
     runs = []
     for seed in (0, 1):
@@ -221,8 +221,8 @@ def test_plot_curves_trajectories_and_table(ray_session, capsys, tmp_path):
 
 
 def test_plot_groups_es_runs_whatever_their_bges_only_settings():
+    from bges.app.plot import group_runs
     from bges.config import Config
-    from bges.plot import group_runs
 
     base = Config().to_dict()
 
@@ -245,8 +245,8 @@ def test_plot_groups_es_runs_whatever_their_bges_only_settings():
 
 
 def test_plot_names_a_copy_of_a_shipped_expert_by_its_name(tmp_path):
+    from bges.app.plot import shipped_expert_name
     from bges.config import PACKAGE_DIR
-    from bges.plot import shipped_expert_name
 
     copy = tmp_path / "copy.npz"
     copy.write_bytes((PACKAGE_DIR / "experts" / "swimmer-states.npz").read_bytes())
@@ -259,8 +259,8 @@ def test_plot_names_a_copy_of_a_shipped_expert_by_its_name(tmp_path):
 
 
 def test_plot_groups_divergence_runs_whatever_their_wd_only_settings():
+    from bges.app.plot import group_runs
     from bges.config import Config
-    from bges.plot import group_runs
 
     base = Config().to_dict()
     runs = [
@@ -279,7 +279,7 @@ def test_plot_groups_divergence_runs_whatever_their_wd_only_settings():
 
 def test_expert_return_for_the_plot_line(tmp_path):
     """bges-plot draws the imitated expert's level from the returns stored with it."""
-    from bges.plot import expert_return
+    from bges.app.plot import expert_return
 
     assert 360.0 < expert_return("swimmer") < 362.0  # the shipped expert (360.8)
     np.savez(tmp_path / "bare.npz", embeddings=np.zeros((2, 3)))
@@ -289,7 +289,7 @@ def test_expert_return_for_the_plot_line(tmp_path):
 
 def test_one_plot_line_per_expert_level(tmp_path):
     """The two files of the shipped expert share one line; another expert gets its own."""
-    from bges.plot import expert_levels
+    from bges.app.plot import expert_levels
 
     np.savez(tmp_path / "other.npz", embeddings=np.zeros((2, 3)), returns=np.array([10.0, 20.0]))
     np.savez(tmp_path / "bare.npz", embeddings=np.zeros((2, 3)))
@@ -305,9 +305,9 @@ def test_plot_curves_skip_iterations_without_a_value(tmp_path, capsys):
     returns; a run with no value at all is one line and exit 2."""
     import pyarrow as pa
 
-    from bges.cli import plot_main
+    from bges.app.cli import plot_main
+    from bges.app.plot import load_run, metric_curve
     from bges.config import build_config, to_toml
-    from bges.plot import load_run, metric_curve
 
     run = tmp_path / "run"
     run.mkdir()
@@ -345,8 +345,8 @@ def test_plot_curves_skip_iterations_without_a_value(tmp_path, capsys):
 def test_plot_names_groups_of_very_different_configs_by_their_run_directories():
     """PPO, TRPO and BGPG runs differ in many keys: their groups are named by the run
     directories less the seed suffix, not by a line of every differing key."""
+    from bges.app.plot import group_runs
     from bges.config import build_config
-    from bges.plot import group_runs
 
     def run(name, config, *sets):
         return (f"runs/{name}", build_config(config, list(sets)).to_dict(), {})

@@ -6,13 +6,14 @@ import numpy as np
 import pytest
 
 from bges.algorithms import ES_ALGOS, make_algorithm
+from bges.app.training import embedding_dim, load_expert
+from bges.behavior.embeddings import get_embedding
 from bges.config import PACKAGE_DIR, build_config, shipped_configs
-from bges.embeddings import get_embedding
-from bges.noise import NoiseTable, make_noise
-from bges.rollout import build_policy, rollout, rollout_ask, run_env
-from bges.strategy import BGES
-from bges.streams import collect_ask
-from bges.training import embedding_dim, load_expert
+from bges.envs.make import run_env
+from bges.es.noise import NoiseTable, make_noise
+from bges.es.rollout import build_policy, rollout, rollout_ask
+from bges.es.strategy import BGES
+from bges.pg.streams import collect_ask
 
 TINY = ["num_perturbations=4", "horizon=20", "num_features=50", "dual_steps=5"]
 ES_CONFIGS = [n for n in shipped_configs() if build_config(n).algo in ES_ALGOS]

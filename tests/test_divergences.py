@@ -1,4 +1,5 @@
-"""Baseline divergence regularisers (Fig. 6) and the regulariser registry (bges.divergences)."""
+"""Baseline divergence regularisers (Fig. 6) and the regulariser registry
+(bges.behavior.divergences)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from bges.divergences import (
+from bges.behavior.divergences import (
     DIVERGENCES,
     HellingerRegularizer,
     JensenShannonRegularizer,
@@ -16,11 +17,15 @@ from bges.divergences import (
     KLRegularizer,
     TVRegularizer,
     divergence_integrand,
-    make_regularizer,
 )
-from bges.es import centered_ranks
-from bges.regularizers import REGULARIZERS, Regularizer, regularizer_for
-from bges.wasserstein import WassersteinRegularizer
+from bges.behavior.regularizers import (
+    REGULARIZERS,
+    Regularizer,
+    make_regularizer,
+    regularizer_for,
+)
+from bges.behavior.wasserstein import WassersteinRegularizer
+from bges.es.estimator import centered_ranks
 
 pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")
 

@@ -4,17 +4,17 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from bges.cli import list_keys, train_main
+from bges.app.cli import list_keys, train_main
+from bges.app.reference import configuration_markdown
+from bges.common.records import METRIC_COLUMNS
 from bges.config import FIELDS, Config
-from bges.records import METRIC_COLUMNS
-from bges.reference import configuration_markdown
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_the_committed_reference_is_the_generated_one():
     """docs/configuration.md is made from the config metadata and the records; regenerate it
-    with `python -m bges.reference > docs/configuration.md` after changing either."""
+    with `python -m bges.app.reference > docs/configuration.md` after changing either."""
     assert (ROOT / "docs" / "configuration.md").read_text() == configuration_markdown()
 
 

@@ -318,8 +318,8 @@ def test_a_deepmind_control_id_validates_headless_without_display_warnings():
 
     code = (
         "from bges.config import build_config\n"
-        "from bges.rollout import env_spaces\n"
-        "from bges.training import check_env\n"
+        "from bges.es.rollout import env_spaces\n"
+        "from bges.app.training import check_env\n"
         "cfg = build_config('cheetah-run-trpo')\n"
         "check_env(cfg)\n"
         "print(env_spaces(cfg.env)[:2])\n"
@@ -341,7 +341,7 @@ def test_mujoco_warnings_are_logged_once_and_leave_no_log_file(tmp_path):
     import sys
 
     code = (
-        "from bges.rollout import make_env\n"
+        "from bges.es.rollout import make_env\n"
         "for seed in range(3):\n"
         "    make_env('HalfCheetah-v5', 10).reset(seed=seed)\n"
     )

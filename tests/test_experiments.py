@@ -1,5 +1,5 @@
 """The analysis scripts in experiments/ (repulsion_vs_return.py, dual_steps.py) on synthetic
-run directories, and :func:`bges.metrics.read_embeddings` that both use."""
+run directories, and :func:`bges.common.metrics.read_embeddings` that both use."""
 
 import importlib.util
 from pathlib import Path
@@ -9,8 +9,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+from bges.common.metrics import read_embeddings
 from bges.config import build_config, to_toml
-from bges.metrics import read_embeddings
 
 EXPERIMENTS = Path(__file__).parents[1] / "experiments"
 

@@ -11,13 +11,14 @@ import numpy as np
 import pytest
 
 import bges
-from bges.checkpoint import latest_checkpoint, load_checkpoint
-from bges.cli import eval_main
+from bges.app.cli import eval_main
+from bges.behavior.embeddings import get_embedding
+from bges.common.checkpoint import latest_checkpoint, load_checkpoint
 from bges.config import ConfigError, build_config
-from bges.embeddings import get_embedding
-from bges.noise import NoiseTable
-from bges.rollout import build_policy, initial_theta, rollout_ask, run_env
-from bges.strategy import BGES
+from bges.envs.make import run_env
+from bges.es.noise import NoiseTable
+from bges.es.rollout import build_policy, initial_theta, rollout_ask
+from bges.es.strategy import BGES
 
 POINT = ["iterations=3", "num_perturbations=10", "checkpoint_every=1", "noise_size=100000"]
 

@@ -11,14 +11,14 @@ import pytest
 
 import bges
 from bges.algorithms import make_algorithm
-from bges.checkpoint import load_checkpoint
-from bges.cli import eval_main, plot_main, train_main
+from bges.app.cli import eval_main, plot_main, train_main
+from bges.behavior.wasserstein import WassersteinRegularizer
+from bges.common.checkpoint import load_checkpoint
 from bges.config import build_config
 from bges.envs import MULTIGOAL_ID
 from bges.envs.multigoal import goal_index, multigoal_reward
-from bges.repulsion import episodes, pair_scores
-from bges.streams import PGResults, collect_ask
-from bges.wasserstein import WassersteinRegularizer
+from bges.pg.repulsion import episodes, pair_scores
+from bges.pg.streams import PGResults, collect_ask
 
 TINY = ["steps_per_iteration=600", "num_streams=4", "iterations=3", "checkpoint_every=1"]
 

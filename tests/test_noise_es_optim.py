@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from bges.es import antithetic_gradient, bges_fitness, centered_ranks, zscore
-from bges.noise import NoiseTable, make_noise
-from bges.optim import SGD, Adam, make_optimizer
+from bges.common.optim import SGD, Adam, make_optimizer
+from bges.es.estimator import antithetic_gradient, bges_fitness, centered_ranks, zscore
+from bges.es.noise import NoiseTable, make_noise
 
 
 def test_noise_table_is_deterministic_and_index_addressed():

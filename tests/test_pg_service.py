@@ -8,8 +8,8 @@ import pyarrow.parquet as pq
 import pytest
 
 import bges
-from bges.checkpoint import latest_checkpoint, load_checkpoint
-from bges.cli import eval_main, plot_main, train_main
+from bges.app.cli import eval_main, plot_main, train_main
+from bges.common.checkpoint import latest_checkpoint, load_checkpoint
 from bges.config import build_config
 
 TINY = [
@@ -154,7 +154,7 @@ def test_eval_plot_and_load_policy_work_on_trpo_runs(ray_session, tmp_path, caps
     action = policy(np.zeros(11))
     assert action.shape == (3,) and np.all(np.abs(action) <= 1.0)
     # the mean action of the checkpoint's Gaussian policy, normalised as in training
-    from bges.gaussian import mean_action
+    from bges.pg.gaussian import mean_action
 
     expected = np.clip(
         mean_action(policy.state["policy"], -policy.obs_mean / policy.obs_std), -1, 1

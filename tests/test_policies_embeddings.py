@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from bges.embeddings import EMBEDDINGS, Standardizer, Trajectory, get_embedding
-from bges.policies import LinearPolicy, MLPPolicy, RunningStat, make_policy
+from bges.behavior.embeddings import EMBEDDINGS, Standardizer, Trajectory, get_embedding
+from bges.es.policies import LinearPolicy, MLPPolicy, RunningStat, make_policy
 
 
 def test_merged_running_stats_equal_stats_of_concatenated_data():
@@ -96,7 +96,7 @@ def test_actions_final_state_and_x_displacement():
 
 def test_embedding_by_callable_and_by_module_path():
     assert get_embedding(len) is len
-    fn = get_embedding("bges.embeddings:final_state")
+    fn = get_embedding("bges.behavior.embeddings:final_state")
     assert fn is EMBEDDINGS["final_state"]
     with pytest.raises(ValueError, match="unknown embedding"):
         get_embedding("velocity")

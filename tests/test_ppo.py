@@ -1,4 +1,4 @@
-"""PPO-clip (bges.ppo) in one process on a real MuJoCo env."""
+"""PPO-clip (bges.pg.ppo) in one process on a real MuJoCo env."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pytest
 
 from bges.algorithms import make_algorithm
 from bges.config import build_config
-from bges.streams import collect_ask
+from bges.pg.streams import collect_ask
 
 TINY = ["steps_per_iteration=512", "num_streams=4", "ppo_minibatches=8", "eval_every=1"]
 

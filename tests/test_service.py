@@ -10,9 +10,9 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from bges.checkpoint import latest_checkpoint, load_checkpoint
+from bges.common.checkpoint import latest_checkpoint, load_checkpoint
+from bges.common.metrics import METRIC_COLUMNS
 from bges.config import Config
-from bges.metrics import METRIC_COLUMNS
 
 SWIMMER = dict(
     env="Swimmer-v5",

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from toy import rollout_toy
 
+from bges.common.running_stat import RunningStat
 from bges.config import Config
-from bges.noise import NoiseTable
-from bges.policies import RunningStat
-from bges.strategy import BGES
+from bges.es.noise import NoiseTable
+from bges.es.strategy import BGES
 
 
 def _cfg(**kw) -> Config:

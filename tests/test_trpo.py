@@ -1,4 +1,4 @@
-"""The policy-gradient learner (bges.trpo) and its rollout streams (bges.streams), in one
+"""The policy-gradient learner (bges.pg.trpo) and its rollout streams (bges.pg.streams), in one
 process on real MuJoCo envs; the service side is tests/test_pg_service.py."""
 
 from __future__ import annotations
@@ -11,13 +11,13 @@ import optax
 import ot
 import pytest
 
+from bges.behavior.jax_dual import dual_per_state, fast_cos, wd_features
 from bges.config import build_config
-from bges.gaussian import init_params, log_prob, mean_action
-from bges.jax_dual import dual_per_state, fast_cos, wd_features
-from bges.pg import gae as _gae
-from bges.rollout import make_env
-from bges.streams import StreamState, collect, collect_ask
-from bges.trpo import TRPO
+from bges.envs.make import make_env
+from bges.pg.gaussian import init_params, log_prob, mean_action
+from bges.pg.learner import gae as _gae
+from bges.pg.streams import StreamState, collect, collect_ask
+from bges.pg.trpo import TRPO
 
 TINY = ["steps_per_iteration=512", "num_streams=4", "eval_every=1", "iterations=5"]
 
@@ -172,7 +172,7 @@ def test_the_learner_starts_jax_with_the_thread_pool_it_is_given():
     if len(os.sched_getaffinity(0)) < 2:
         pytest.skip("needs two cores")
     probe = (
-        "import os, sys, jax; from bges.jax_threads import limit_cpu_threads as f; "
+        "import os, sys, jax; from bges.pg.jax_threads import limit_cpu_threads as f; "
         "cores = os.sched_getaffinity(0); applied = f(int(sys.argv[1])); jax.devices(); "
         "print(applied, f(1), os.sched_getaffinity(0) == cores, len(os.listdir('/proc/self/task')))"
     )
@@ -204,7 +204,7 @@ def test_the_learner_state_round_trips_bit_for_bit():
 
 
 def test_sinkhorn_on_the_particles_matches_the_exact_entropic_wd():
-    from bges.trpo import sinkhorn
+    from bges.pg.trpo import sinkhorn
 
     rng = np.random.default_rng(2)
     states, m, a, gamma = 4, 16, 3, 0.1
@@ -220,7 +220,7 @@ def test_the_particle_gradient_points_where_the_exact_one_does():
     """The envelope gradient 2 Σ_i π_ij (y_j − x_i), before smoothing, is ∂WD_γ/∂y (checked
     against JAX's derivative of the converged Sinkhorn value); after the RKHS smoothing it
     still descends (positive inner product)."""
-    from bges.trpo import rkhs_smooth, sinkhorn
+    from bges.pg.trpo import rkhs_smooth, sinkhorn
 
     rng = np.random.default_rng(3)
     x = jnp.asarray(rng.standard_normal((2, 16, 2)) * 0.3)
@@ -263,7 +263,7 @@ def test_more_test_function_steps_per_policy_step_tighten_the_estimate():
 
 
 def test_the_wd_trust_benchmark_reports_both_methods_at_each_size():
-    from bges.bench_wd import bench_wd_trust
+    from bges.app.bench_wd import bench_wd_trust
 
     out = bench_wd_trust(states=(64, 128), policy_steps=1, repeats=1)
     for s in ("64", "128"):

@@ -1,4 +1,4 @@
-"""Random features, the Wasserstein dual (Lemma C.2) and Algorithm 1 (bges.wasserstein)."""
+"""Random features, the Wasserstein dual (Lemma C.2) and Algorithm 1 (bges.behavior.wasserstein)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import numpy as np
 import ot
 import pytest
 
-from bges.features import RandomFeatures
-from bges.wasserstein import (
+from bges.behavior.features import RandomFeatures
+from bges.behavior.wasserstein import (
     Frame,
     WassersteinRegularizer,
     cost_matrix,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bges.strategy import Ask, Results
+from bges.es.strategy import Ask, Results
 
 
 def rollout_toy(ask: Ask, noise, reward_fn, embed_fn) -> Results:

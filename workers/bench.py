@@ -20,7 +20,8 @@ import numpy as np
 import ray
 
 from bges.config import Config
-from bges.rollout import build_policy, run_env
+from bges.envs.make import run_env
+from bges.es.rollout import build_policy
 from workers.driver import connect
 from workers.master import Master
 
@@ -108,10 +109,10 @@ def bench_service(cfg: Config, iterations: int = 4) -> dict:
 
 def bare_pg_steps_per_s(cfg: Config, seconds: float = 2.0) -> float:
     """Steps/s of one process collecting with the run's stochastic Gaussian policy
-    (:func:`bges.streams.collect`, the workers' own loop) on one env."""
-    from bges.gaussian import init_params
-    from bges.rollout import env_spaces
-    from bges.streams import StreamState, collect
+    (:func:`bges.pg.streams.collect`, the workers' own loop) on one env."""
+    from bges.envs.make import env_spaces
+    from bges.pg.gaussian import init_params
+    from bges.pg.streams import StreamState, collect
 
     obs_dim, act_dim, _, _ = env_spaces(cfg.env, cfg.env_kwargs)
     params = init_params(np.random.default_rng(0), obs_dim, act_dim, cfg.hidden_sizes)

@@ -39,16 +39,16 @@ import numpy as np
 import ray
 from ray.exceptions import ActorDiedError, ActorUnavailableError, GetTimeoutError, RayActorError
 
-from bges.checkpoint import (
+from bges.common.checkpoint import (
     CheckpointError,
     latest_checkpoint,
     load_checkpoint,
     save_best,
     save_checkpoint,
 )
+from bges.common.metrics import RunLog, metrics_row
+from bges.common.records import ServiceStats
 from bges.config import Config, to_toml
-from bges.metrics import RunLog, metrics_row
-from bges.records import ServiceStats
 from workers.master import IterationOutput, Master
 from workers.progress import Progress
 
@@ -364,7 +364,7 @@ def train(
     """Run iterations ``start_iteration + 1 … cfg.iterations``; returns the summary dict.
 
     ``state``/``start_iteration``: a checkpoint to resume from (None/0 for a new run).
-    ``init`` (from :func:`bges.cli.load_init`) warm-starts a new run: its ``theta`` and
+    ``init`` (from :func:`bges.app.cli.load_init`) warm-starts a new run: its ``theta`` and
     ``obs_stat`` replace the random θ_0 and the empty observation statistics.
 
     Raises:

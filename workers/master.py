@@ -15,8 +15,8 @@ import numpy as np
 import ray
 
 from bges.algorithms import make_algorithm, policy_snapshot
-from bges.config import Config
-from bges.records import IterationResult
+from bges.common.config import Config
+from bges.common.records import IterationResult
 from workers.pool import WorkerPool
 
 

@@ -1,7 +1,7 @@
 """The worker pool: chunked dispatch with ``ray.wait`` and re-dispatch on worker failure.
 
 :meth:`WorkerPool.rollout` is the whole distributed part of an iteration. It puts the
-iteration's :class:`~bges.strategy.Ask` in the object store once, keeps ``INFLIGHT`` small
+iteration's :class:`~bges.es.strategy.Ask` in the object store once, keeps ``INFLIGHT`` small
 tasks queued on every worker so none waits for the slowest (no static split), and when a
 worker process dies (Ray restarts it, ``max_restarts=-1``) puts that worker's unfinished
 chunks back in the queue. Results are assembled by pair index, so the outcome does not
@@ -21,9 +21,9 @@ import numpy as np
 import ray
 from ray.exceptions import ActorUnavailableError, RayActorError, WorkerCrashedError
 
-from bges.config import Config
-from bges.strategy import Ask, Results
-from bges.streams import PairAsk, PairResults, PGAsk, PGResults
+from bges.common.config import Config
+from bges.es.strategy import Ask, Results
+from bges.pg.streams import PairAsk, PairResults, PGAsk, PGResults
 from workers.rollout_worker import RolloutWorker
 
 log = logging.getLogger("bges.pool")

@@ -9,7 +9,7 @@ from rich.console import Console
 from rich.progress import BarColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.progress import Progress as RichProgress
 
-from bges.config import Config
+from bges.common.config import Config
 
 __all__ = ["Progress", "format_line"]
 

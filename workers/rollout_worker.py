@@ -1,10 +1,10 @@
 """The rollout worker actor: a gymnasium env, and for ES a zero-copy view of the noise table.
 
 Per task it receives the iteration's ask (put in the object store once per iteration by the
-master) and the part of it to run: for ES (:class:`bges.strategy.Ask`: θ, σ, noise indices,
+master) and the part of it to run: for ES (:class:`bges.es.strategy.Ask`: θ, σ, noise indices,
 env seeds) a list of pair ids or the unperturbed θ_t; for the policy-gradient learners
-(:class:`bges.streams.PGAsk`: the Gaussian policy, stream states, seeds) a few streams' chunks or
-the eval episodes, and for two policies (:class:`bges.streams.PairAsk`, Alg. 8) the same for
+(:class:`bges.pg.streams.PGAsk`: the Gaussian policy, stream states, seeds) a few streams' chunks or
+the eval episodes, and for two policies (:class:`bges.pg.streams.PairAsk`, Alg. 8) the same for
 the member the task names. It returns only arrays — never noise vectors — plus its busy time and the
 number of rollouts (episodes, or one per chunk) it made. No JAX here.
 """
@@ -17,12 +17,13 @@ import time
 import numpy as np
 import ray
 
-from bges.config import Config
-from bges.embeddings import get_embedding
-from bges.noise import NoiseTable
-from bges.rollout import build_policy, rollout_center, rollout_pairs, run_env
-from bges.strategy import Ask
-from bges.streams import PairAsk, PGAsk, collect_stream, run_eval
+from bges.behavior.embeddings import get_embedding
+from bges.common.config import Config
+from bges.envs.make import run_env
+from bges.es.noise import NoiseTable
+from bges.es.rollout import build_policy, rollout_center, rollout_pairs
+from bges.es.strategy import Ask
+from bges.pg.streams import PairAsk, PGAsk, collect_stream, run_eval
 
 
 @ray.remote(max_restarts=-1, max_task_retries=0)
@@ -85,7 +86,7 @@ class RolloutWorker:
         self, ask: PGAsk | PairAsk, streams: tuple[int, ...], member: int | None = None
     ) -> dict:
         """The chunks of ``streams`` of a policy-gradient iteration, in that order
-        (:func:`bges.streams.collect`, one after another on this worker's env); of policy
+        (:func:`bges.pg.streams.collect`, one after another on this worker's env); of policy
         ``member`` of a :class:`PairAsk`."""
         if member is not None:
             ask = ask.members[member]

@@ -1,0 +1,97 @@
+"""``bges-bench wd-trust``: seconds per policy step of the two WD trust-region estimators of
+Fig. 9 (App. B.1), on one core, in one run.
+
+Both run the WD trust region of :mod:`bges.pg.trpo` on the Hopper-v5 TRPO learner (tanh MLP
+2 × 32, observations 11, actions 3) at S ∈ {1024, 4096, 16384} states (a synthetic batch of
+S normalised observations; every state compared, ``wd_states = S``), with M = 16 actions
+per state (the particles, and the concatenation-of-actions embedding), γ = 0.1:
+
+- ``ao_T``: alternating optimisation with T ∈ {1, 5, 10} test-function steps (D = 100
+  random features per state) per policy step — all states at once as batched matrix
+  products;
+- ``particles``: the particle approximation (Sinkhorn with ``sinkhorn_iters`` = 50
+  iterations on each state's 16 × 16 plan, batched over states, and the RKHS-smoothed
+  transport gradient).
+
+A "policy step" is one step of θ with everything it needs (T dual steps, or one Sinkhorn
+solve); ``policy_steps`` of them are one call of the learner's update, timed after a
+compiling warm-up call; the result is the median over ``repeats`` calls divided by
+``policy_steps``. JAX is held to one thread by ``XLA_FLAGS`` set before it is imported (the
+CLI runs this in a fresh process for that reason).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+
+__all__ = ["ONE_CORE_XLA_FLAGS", "bench_wd_trust"]
+
+ONE_CORE_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+STATES = (1024, 4096, 16384)
+
+
+def _update_seconds(cfg, states: int, policy_steps: int, repeats: int) -> float:
+    import jax.numpy as jnp
+
+    from bges.algorithms import make_algorithm
+    from bges.pg.learner import mlp, to_jax
+
+    learner, _ = make_algorithm(cfg)
+    rng = np.random.default_rng(0)
+    obs = rng.standard_normal((states, learner.obs_dim))
+    old = to_jax(learner.policy)
+    o = jnp.asarray(obs, jnp.float32)
+    act = np.asarray(mlp(old, o)) + rng.standard_normal((states, learner.act_dim))
+    a = jnp.asarray(act, jnp.float32)
+    adv = rng.standard_normal(states)
+    batch = {
+        "obs": o,
+        "act": a,
+        "adv": jnp.asarray(adv, jnp.float32),
+        "logp_old": learner._logp(old, o, a),
+        "mean_old": mlp(old, o),
+    }
+    learner.update_policy(old, batch)  # compiles
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        params, _ = learner.update_policy(old, batch)
+        params["w0"].block_until_ready()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times)) / policy_steps
+
+
+def bench_wd_trust(
+    states: tuple[int, ...] = STATES, policy_steps: int = 5, repeats: int = 3
+) -> dict:
+    """Seconds per policy step of AO (T = 1, 5, 10) and the particle approximation at each
+    state count; ``ratio`` = particles / AO for each T."""
+    from bges.config import build_config
+
+    out: dict = {
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "policy_steps_per_call": policy_steps,
+        "particles_per_state": 16,
+    }
+    base = [
+        "wd_action_samples=16",
+        f"dual_steps={policy_steps}",
+        "gamma=0.1",
+        "num_features=100",
+        "beta=1",
+    ]
+    for s in states:
+        common = [*base, f"wd_states={s}", f"steps_per_iteration={s}"]
+        row = {}
+        for t in (1, 5, 10):
+            cfg = build_config("hopper-trpo", [*common, "trust_region=wd", f"ao_steps={t}"])
+            row[f"ao_{t}_s"] = _update_seconds(cfg, s, policy_steps, repeats)
+        cfg = build_config("hopper-trpo", [*common, "trust_region=wd_particles"])
+        row["particles_s"] = _update_seconds(cfg, s, policy_steps, repeats)
+        for t in (1, 5, 10):
+            row[f"particles_over_ao_{t}"] = row["particles_s"] / row[f"ao_{t}_s"]
+        out[str(s)] = row
+    return out

@@ -1,0 +1,271 @@
+"""Command-line entry points: ``bges-train``, ``bges-eval``, ``bges-bench``, ``bges-plot``.
+
+Bad input never produces a traceback: it is reported as one line on stderr and the
+command exits with status 2, before anything in a run directory is created or changed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from bges.app.training import prepare
+from bges.behavior.embeddings import get_embedding
+from bges.common.checkpoint import CheckpointError, best_dir, latest_checkpoint, load_checkpoint
+from bges.config import ConfigError, build_config, from_mapping, key_docs, validate
+
+
+class UsageError(Exception):
+    """Bad input: printed as one line, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line instead of usage + message
+        raise UsageError(message)
+
+
+def _fail(prog: str, message: str, code: int = 2) -> int:
+    print(f"{prog}: error: {message}", file=sys.stderr)
+    return code
+
+
+def list_keys() -> str:
+    """Every config key with its default and meaning, one per line (``--list-keys``)."""
+    rows = key_docs()
+    width = max(len(k) for k, _, _ in rows)
+    return "\n".join(f"{k:<{width}}  [{d}]  {doc}" for k, d, doc in rows)
+
+
+def train_main(argv: list[str] | None = None) -> int:
+    parser = _Parser(prog="bges-train", description="Train a policy with BGES on Ray.")
+    parser.add_argument("--config", help="TOML file or shipped config name (e.g. point)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--out", help="run directory (default: runs/<env>_<algo>_s<seed>_<time>)")
+    parser.add_argument("--resume", metavar="RUN_DIR", help="continue a run from its checkpoint")
+    parser.add_argument("--address", help="Ray cluster address (default: RAY_ADDRESS or local)")
+    parser.add_argument(
+        "--no-progress", action="store_true", help="no progress bar: one line per iteration"
+    )
+    parser.add_argument(
+        "--list-keys", action="store_true", help="print every config key, default and meaning"
+    )
+    try:
+        args = parser.parse_args(argv)
+        if args.list_keys:
+            print(list_keys())
+            return 0
+        if args.resume and args.config:
+            raise UsageError("--config cannot be combined with --resume (the run has one)")
+        if args.resume and args.out and Path(args.out) != Path(args.resume):
+            raise UsageError("--out cannot differ from the --resume run directory")
+        plan = prepare(
+            args.config, args.resume or args.out, overrides=args.set, resume=bool(args.resume)
+        )
+    except (UsageError, ConfigError) as err:
+        return _fail("bges-train", str(err))
+    except KeyboardInterrupt:
+        print(
+            "bges-train: interrupted before the run started; nothing was written", file=sys.stderr
+        )
+        return 130
+    from workers.driver import ConnectError, Interrupted, MasterFailed, train
+
+    try:
+        summary = train(
+            plan.cfg,
+            plan.run_dir,
+            address=args.address,
+            state=plan.state,
+            start_iteration=plan.start_iteration,
+            expert=plan.expert,
+            init=plan.init,
+            progress=not args.no_progress,
+        )
+    except ConnectError as err:
+        return _fail("bges-train", str(err))
+    except MasterFailed as err:
+        return _fail("bges-train", str(err), code=1)
+    except Interrupted as err:
+        print(f"bges-train: {err}", file=sys.stderr)
+        return err.exit_code
+    except KeyboardInterrupt:  # a second Ctrl-C: stopped at once, after the last checkpoint
+        print("bges-train: stopped; the latest checkpoint is kept", file=sys.stderr)
+        return 130
+    print(json.dumps({k: summary[k] for k in ("run_dir", "iteration", "eval_return")}))
+    return 0
+
+
+def eval_main(argv: list[str] | None = None) -> int:
+    parser = _Parser(prog="bges-eval", description="Roll out a run's latest checkpoint.")
+    parser.add_argument("run_dir")
+    parser.add_argument("--episodes", type=int, default=5)
+    parser.add_argument("--seed", type=int, default=10_000)
+    parser.add_argument(
+        "--save-expert",
+        metavar="FILE.npz",
+        help="also write the rollouts' embeddings (an expert file for imitation, β < 0)",
+    )
+    parser.add_argument("--embedding", help="embedding for --save-expert (default: the run's)")
+    parser.add_argument(
+        "--best", action="store_true", help="the policy with the best eval return, not the latest"
+    )
+    parser.add_argument(
+        "--member", choices=["a", "b"], help="one policy of a two-policy run (default: both)"
+    )
+    try:
+        args = parser.parse_args(argv)
+        if args.episodes < 1:
+            raise UsageError("--episodes must be >= 1")
+        ckpt = best_dir(Path(args.run_dir)) if args.best else latest_checkpoint(Path(args.run_dir))
+        if args.best and not (ckpt / "meta.json").is_file():
+            raise UsageError(f"{args.run_dir} has no best checkpoint ({ckpt})")
+        _, state, meta = load_checkpoint(ckpt)
+        cfg = validate(from_mapping(meta["config"]))
+        pair = "policies" in state
+        if args.member and not pair:
+            raise UsageError(f"--member: {args.run_dir} has one policy")
+        if pair and args.save_expert and not args.member:
+            raise UsageError("--save-expert of a two-policy run needs --member a or b")
+        if args.embedding:
+            try:
+                get_embedding(args.embedding)
+            except ValueError as err:
+                raise UsageError(str(err)) from None
+        if args.save_expert and Path(args.save_expert).exists():
+            raise UsageError(f"{args.save_expert} exists; not overwriting it")
+    except (UsageError, ConfigError, CheckpointError) as err:
+        return _fail("bges-eval", str(err))
+    from bges.app.trained import member_state, run_episodes, save_expert
+
+    if pair and not args.member:
+        members = {}
+        for m in ("a", "b"):
+            r, _ = run_episodes(cfg, member_state(state, m), args.episodes, args.seed)
+            members[m] = {"mean_return": float(np.mean(r)), "returns": [float(x) for x in r]}
+        doc = {"checkpoint": str(ckpt), "episodes": args.episodes, "members": members}
+        print(json.dumps(doc))
+        return 0
+    state = member_state(state, args.member)
+    returns, embeddings = run_episodes(cfg, state, args.episodes, args.seed, args.embedding)
+    if args.save_expert:
+        embedding = args.embedding or cfg.embedding
+        save_expert(args.save_expert, cfg, state, returns, embeddings, embedding)
+    print(
+        json.dumps(
+            {
+                "checkpoint": str(ckpt),
+                "episodes": args.episodes,
+                "mean_return": float(np.mean(returns)),
+                "returns": [float(r) for r in returns],
+            }
+        )
+    )
+    return 0
+
+
+def bench_main(argv: list[str] | None = None) -> int:
+    parser = _Parser(prog="bges-bench", description="Benchmarks; prints JSON.")
+    parser.add_argument(
+        "what", nargs="?", default="all", choices=["core", "service", "pg", "wd-trust", "all"]
+    )
+    parser.add_argument("--iterations", type=int, default=4)
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    try:
+        args = parser.parse_args(argv)
+        from workers.bench import SERVICE_SETTINGS
+
+        cfg = build_config(None, [*SERVICE_SETTINGS, *args.set])
+    except (UsageError, ConfigError) as err:
+        return _fail("bges-bench", str(err))
+    out = {}
+    if args.what in ("core", "all"):
+        from bges.app.bench_core import bench_core
+
+        out["core"] = bench_core()
+    if args.what in ("service", "all"):
+        from workers.bench import bench_service
+
+        out["service"] = bench_service(cfg, args.iterations)
+    if args.what in ("wd-trust", "all"):
+        out["wd_trust"] = _bench_wd_trust_one_core()
+    if args.what in ("pg", "all"):
+        from workers.bench import bench_pg
+
+        out["pg"] = bench_pg(build_config("hopper-trpo", args.set), args.iterations)
+    print(json.dumps(out, indent=1))
+    return 0
+
+
+def _bench_wd_trust_one_core() -> dict:
+    """``bges.app.bench_wd.bench_wd_trust`` in a fresh process pinned to one CPU, with JAX's
+    thread pools at one thread (they are fixed when JAX is imported)."""
+    import os
+    import subprocess
+
+    from bges.app.bench_wd import ONE_CORE_XLA_FLAGS
+
+    code = (
+        "import json, os; os.sched_setaffinity(0, {min(os.sched_getaffinity(0))}); "
+        "from bges.app.bench_wd import bench_wd_trust; print(json.dumps(bench_wd_trust()))"
+    )
+    env = {**os.environ, "XLA_FLAGS": ONE_CORE_XLA_FLAGS}
+    done = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+    )
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def plot_main(argv: list[str] | None = None) -> int:
+    parser = _Parser(prog="bges-plot", description="Learning curves and Point trajectories.")
+    parser.add_argument("run_dirs", nargs="+")
+    parser.add_argument("-o", "--output", required=True, help="PNG file")
+    parser.add_argument("--table", metavar="FILE.md", help="also write a markdown results table")
+    parser.add_argument(
+        "--trajectories",
+        action="store_true",
+        help="also draw the latest policies' paths (bges/Point-v0 runs)",
+    )
+    parser.add_argument(
+        "--metric",
+        choices=["eval_return", "reward_mean"],
+        default="eval_return",
+        help="the curves' y: the eval return, or the training episodes' mean return",
+    )
+    parser.add_argument(
+        "--multigoal",
+        action="store_true",
+        help="instead: one algo = repulsion run's two policies and test functions (Figs. 11-12)",
+    )
+    parser.add_argument(
+        "--at", metavar="I,J,...", help="--multigoal: iterations to draw (0 and checkpoints)"
+    )
+    try:
+        args = parser.parse_args(argv)
+        run_dirs = [Path(d) for d in args.run_dirs]
+        if args.multigoal:
+            if len(run_dirs) != 1 or args.table or args.trajectories:
+                raise UsageError("--multigoal draws one run, without --table or --trajectories")
+            try:
+                at = [int(i) for i in args.at.split(",")] if args.at else None
+            except ValueError:
+                raise UsageError(f"--at must be iterations like 0,10,50, got {args.at!r}") from None
+            from bges.app.plot_multigoal import plot_multigoal
+
+            plot_multigoal(run_dirs[0], Path(args.output), at)
+            return 0
+        from bges.app.plot import plot_runs, results_table
+
+        plot_runs(run_dirs, Path(args.output), args.trajectories, args.metric)
+        if args.table:
+            Path(args.table).write_text(results_table(run_dirs))
+    except (UsageError, ConfigError, CheckpointError) as err:
+        return _fail("bges-plot", str(err))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(train_main())

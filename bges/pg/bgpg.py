@@ -1,0 +1,255 @@
+"""Behaviour-guided policy gradients (App. B.1, Algorithms 5 and 6): an ask/tell learner.
+
+BGPG maximises, by ``dual_steps`` (L) alternating steps per iteration,
+
+    F(θ) = L(θ) + β · WD_γ(ν, μ_θ)
+
+where L(θ) = E[A · π_θ(a|s) / π_old(a|s)] is the surrogate of :mod:`bges.pg.learner` (GAE
+advantages of π_old = π_{t−1}, normalised), μ_θ the behaviour of the policy being optimised and ν
+that of the previous ``num_prev`` policies π_{t−1}, …, π_{t−k} (the reference set, as in BGES; with
+``num_prev = 1`` exactly Alg. 5/6's π_{t−1}). β < 0 keeps the new policy's behaviour close to
+theirs (a trust region, Alg. 5's input); β > 0 pushes it away (exploration); β = 0 is plain
+surrogate ascent (β moves with ``beta_schedule``: ``constant``, or ``linear`` to 0). Each
+alternating step is an Adam ascent step (``dual_lr``) of the test
+functions λ1, λ2 on the exp-form dual (Alg. 1; gradient Lemma C.2), then an Adam step
+(``policy_lr``) of θ on −F. λ1 = φᵀp1 (ν's side), λ2 = φᵀp2 (μ_θ's side) are linear in D =
+``num_features`` random Fourier features of the RBF kernel exp(−‖x − y‖²/σ²) (σ =
+``wd_kernel_width``); p1, p2 start at 0 every iteration, as in the WD trust region of
+:mod:`bges.pg.trpo` (the states and the embeddings' frame change from one iteration to the next,
+and a start at 0 keeps the dual's value ≥ 0).
+
+Embeddings (``bgpg_embedding``):
+
+- ``"off_policy"`` (Alg. 6, the appendix's lower-variance estimator): the behaviour at a
+  state s is the pair (s, a) with a = μ(s) + σ·ε, over K = ``wd_states`` states drawn from the
+  batch (the state probing distribution: the states π_{t−1} visited, so it evolves with t;
+  0 = every state). ν holds (s, a_k(s)) for each reference policy k at those states, μ_θ the
+  pairs (s, μ_θ(s) + σ_θ·ε); the same ε for every policy (common random numbers: at θ = θ_k
+  the two sets coincide). The WD term is differentiated through the reparameterised actions.
+- ``"on_policy"`` (Alg. 5): the behaviour of a trajectory is ``embedding`` (any of the ES
+  side's maps that reads observations, actions or rewards: ``states``, ``final_state``,
+  ``reward_to_go``, ``actions``, or ``module:function``) of a piece of a stream's chunk
+  between episode ends (the batch's trajectories; length ≤ steps per stream, padded as the
+  ES embeddings pad). ν = the pieces of this batch (π_{t−1}) and of the previous num_prev − 1
+  batches, μ_θ = this batch's pieces weighted by the self-normalised importance weights
+  w_j ∝ Π_t π_θ(a_t|s_t) / π_{t−1}(a_t|s_t) of piece j: its expectation under π_θ estimated from
+  π_{t−1}'s trajectories. The gradient of the WD term then flows through w only: a
+  score-function (REINFORCE) gradient, with a baseline. Alg. 5 as printed would roll out
+  fresh trajectories of π_θ at every one of the L inner steps; the weights give the same
+  expectation from the iteration's one batch. Embeddings are standardised per iteration by
+  the pooled mean and RMS radius of μ ∪ ν, so σ and γ are in those units.
+
+Both estimators share the exp-form dual of :mod:`bges.behavior.jax_dual`, with weights.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from bges.behavior.embeddings import Trajectory, embed, get_embedding
+from bges.behavior.jax_dual import phi, wd_features
+from bges.common.schedules import make_beta_schedule
+from bges.pg.learner import PGLearner, log_prob, mlp
+from bges.pg.streams import PGAsk, PGResults
+
+__all__ = ["BGPG", "BGPG_EMBEDDINGS", "segments", "weighted_dual"]
+
+BGPG_EMBEDDINGS = ("off_policy", "on_policy")
+_EXP_CAP = 50.0
+
+
+def weighted_dual(p1, p2, phi_x, phi_y, x, y, wx, wy, gamma) -> jnp.ndarray:
+    """The exp-form dual of WD_γ between weighted point sets (Eq. 12 with β = 1):
+
+    Σ_i wx_i λ1(x_i) − Σ_j wy_j λ2(y_j) − γ Σ_ij wx_i wy_j exp((λ1(x_i) − λ2(y_j) − C_ij)/γ) + γ,
+
+    C_ij = ‖x_i − y_j‖²,
+
+    with λ1 = phi_x p1, λ2 = phi_y p2; x (n, d), y (m, d), weights summing to 1. A lower bound
+    on WD_γ for every p1, p2.
+    """
+    l1, l2 = phi_x @ p1, phi_y @ p2
+    cost = jnp.sum((x[:, None, :] - y[None, :, :]) ** 2, axis=-1)
+    expo = jnp.minimum((l1[:, None] - l2[None, :] - cost) / gamma, _EXP_CAP)
+    return wx @ l1 - wy @ l2 - gamma * (wx @ jnp.exp(expo) @ wy) + gamma
+
+
+def segments(res: PGResults, horizon: int, embedding) -> tuple[np.ndarray, np.ndarray]:
+    """The batch's trajectories: pieces of each stream's chunk between episode ends.
+
+    Returns (embeddings (M, k) float64 of ``embedding`` with horizon ``horizon`` = steps per
+    stream, piece id of every step of the batch (n,) int, in batch order).
+    """
+    embs, ids, start_id = [], [], 0
+    for c in res.chunks:
+        done = c["terminated"] | c["truncated"]
+        ends = [*np.flatnonzero(done[:-1]), done.shape[0] - 1]
+        start = 0
+        for k, end in enumerate(ends):
+            obs = np.concatenate([c["obs"][start : end + 1], c["next_obs"][end : end + 1]])
+            traj = Trajectory(
+                obs, c["actions"][start : end + 1], c["rewards"][start : end + 1],
+                np.zeros((obs.shape[0], 2)),
+            )  # fmt: skip
+            embs.append(embed(embedding, traj, horizon))
+            ids.append(np.full(end + 1 - start, start_id + k))
+            start = end + 1
+        start_id += len(ends)
+    return np.asarray(embs, dtype=np.float64), np.concatenate(ids)
+
+
+def _padded(z: np.ndarray, multiple: int = 32) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """``z`` (M, k) padded with zero rows to a multiple of ``multiple`` (so the compiled update
+    sees few distinct shapes) and the mask of its real rows."""
+    rows = -(-z.shape[0] // multiple) * multiple
+    out = np.zeros((rows, z.shape[1]))
+    out[: z.shape[0]] = z
+    mask = np.arange(rows) < z.shape[0]
+    return jnp.asarray(out, jnp.float32), jnp.asarray(mask)
+
+
+class BGPG(PGLearner):
+    """The learner of ``algo = "bgpg"``; ``cfg`` is a validated Config."""
+
+    def __init__(self, cfg, obs_dim: int, act_dim: int):
+        super().__init__(cfg, obs_dim, act_dim)
+        self.on_policy = cfg.bgpg_embedding == "on_policy"
+        if self.on_policy:
+            self.embedding = get_embedding(cfg.embedding)
+            self.piece_horizon = cfg.steps_per_iteration // cfg.num_streams
+            dummy = Trajectory(np.zeros((2, obs_dim)), np.zeros((1, act_dim)), np.zeros(1),
+                               np.zeros((2, 2)))  # fmt: skip
+            dim = embed(self.embedding, dummy, self.piece_horizon).shape[0]
+        else:
+            dim = obs_dim + act_dim
+        self.wd_w, self.wd_b = wd_features(
+            np.random.default_rng([cfg.seed, 0xB6B6]), dim, cfg.num_features, cfg.wd_kernel_width
+        )
+        # the reference set besides π_{t−1}: previous policies (off-policy) or previous
+        # batches' trajectory embeddings (on-policy), newest first
+        self.previous: list = []
+        self._dual_opt = optax.adam(cfg.dual_lr)
+        self.schedule = make_beta_schedule(cfg)  # `constant` or `linear` (β → 0)
+        self._compile_bgpg()
+
+    # -- the batch: the on-policy embeddings ---------------------------------------------
+    def batch(self, ask: PGAsk, res: PGResults):
+        batch, targets = super().batch(ask, res)
+        if self.on_policy:
+            embs, ids = segments(res, self.piece_horizon, self.embedding)
+            self._pieces = embs
+            batch = {**batch, "piece": jnp.asarray(ids)}
+        return batch, targets
+
+    # -- the update ------------------------------------------------------------------------
+    def _compile_bgpg(self) -> None:
+        cfg = self.cfg
+        w, b = jnp.asarray(self.wd_w, jnp.float32), jnp.asarray(self.wd_b, jnp.float32)
+        gamma, steps = cfg.gamma, cfg.dual_steps
+        surrogate = self.surrogate_fn
+
+        def alternate(params, opt_state, duals, batch, beta, wd_of):
+            """L alternating steps: the test functions up on the dual, then θ on −F."""
+
+            def step(carry, _):
+                params, opt_state, duals, dual_state = carry
+                grads = jax.grad(lambda d: -wd_of(params, d))(duals)
+                updates, dual_state = self._dual_opt.update(grads, dual_state, duals)
+                duals = optax.apply_updates(duals, updates)
+
+                def loss(theta):
+                    wd = wd_of(theta, duals)
+                    return -(surrogate(theta, batch) + beta * wd), wd
+
+                (_, wd), grads = jax.value_and_grad(loss, has_aux=True)(params)
+                updates, opt_state = self._pi_opt.update(grads, opt_state, params)
+                return (optax.apply_updates(params, updates), opt_state, duals, dual_state), wd
+
+            init = (params, opt_state, duals, self._dual_opt.init(duals))
+            (params, opt_state, duals, _), wds = jax.lax.scan(step, init, None, length=steps)
+            return params, opt_state, duals, wds[-1]
+
+        def off_policy_wd(theta, duals, obs_k, eps, refs):
+            """WD_γ between ν = {(s, a_k(s))} of the reference policies and μ_θ."""
+            x = jnp.concatenate(
+                [jnp.concatenate([obs_k, mlp(r, obs_k) + jnp.exp(r["log_std"]) * eps], 1)
+                 for r in refs]
+            )  # fmt: skip
+            y = jnp.concatenate([obs_k, mlp(theta, obs_k) + jnp.exp(theta["log_std"]) * eps], 1)
+            wx = jnp.full(x.shape[0], 1.0 / x.shape[0])
+            wy = jnp.full(y.shape[0], 1.0 / y.shape[0])
+            return weighted_dual(duals[0], duals[1], phi(x, w, b), phi(y, w, b), x, y, wx, wy,
+                                 gamma)  # fmt: skip
+
+        def off_policy_update(params, opt_state, duals, batch, beta, states, eps, refs):
+            obs_k = batch["obs"][states]
+            return alternate(
+                params, opt_state, duals, batch, beta,
+                lambda t, d: off_policy_wd(t, d, obs_k, eps, refs),
+            )  # fmt: skip
+
+        def piece_weights(theta, batch, y_mask):
+            """Self-normalised importance weights of the batch's pieces under π_θ (M,);
+            padding pieces (``y_mask`` False) get weight 0."""
+            log_ratio = log_prob(theta, batch["obs"], batch["act"]) - batch["logp_old"]
+            per_piece = jax.ops.segment_sum(log_ratio, batch["piece"], num_segments=y_mask.shape[0])
+            return jax.nn.softmax(jnp.where(y_mask, per_piece, -jnp.inf))
+
+        def on_policy_update(params, opt_state, duals, batch, beta, x, y, x_mask, y_mask):
+            phi_x, phi_y = phi(x, w, b), phi(y, w, b)
+            wx = x_mask / jnp.sum(x_mask)
+
+            def wd_of(theta, d):
+                wy = piece_weights(theta, batch, y_mask)
+                return weighted_dual(d[0], d[1], phi_x, phi_y, x, y, wx, wy, gamma)
+
+            return alternate(params, opt_state, duals, batch, beta, wd_of)
+
+        self._off_policy_update = jax.jit(off_policy_update)
+        self._on_policy_update = jax.jit(on_policy_update)
+        self.off_policy_wd, self.piece_weights = off_policy_wd, piece_weights
+
+    def update_policy(self, old: dict, batch: dict) -> tuple[dict, dict]:
+        cfg = self.cfg
+        duals = jnp.zeros((2, cfg.num_features), jnp.float32)  # (p1, p2) from 0
+        beta_t = self.schedule.step(self.iteration, None)
+        beta = jnp.float32(beta_t)
+        if self.on_policy:
+            refs = [self._pieces, *self.previous]
+            pooled = np.concatenate([*refs, self._pieces])
+            center = pooled.mean(0)
+            scale = np.sqrt(np.mean(np.sum((pooled - center) ** 2, axis=1))) or 1.0
+            x, x_mask = _padded((np.concatenate(refs) - center) / scale)
+            y, y_mask = _padded((self._pieces - center) / scale)
+            params, self.pi_state, _, wd = self._on_policy_update(
+                old, self.pi_state, duals, batch, beta, x, y, x_mask, y_mask
+            )
+            self.previous = [self._pieces, *self.previous][: cfg.num_prev - 1]
+        else:
+            n = batch["obs"].shape[0]
+            k = n if cfg.wd_states in (0, n) else min(cfg.wd_states, n)
+            states = np.arange(n) if k == n else np.sort(self.rng.choice(n, size=k, replace=False))
+            eps = jnp.asarray(self.rng.standard_normal((k, batch["act"].shape[1])), jnp.float32)
+            refs = [old, *[{n_: jnp.asarray(v, jnp.float32) for n_, v in p.items()}
+                           for p in self.previous]]  # fmt: skip
+            params, self.pi_state, _, wd = self._off_policy_update(
+                old, self.pi_state, duals, batch, beta, jnp.asarray(states), eps, refs
+            )
+            snapshot = {n_: np.asarray(v, np.float64) for n_, v in old.items()}
+            self.previous = [snapshot, *self.previous][: cfg.num_prev - 1]
+        return params, {"wd": float(wd), "beta": beta_t}
+
+    # -- checkpoint state --------------------------------------------------------------------
+    def extra_state(self) -> dict:
+        return {"previous": list(self.previous)}
+
+    def load_extra_state(self, state: dict) -> None:
+        if self.on_policy:
+            self.previous = [np.asarray(p, np.float64) for p in state["previous"]]
+        else:
+            self.previous = [
+                {k: np.asarray(v, np.float64) for k, v in p.items()} for p in state["previous"]
+            ]

@@ -1,0 +1,342 @@
+"""What the policy-gradient learners share (JAX on the master; :mod:`bges.pg.trpo`,
+:mod:`bges.pg.ppo`, :mod:`bges.pg.bgpg` build on it).
+
+:class:`PGLearner` is the ask/tell skeleton: ``ask`` freezes the observation statistics and
+hands the Gaussian policy and the rollout streams' states to the workers; ``tell`` builds the
+batch (values, GAE advantages with γ = ``discount`` and λ = ``gae_lambda``, normalised), calls
+the subclass's :meth:`~PGLearner.update_policy`, fits the value network (``vf_epochs`` epochs
+of minibatch Adam at ``vf_lr``) and reports an :class:`~bges.common.records.IterationResult`. The
+networks are tanh MLPs: the policy's mean (:mod:`bges.pg.gaussian`, same parameters as NumPy
+arrays on the workers) with a state-independent log-std, and a separate value network.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from bges.common.records import IterationResult
+from bges.common.running_stat import RunningStat
+from bges.pg.gaussian import init_params
+from bges.pg.streams import PGAsk, PGResults, StreamState
+
+__all__ = ["PGLearner", "gae", "gaussian_kl", "log_prob", "mlp", "value"]
+
+LOG_2PI = math.log(2.0 * math.pi)
+
+
+# -- networks (JAX) -------------------------------------------------------------------------
+
+
+def mlp(params: dict, x: jnp.ndarray, activation: str = "tanh") -> jnp.ndarray:
+    """The MLP of :mod:`bges.pg.gaussian` (``w_k`` (in, out), ``b_k``; tanh or ReLU hidden
+    units), in JAX."""
+    last = sum(1 for k in params if k.startswith("w")) - 1
+    act = jnp.tanh if activation == "tanh" else jax.nn.relu
+    h = x
+    for k in range(last):
+        h = act(h @ params[f"w{k}"] + params[f"b{k}"])
+    return h @ params[f"w{last}"] + params[f"b{last}"]
+
+
+def log_prob(
+    params: dict, obs: jnp.ndarray, act: jnp.ndarray, activation: str = "tanh"
+) -> jnp.ndarray:
+    """log π_θ(a | s) of the Gaussian policy, (n,)."""
+    log_std = params["log_std"]
+    z = (act - mlp(params, obs, activation)) * jnp.exp(-log_std)
+    return -0.5 * jnp.sum(z * z + 2.0 * log_std + LOG_2PI, axis=-1)
+
+
+def gaussian_kl(old_mean, old_log_std, new_mean, new_log_std) -> jnp.ndarray:
+    """KL(N_old ‖ N_new) per row, diagonal Gaussians."""
+    var_old, var_new = jnp.exp(2 * old_log_std), jnp.exp(2 * new_log_std)
+    return jnp.sum(
+        new_log_std - old_log_std + (var_old + (old_mean - new_mean) ** 2) / (2 * var_new) - 0.5,
+        axis=-1,
+    )
+
+
+def value(vparams: dict, obs: jnp.ndarray) -> jnp.ndarray:
+    """V(s), (n,)."""
+    return mlp(vparams, obs)[..., 0]
+
+
+def to_jax(tree: dict) -> dict:
+    """A dict of arrays as float32 JAX arrays, in its key order (cast by NumPy, moved in one
+    transfer)."""
+    leaves = jax.device_put([np.asarray(v, dtype=np.float32) for v in tree.values()])
+    return dict(zip(tree, leaves, strict=True))
+
+
+def to_numpy(tree: dict) -> dict:
+    return {k: np.asarray(v, dtype=np.float64) for k, v in tree.items()}
+
+
+def gae(chunk: dict, values, next_values, discount: float, lam: float, rewards=None) -> np.ndarray:
+    """GAE advantages of one stream's contiguous chunk (T,); the chunk's last step and every
+    truncated step bootstrap with V(s'), a terminated one does not. ``rewards`` replaces the
+    chunk's own (e.g. scaled ones)."""
+    rewards = chunk["rewards"] if rewards is None else rewards
+    term = chunk["terminated"]
+    done = term | chunk["truncated"]
+    delta = rewards + discount * next_values * (~term) - values
+    adv = np.zeros_like(delta)
+    running = 0.0
+    for t in range(delta.shape[0] - 1, -1, -1):
+        running = delta[t] + discount * lam * running * (0.0 if done[t] else 1.0)
+        adv[t] = running
+    return adv
+
+
+def restore_tree(template, leaves: list) -> object:
+    """An optax state of ``template``'s structure from its saved leaves."""
+    treedef = jax.tree_util.tree_structure(template)
+    old = jax.tree_util.tree_leaves(template)
+    arrays = [jnp.asarray(np.asarray(x), dtype=o.dtype) for x, o in zip(leaves, old, strict=True)]
+    return jax.tree_util.tree_unflatten(treedef, arrays)
+
+
+# -- the learner skeleton -------------------------------------------------------------------
+
+
+class PGLearner:
+    """Ask/tell skeleton of a policy-gradient learner; ``cfg`` is a validated Config.
+
+    Subclasses implement :meth:`update_policy`; they may add state through
+    :meth:`extra_state` / :meth:`load_extra_state`.
+    """
+
+    def __init__(self, cfg, obs_dim: int, act_dim: int):
+        self.cfg = cfg
+        self.obs_dim, self.act_dim = obs_dim, act_dim
+        init = np.random.default_rng([cfg.seed, 0x7E7A])
+        ortho = cfg.policy_init == "orthogonal"
+        self.policy = init_params(
+            init, obs_dim, act_dim, cfg.hidden_sizes, out_scale=0.01, orthogonal=ortho
+        )
+        vparams = init_params(init, obs_dim, 1, cfg.hidden_sizes, out_scale=1.0, orthogonal=ortho)
+        vparams.pop("log_std")
+        self.value = vparams
+        self._vf_opt = optax.adam(cfg.vf_lr)
+        self._pi_opt = optax.adam(cfg.policy_lr)
+        self.vf_state = self._vf_opt.init(to_jax(self.value))
+        self.pi_state = self._pi_opt.init(to_jax(self.policy))
+        self.obs_stat = RunningStat.zeros(obs_dim)
+        self.streams: list[dict | None] = [None] * cfg.num_streams
+        self.rng = np.random.default_rng(cfg.seed)
+        self.iteration = 0
+        self.timesteps_total = 0
+        self._compile_common()
+
+    # -- ask ---------------------------------------------------------------------------------
+    def normalization(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.obs_stat.normalization(self.cfg.obs_norm)
+
+    def ask(self) -> PGAsk:
+        cfg = self.cfg
+        seeds = self.rng.integers(0, 2**31 - 1, size=cfg.num_streams + cfg.eval_episodes)
+        n = self.iteration + 1
+        evaluate = n % cfg.eval_every == 0 or n == cfg.iterations
+        mean, std = self.normalization()
+        return PGAsk(
+            iteration=self.iteration,
+            policy={k: v.copy() for k, v in self.policy.items()},
+            obs_mean=mean,
+            obs_std=std,
+            steps=cfg.steps_per_iteration // cfg.num_streams,
+            streams=list(self.streams),
+            noise_seeds=seeds[: cfg.num_streams],
+            eval_seeds=seeds[cfg.num_streams :] if evaluate else seeds[:0],
+            run_seed=cfg.seed,
+            obs_clip=cfg.obs_clip or None,
+            return_discount=self.return_discount,
+        )
+
+    #: the discount of the running return the rewards are scaled by (None: no scaling)
+    return_discount: float | None = None
+
+    def scaled_rewards(self, res: PGResults) -> list[np.ndarray]:
+        """Each chunk's rewards as the advantages see them (the learners' own by default)."""
+        return [c["rewards"] for c in res.chunks]
+
+    # -- tell --------------------------------------------------------------------------------
+    def batch(self, ask: PGAsk, res: PGResults) -> tuple[dict, np.ndarray]:
+        """The update's batch as JAX arrays (``obs`` normalised, ``act``, ``adv`` normalised,
+        ``logp_old``, ``mean_old``, ``values``, ``returns``) and the value targets (n,)."""
+        cfg = self.cfg
+
+        def norm(o):
+            z = (o - ask.obs_mean) / ask.obs_std
+            return z if ask.obs_clip is None else np.clip(z, -ask.obs_clip, ask.obs_clip)
+
+        obs = norm(np.concatenate([c["obs"] for c in res.chunks])).astype(np.float32)
+        next_obs = norm(np.concatenate([c["next_obs"] for c in res.chunks])).astype(np.float32)
+        actions = np.concatenate([c["actions"] for c in res.chunks]).astype(np.float32)
+        n = obs.shape[0]
+        both = self._value(to_jax(self.value), np.concatenate([obs, next_obs]))
+        values, next_values = np.split(np.asarray(both, np.float64), [n])
+        adv, start = [], 0
+        for c, rewards in zip(res.chunks, self.scaled_rewards(res), strict=True):
+            end = start + rewards.shape[0]
+            v, v_next = values[start:end], next_values[start:end]
+            adv.append(gae(c, v, v_next, cfg.discount, cfg.gae_lambda, rewards))
+            start = end
+        adv = np.concatenate(adv)
+        targets = adv + values
+        adv_n = (adv - adv.mean()) / (adv.std() + 1e-8)
+        f32 = np.float32
+        batch = to_jax(
+            {
+                "obs": obs,
+                "act": actions,
+                "adv": adv_n.astype(f32),
+                "adv_raw": adv.astype(f32),
+                "values": values.astype(f32),
+                "returns": targets.astype(f32),
+            }
+        )
+        batch["logp_old"], batch["mean_old"] = self._old_policy(
+            to_jax(self.policy), batch["obs"], batch["act"]
+        )
+        return batch, targets
+
+    def update_policy(self, old: dict, batch: dict) -> tuple[dict, dict]:
+        """The new policy parameters and the metrics the update adds (IterationResult
+        fields such as ``wd``, ``line_search_step``)."""
+        raise NotImplementedError
+
+    def fit_value(self, batch: dict) -> float:
+        """Minibatch Adam on the value network's squared error; its MSE afterwards."""
+        cfg = self.cfg
+        obs, targets = batch["obs"], batch["returns"]
+        n, size = obs.shape[0], cfg.vf_batch_size
+        per_epoch = n // size
+        batches = np.concatenate(
+            [
+                self.rng.permutation(n)[: per_epoch * size].reshape(per_epoch, size)
+                for _ in range(cfg.vf_epochs)
+            ]
+        )
+        vparams, self.vf_state = self._vf_fit(
+            to_jax(self.value), self.vf_state, obs, targets, jnp.asarray(batches)
+        )
+        self.value = to_numpy(vparams)
+        return float(self._vf_loss(vparams, obs, targets))
+
+    def tell(self, ask: PGAsk, res: PGResults) -> IterationResult:
+        if ask.iteration != self.iteration:
+            raise ValueError(f"results are for iteration {ask.iteration}, not {self.iteration}")
+        batch, _ = self.batch(ask, res)
+        old = to_jax(self.policy)
+        new, info = self.update_policy(old, batch)
+        stats = {
+            "kl": float(self._mean_kl(new, old["log_std"], batch)),
+            "policy_loss": -float(self._surrogate(new, batch)),
+            "entropy": float(jnp.sum(new["log_std"] + 0.5 * (LOG_2PI + 1.0))),
+        }
+        self.policy = to_numpy(new)
+        value_loss = info.pop("value_loss", None)
+        if value_loss is None:
+            value_loss = self.fit_value(batch)
+        for c in res.chunks:  # observation statistics, in stream order
+            self.obs_stat = self.obs_stat.merge(RunningStat.from_array(c["obs_stat"]))
+        self.streams = [c["state"] for c in res.chunks]
+        steps = int(batch["obs"].shape[0] + res.eval_lengths.sum())
+        self.timesteps_total += steps
+        self.iteration += 1
+        episodes = np.concatenate([c["episode_returns"] for c in res.chunks])
+        return IterationResult(
+            iteration=ask.iteration + 1,
+            timesteps_total=self.timesteps_total,
+            timesteps=steps,
+            eval_return=float(np.mean(res.eval_returns)) if res.eval_returns.size else None,
+            reward_mean=float(episodes.mean()) if episodes.size else float("nan"),
+            reward_max=float(episodes.max()) if episodes.size else float("nan"),
+            value_loss=value_loss,
+            **stats,
+            **info,
+        )
+
+    # -- compiled pieces shared by the learners ----------------------------------------------
+    def _compile_common(self) -> None:
+        self._value = jax.jit(value)
+        self._logp = jax.jit(log_prob)
+        # log π_old(a|s) and the old policy's mean action, at once
+        self._old_policy = jax.jit(lambda p, o, a: (log_prob(p, o, a), mlp(p, o)))
+
+        def surrogate(params, batch):
+            ratio = jnp.exp(log_prob(params, batch["obs"], batch["act"]) - batch["logp_old"])
+            return jnp.mean(ratio * batch["adv"])
+
+        def mean_kl(params, old_log_std, batch):
+            return jnp.mean(
+                gaussian_kl(
+                    batch["mean_old"], old_log_std, mlp(params, batch["obs"]), params["log_std"]
+                )
+            )
+
+        self.surrogate_fn, self.mean_kl_fn = surrogate, mean_kl
+        self._surrogate = jax.jit(surrogate)
+        self._mean_kl = jax.jit(mean_kl)
+
+        def vf_fit(vparams, opt_state, obs, targets, batches):
+            """Minibatch Adam on the squared error; ``batches`` (k, size) row indices."""
+
+            def step(carry, idx):
+                vparams, opt_state = carry
+                grads = jax.grad(lambda v: jnp.mean((value(v, obs[idx]) - targets[idx]) ** 2))(
+                    vparams
+                )
+                updates, opt_state = self._vf_opt.update(grads, opt_state, vparams)
+                return (optax.apply_updates(vparams, updates), opt_state), None
+
+            (vparams, opt_state), _ = jax.lax.scan(step, (vparams, opt_state), batches)
+            return vparams, opt_state
+
+        self._vf_fit = jax.jit(vf_fit)
+        self._vf_loss = jax.jit(lambda v, o, t: jnp.mean((value(v, o) - t) ** 2))
+
+    # -- checkpoint state --------------------------------------------------------------------
+    def extra_state(self) -> dict:
+        return {}
+
+    def load_extra_state(self, state: dict) -> None:
+        pass
+
+    def state_dict(self) -> dict:
+        return {
+            "policy": {k: v.copy() for k, v in self.policy.items()},
+            "value": {k: v.copy() for k, v in self.value.items()},
+            "vf_opt": [np.asarray(x) for x in jax.tree_util.tree_leaves(self.vf_state)],
+            "pi_opt": [np.asarray(x) for x in jax.tree_util.tree_leaves(self.pi_state)],
+            "obs_stat": self.obs_stat.to_array(),
+            "streams": [None if s is None else dict(s) for s in self.streams],
+            "rng": self.rng.bit_generator.state,
+            "iteration": self.iteration,
+            "timesteps_total": self.timesteps_total,
+            **self.extra_state(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.policy = {k: np.asarray(v, np.float64) for k, v in state["policy"].items()}
+        self.value = {k: np.asarray(v, np.float64) for k, v in state["value"].items()}
+        self.vf_state = restore_tree(self.vf_state, state["vf_opt"])
+        self.pi_state = restore_tree(self.pi_state, state["pi_opt"])
+        self.obs_stat = RunningStat.from_array(np.asarray(state["obs_stat"]))
+        self.streams = [
+            None if s is None else StreamState.from_dict(s).to_dict() for s in state["streams"]
+        ]
+        self.rng.bit_generator.state = state["rng"]
+        self.iteration = int(state["iteration"])
+        self.timesteps_total = int(state["timesteps_total"])
+        self.load_extra_state(state)
+
+    @property
+    def theta(self) -> np.ndarray:
+        """The policy's parameters as one flat vector."""
+        return np.concatenate([v.ravel() for v in self.policy.values()])

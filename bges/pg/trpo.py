@@ -1,0 +1,308 @@
+"""TRPO with no, KL and Wasserstein trust regions (App. B.1, Fig. 8): an ask/tell learner.
+
+Gradients by JAX, optimisers by optax, on the master only; rollout workers run the policy in
+NumPy (:mod:`bges.pg.gaussian`, :mod:`bges.pg.streams`). One iteration::
+
+    ask = learner.ask()          # the policy, frozen observation statistics, stream states
+    results = ...                # workers: steps_per_iteration timesteps in num_streams
+                                 # chunks, and the mean-action eval episodes
+    result = learner.tell(ask, results)
+
+``tell`` computes values and GAE advantages (γ = ``discount``, λ = ``gae_lambda``;
+advantages normalised), updates the policy by the trust region, then fits the value network
+(``vf_epochs`` epochs of minibatch Adam at ``vf_lr``). The surrogate is
+L(θ) = E[A · π_θ(a|s) / π_old(a|s)] over the batch.
+
+- ``trust_region = "kl"`` — TRPO as in the reference implementation the appendix used: the
+  natural gradient by ``cg_iters`` conjugate-gradient steps on Fisher-vector products (the
+  Hessian of the mean KL(π_old ‖ π_θ), plus ``cg_damping``), scaled to KL = ``max_kl``, and a
+  backtracking line search of ``line_search_steps`` halvings that rejects a step whose KL
+  exceeds 1.5 · ``max_kl`` or that does not improve the surrogate (then θ stays).
+- ``trust_region = "wd"`` — the appendix's dual form: maximise L(θ) − β·WD_γ(π_old, π_θ) by
+  T = ``dual_steps`` alternating steps: an Adam ascent step (rate ``dual_lr``; the gradient
+  is Lemma C.2's) of the test functions, then an Adam step (``policy_lr``) of θ. The
+  behaviour of a policy at a state s is its action distribution there, embedded by
+  ``wd_action_samples`` actions
+  (the concatenation-of-actions embedding: a = μ_old(s) + σ_old·ε for the old policy and
+  a = μ_θ(s) + σ_θ·ε for π_θ, with the same ε drawn once per iteration — common random
+  numbers, so the two embeddings coincide at θ = θ_old — and the WD term differentiated
+  through these reparameterised actions). Each state
+  has its own test functions λ1, λ2 (coefficients p1[s], p2[s] ∈ R^D on D = ``num_features``
+  random features of the RBF kernel exp(−‖x − y‖²/σ²), σ = ``wd_kernel_width``: frequencies
+  N(0, 2/σ²)), and the per-state duals (Eq. 12, cost ‖x − y‖²) are **averaged over the
+  batch's states**: WD = (1/S) Σ_s WD_γ(π_old(·|s), π_θ(·|s)), all states at once as
+  batched matrix products. The test functions start at 0 every iteration (the states change).
+  With ``wd_states = K`` > 0 the WD term compares the policies on K states drawn from the
+  batch each iteration (an unbiased estimate of the average; the surrogate keeps every
+  state), which divides its cost by S / K.
+- ``trust_region = "none"`` — the same T Adam steps on L(θ) alone.
+
+Metrics (:class:`bges.common.records.IterationResult`): ``kl`` (mean KL(π_old ‖ π_new) over the
+batch), ``wd`` (the aggregated WD estimate after the update; trust region ``wd`` only),
+``policy_loss`` (−L at the new θ), ``value_loss`` (mean squared error of the value network
+after its fit), ``entropy`` (of the new policy, per state), ``reward_mean`` (mean return of the
+episodes that ended in the batch), ``eval_return`` (the mean-action policy's return, every
+``eval_every`` iterations).
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from jax.flatten_util import ravel_pytree
+
+from bges.behavior.jax_dual import dual_from_features, phi, wd_features
+from bges.pg.learner import PGLearner, mlp, to_jax
+from bges.pg.trust_regions import TRUST_REGIONS
+
+__all__ = ["TRPO", "TRUST_REGIONS"]
+
+_CG_RESIDUAL = 1e-5  # CG stops early once ‖r‖ is below this (‖r‖² < 1e-10)
+
+
+class TRPO(PGLearner):
+    """The learner of ``algo = "trpo"``; ``cfg`` is a validated Config.
+
+    Args:
+        cfg: run config (``trust_region``, ``steps_per_iteration``, ``num_streams``, …).
+        obs_dim, act_dim: the env's observation and action sizes.
+    """
+
+    def __init__(self, cfg, obs_dim: int, act_dim: int):
+        super().__init__(cfg, obs_dim, act_dim)
+        self.wd_w, self.wd_b = wd_features(
+            np.random.default_rng([cfg.seed, 0xD0A1]),
+            act_dim,
+            cfg.num_features,
+            cfg.wd_kernel_width,
+        )
+        self._dual_opt = optax.adam(cfg.dual_lr)
+        self._compile()
+
+    def _compile(self) -> None:
+        cfg = self.cfg
+        surrogate, mean_kl = self.surrogate_fn, self.mean_kl_fn
+
+        # the natural-gradient step works on the flat parameter vector
+        _, unravel = ravel_pytree(to_jax(self.policy))
+        self._unravel = unravel
+
+        def flat_surrogate(flat, batch):
+            return surrogate(unravel(flat), batch)
+
+        def flat_kl(flat, old_log_std, batch):
+            return mean_kl(unravel(flat), old_log_std, batch)
+
+        def natural_step(flat0, old_log_std, batch):
+            """TRPO's step, compiled whole: the natural gradient F⁻¹g by CG on Fisher-vector
+            products (F = ∇² KL(π_old ‖ π_θ) at θ_old, plus damping), scaled to KL =
+            max_kl, then every halving of the line search at once; the first that keeps KL
+            within 1.5 · max_kl and improves the surrogate wins. Returns (θ (flat), its
+            halving k, or −1 and θ_old when none passes)."""
+            g = jax.grad(flat_surrogate)(flat0, batch)
+            _, hessian_vector = jax.linearize(
+                jax.grad(lambda f: flat_kl(f, old_log_std, batch)), flat0
+            )
+
+            def fisher_vector(v):
+                return hessian_vector(v) + cfg.cg_damping * v
+
+            step, _ = jax.scipy.sparse.linalg.cg(
+                fisher_vector, g, tol=0.0, atol=_CG_RESIDUAL, maxiter=cfg.cg_iters
+            )
+            shs = 0.5 * step @ fisher_vector(step)
+            full = step * jnp.sqrt(cfg.max_kl / jnp.where(shs > 0, shs, 1.0))
+            halvings = 0.5 ** jnp.arange(cfg.line_search_steps, dtype=flat0.dtype)
+            candidates = flat0 + halvings[:, None] * full
+            kls = jax.vmap(flat_kl, (0, None, None))(candidates, old_log_std, batch)
+            gains = jax.vmap(flat_surrogate, (0, None))(candidates, batch)
+            passes = (kls <= 1.5 * cfg.max_kl) & (gains > flat_surrogate(flat0, batch))
+            passes = passes & (shs > 0)  # a NaN or non-positive curvature: no step
+            k = jnp.argmax(passes)
+            found = jnp.any(passes)
+            return jnp.where(found, candidates[k], flat0), jnp.where(found, k, -1)
+
+        self._flat_surrogate = jax.jit(flat_surrogate)
+        self._natural_step = jax.jit(natural_step)
+
+        w, b = jnp.asarray(self.wd_w, jnp.float32), jnp.asarray(self.wd_b, jnp.float32)
+        gamma, beta, steps = cfg.gamma, cfg.beta, cfg.dual_steps
+
+        def wd_update(params, opt_state, batch, eps, states):
+            """T alternating steps (Alg. 1 / B.1): the test functions up by Adam on the
+            per-state duals (their gradient is Lemma C.2's), then θ by its own Adam step.
+            ``states`` (K,) are the rows whose behaviour the WD term compares."""
+            obs_k = batch["obs"][states]
+            x = batch["mean_old"][states][:, None, :] + jnp.exp(batch["log_std_old"]) * eps
+            phi_x = phi(x, w, b)  # the old policy's samples are fixed within the iteration
+
+            def wd_of(theta, duals):
+                y = mlp(theta, obs_k)[:, None, :] + jnp.exp(theta["log_std"]) * eps
+                return dual_from_features(duals[0], duals[1], phi_x, x, y, w, b, gamma)
+
+            def step(carry, _):
+                params, opt_state, duals, dual_state = carry
+                for _ in range(cfg.ao_steps):  # T test-function steps per policy step
+                    grads = jax.grad(lambda d: -jnp.sum(wd_of(params, d)))(duals)
+                    updates, dual_state = self._dual_opt.update(grads, dual_state, duals)
+                    duals = optax.apply_updates(duals, updates)
+
+                def loss(theta):
+                    wd = jnp.mean(wd_of(theta, duals))
+                    return -(surrogate(theta, batch) - beta * wd), wd
+
+                (_, wd), grads = jax.value_and_grad(loss, has_aux=True)(params)
+                updates, opt_state = self._pi_opt.update(grads, opt_state, params)
+                return (optax.apply_updates(params, updates), opt_state, duals, dual_state), wd
+
+            zeros = jnp.zeros((x.shape[0], w.shape[1]), x.dtype)
+            duals = (zeros, zeros)  # (p1, p2) per state, from 0 every iteration
+            init = (params, opt_state, duals, self._dual_opt.init(duals))
+            (params, opt_state, duals, _), wds = jax.lax.scan(step, init, None, length=steps)
+            return params, opt_state, wds[-1], duals
+
+        def ao_wd(theta, duals, batch, eps, states):
+            """The aggregated dual at given test functions (the AO line search's WD)."""
+            obs_k = batch["obs"][states]
+            x = batch["mean_old"][states][:, None, :] + jnp.exp(batch["log_std_old"]) * eps
+            y = mlp(theta, obs_k)[:, None, :] + jnp.exp(theta["log_std"]) * eps
+            return jnp.mean(dual_from_features(duals[0], duals[1], phi(x, w, b), x, y, w, b,
+                                               gamma))  # fmt: skip
+
+        def particles_of(theta, batch, eps, states):
+            return mlp(theta, batch["obs"][states])[:, None, :] + jnp.exp(theta["log_std"]) * eps
+
+        def particle_wd(theta, batch, eps, states):
+            """Mean over states of WD_γ(π_old, π_θ) by Sinkhorn on the particles."""
+            x = batch["mean_old"][states][:, None, :] + jnp.exp(batch["log_std_old"]) * eps
+            return jnp.mean(sinkhorn(x, particles_of(theta, batch, eps, states), gamma,
+                                     cfg.sinkhorn_iters)[1])  # fmt: skip
+
+        def particle_update(params, opt_state, batch, eps, states):
+            """``dual_steps`` policy steps on L − β·WD_γ, the WD's gradient by the particle
+            approximation (Zhang et al. 2018): M particles per state, the transport plan of
+            each state's entropic OT by Sinkhorn, the envelope gradient ∂WD/∂y_j =
+            2 Σ_i π_ij (y_j − x_i) smoothed by an RBF kernel whose width is the particles'
+            mean distance, pulled back to θ through the reparameterised particles."""
+            x = batch["mean_old"][states][:, None, :] + jnp.exp(batch["log_std_old"]) * eps
+
+            def step(carry, _):
+                params, opt_state = carry
+                y, pullback = jax.vjp(lambda t: particles_of(t, batch, eps, states), params)
+                plan, wd = sinkhorn(x, y, gamma, cfg.sinkhorn_iters)
+                force = 2.0 * (y * plan.sum(1)[..., None] - jnp.einsum("kij,kia->kja", plan, x))
+                (g_wd,) = pullback(rkhs_smooth(y, force) / y.shape[0])
+                g_sur = jax.grad(surrogate)(params, batch)
+                grads = jax.tree_util.tree_map(lambda s_, w_: -(s_ - beta * w_), g_sur, g_wd)
+                updates, opt_state = self._pi_opt.update(grads, opt_state, params)
+                return (optax.apply_updates(params, updates), opt_state), jnp.mean(wd)
+
+            (params, opt_state), wds = jax.lax.scan(step, (params, opt_state), None, length=steps)
+            return params, opt_state, wds[-1]
+
+        def adam_update(params, opt_state, batch):
+            def step(carry, _):
+                params, opt_state = carry
+                grads = jax.grad(lambda t: -surrogate(t, batch))(params)
+                updates, opt_state = self._pi_opt.update(grads, opt_state, params)
+                return (optax.apply_updates(params, updates), opt_state), None
+
+            (params, opt_state), _ = jax.lax.scan(step, (params, opt_state), None, length=steps)
+            return params, opt_state
+
+        self._wd_update = jax.jit(wd_update)
+        self._adam_update = jax.jit(adam_update)
+        self._particle_update = jax.jit(particle_update)
+        self._ao_wd = jax.jit(ao_wd)
+        self._particle_wd = jax.jit(particle_wd)
+
+    def update_policy(self, old: dict, batch: dict) -> tuple[dict, dict]:
+        cfg = self.cfg
+        if cfg.trust_region == "kl":
+            flat, k = self._natural_step(ravel_pytree(old)[0], old["log_std"], batch)
+            return self._unravel(flat), {"line_search_step": int(k)}
+        if cfg.trust_region == "none":
+            params, self.pi_state = self._adam_update(old, self.pi_state, batch)
+            return params, {}
+        batch = {**batch, "log_std_old": old["log_std"]}
+        n = batch["obs"].shape[0]
+        k = n if cfg.wd_states in (0, n) else min(cfg.wd_states, n)
+        states = np.arange(n) if k == n else np.sort(self.rng.choice(n, size=k, replace=False))
+        # the embedding's actions: one draw of ε per iteration, shared by π_old and π_θ
+        shape = (k, cfg.wd_action_samples, batch["act"].shape[1])
+        eps = jnp.asarray(self.rng.standard_normal(shape), jnp.float32)
+        states = jnp.asarray(states)
+        if cfg.trust_region == "wd_particles":
+            params, self.pi_state, wd = self._particle_update(
+                old, self.pi_state, batch, eps, states
+            )
+
+            def wd_at(theta):
+                return float(self._particle_wd(theta, batch, eps, states))
+        else:
+            params, self.pi_state, wd, duals = self._wd_update(
+                old, self.pi_state, batch, eps, states
+            )
+
+            def wd_at(theta):
+                return float(self._ao_wd(theta, duals, batch, eps, states))
+
+        info = {"wd": float(wd), "beta": cfg.beta}
+        if cfg.max_wd > 0:
+            params, info["line_search_step"] = self._wd_line_search(old, params, batch, wd_at)
+        return params, info
+
+    def _wd_line_search(self, old: dict, new: dict, batch: dict, wd_at) -> tuple[dict, int]:
+        """Halve θ_new − θ_old until the surrogate improves on θ_old and WD_γ(π_old, π_θ) −
+        WD_γ(π_old, π_old) ≤ ``max_wd`` (WD by the update's own estimator); θ_old if no
+        halving passes (step −1)."""
+        cfg = self.cfg
+        flat0, _ = ravel_pytree(old)
+        delta = ravel_pytree(new)[0] - flat0
+        base, floor = float(self._flat_surrogate(flat0, batch)), wd_at(old)
+        for k in range(cfg.line_search_steps):
+            candidate = self._unravel(flat0 + (0.5**k) * delta)
+            if (
+                float(self._surrogate(candidate, batch)) > base
+                and wd_at(candidate) - floor <= cfg.max_wd
+            ):
+                return candidate, k
+        return old, -1
+
+
+def sinkhorn(x: jnp.ndarray, y: jnp.ndarray, gamma: float, iters: int):
+    """Entropic OT between the particle sets of every state, in the log domain.
+
+    ``x``, ``y`` (S, M, a) with uniform weights, cost ‖x − y‖². Returns the plans (S, M, M)
+    after ``iters`` Sinkhorn iterations and WD_γ = ⟨π, C⟩ + γ KL(π ‖ μ⊗ν) per state (S,).
+    """
+    cost = jnp.sum((x[:, :, None, :] - y[:, None, :, :]) ** 2, axis=-1)
+    log_w = -math.log(x.shape[1])
+
+    def body(_, fg):
+        f, g = fg
+        f = -gamma * jax.nn.logsumexp((g[:, None, :] - cost) / gamma + log_w, axis=2)
+        g = -gamma * jax.nn.logsumexp((f[:, :, None] - cost) / gamma + log_w, axis=1)
+        return f, g
+
+    zeros = jnp.zeros(x.shape[:2], x.dtype)
+    f, g = jax.lax.fori_loop(0, iters, body, (zeros, zeros))
+    log_plan = (f[:, :, None] + g[:, None, :] - cost) / gamma + 2 * log_w
+    plan = jnp.exp(log_plan)
+    value = jnp.sum(plan * cost, axis=(1, 2)) + gamma * jnp.sum(plan * (log_plan - 2 * log_w),
+                                                                axis=(1, 2))  # fmt: skip
+    return plan, value
+
+
+def rkhs_smooth(y: jnp.ndarray, force: jnp.ndarray) -> jnp.ndarray:
+    """Kernel-average each state's per-particle gradients (S, M, a) with the RBF kernel
+    exp(−‖y_j − y_k‖²/h²), h = the mean distance between that state's particles."""
+    d2 = jnp.sum((y[:, :, None, :] - y[:, None, :, :]) ** 2, axis=-1)
+    m = y.shape[1]
+    h2 = (jnp.sum(jnp.sqrt(d2 + 1e-12), axis=(1, 2)) / (m * (m - 1))) ** 2 + 1e-12
+    kernel = jnp.exp(-d2 / h2[:, None, None])
+    return jnp.einsum("sjk,ska->sja", kernel, force) / jnp.sum(kernel, axis=2)[..., None]

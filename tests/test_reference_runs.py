@@ -1,0 +1,97 @@
+"""Short ES, TRPO, BGPG and repulsion runs give, bit for bit, the metrics the code gave
+before the layout and protocol changes of issue 29 (reference rows in ``reference_runs.json``).
+
+Every column of the algorithm's record (:class:`bges.common.records.IterationResult`) is compared
+exactly; the service's timings are not. ``python tests/test_reference_runs.py`` rewrites the
+reference file — only for a change that is meant to change results.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import sys
+import tempfile
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+
+REFERENCE = Path(__file__).resolve().parent / "reference_runs.json"
+
+# name: (shipped config, --set overrides); each a few seconds on 2 workers
+RUNS = {
+    "bges": (
+        "swimmer",
+        [
+            "iterations=3", "num_perturbations=8", "horizon=60", "num_features=50",
+            "dual_steps=20", "noise_size=200000", "num_workers=2",
+        ],
+    ),
+    "trpo-wd": (
+        "hopper-trpo",
+        [
+            "iterations=2", "trust_region=wd", "steps_per_iteration=256", "num_streams=4",
+            "eval_every=1", "wd_states=32", "dual_steps=10", "num_workers=2",
+        ],
+    ),
+    "bgpg": (
+        "hopper-bgpg",
+        [
+            "iterations=2", "steps_per_iteration=256", "num_streams=4", "eval_every=1",
+            "wd_states=32", "dual_steps=10", "num_workers=2",
+        ],
+    ),
+    "repulsion": (
+        "multigoal",
+        ["iterations=2", "steps_per_iteration=300", "num_streams=2", "num_workers=2"],
+    ),
+}  # fmt: skip
+
+
+def _algorithm_columns() -> list[str]:
+    from bges.common.records import IterationResult
+
+    return [f.name for f in dataclasses.fields(IterationResult)]
+
+
+def run_rows(name: str, out: Path) -> list[dict]:
+    """The algorithm's columns of a fresh run ``name`` of :data:`RUNS`, one dict a row."""
+    from bges.config import build_config
+    from workers.driver import train
+
+    config, sets = RUNS[name]
+    train(build_config(config, sets), out / name, progress=False)
+    table = pq.read_table(out / name / "metrics.parquet")
+    return table.select(_algorithm_columns()).to_pylist()
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return a == b and type(a) is type(b)
+
+
+@pytest.mark.service
+@pytest.mark.parametrize("name", sorted(RUNS))
+def test_a_short_run_has_the_reference_metrics_bit_for_bit(ray_session, tmp_path, name):
+    expected = json.loads(REFERENCE.read_text())[name]
+    rows = run_rows(name, tmp_path)
+    assert len(rows) == len(expected)
+    for got, want in zip(rows, expected, strict=True):
+        diff = {k: (got[k], want[k]) for k in want if not _same(got[k], want[k])}
+        assert not diff, f"{name} iteration {want['iteration']}: {diff}"
+
+
+if __name__ == "__main__":  # regenerate the reference rows (with the code they describe)
+    import ray
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+    from workers.driver import LOOPBACK_NODE_IP
+
+    ray.init(num_cpus=2, include_dashboard=False, _node_ip_address=LOOPBACK_NODE_IP)
+    with tempfile.TemporaryDirectory() as tmp:
+        rows = {name: run_rows(name, Path(tmp)) for name in sorted(RUNS)}
+    REFERENCE.write_text(json.dumps(rows, indent=1) + "\n")
+    ray.shutdown()
