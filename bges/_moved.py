@@ -26,7 +26,7 @@ MOVED: dict[str, tuple[str, ...]] = {
     "bges.features": ("bges.behavior.features",),
     "bges.geometry": ("bges.behavior.geometry",),
     "bges.dual": ("bges.behavior.dual",),
-    "bges.exp_dual": ("bges.behavior.exp_dual",),
+    "bges.exp_dual": ("bges.behavior.dual",),
     "bges.jax_dual": ("bges.behavior.jax_dual",),
     "bges.divergences": ("bges.behavior.divergences", "bges.behavior.regularizers"),
     "bges.regularizers": ("bges.behavior.regularizers",),

@@ -1,11 +1,24 @@
 """The random-feature Wasserstein dual in JAX, where a gradient must flow through λ into a
-policy (the WD trust region of :mod:`bges.pg.trpo`, BGPG).
+policy (the WD trust region of :mod:`bges.pg.trpo`, BGPG of :mod:`bges.pg.bgpg`).
 
 The test functions are linear in random Fourier features of the RBF kernel
-exp(−‖x − y‖²/σ²), λ = φ(x)ᵀp (Sec. 3.2, Eq. 5); :func:`dual_per_state` is the exp form of
-the dual (Eq. 12 with β = 1), whose gradient in p is Lemma C.2's, for a batch of independent
-problems (one per state) at once. The NumPy estimator of :mod:`bges.behavior.dual` is the one BGES
-uses; ``tests/test_trpo.py`` checks this one against an exact entropic OT solver.
+exp(−‖x − y‖²/σ²), λ = φ(x)ᵀp (Sec. 3.2, Eq. 5; :func:`wd_features`, :func:`phi`), the cost
+is C = ‖x − y‖² (:func:`sqeuclidean_cost`), and the dual is its exp form (Eq. 12 with β = 1)
+
+    E_μ λ1 − E_ν λ2 − γ E_{μ⊗ν} exp((λ1(x) − λ2(y) − C(x, y))/γ) + γ,
+
+whose gradient in p is Lemma C.2's (by autodiff), on two kinds of data:
+
+- :func:`dual_per_state` (:func:`dual_from_features`): a batch of independent problems, one
+  per state, with uniform weights (the WD trust region);
+- :func:`weighted_dual`: one problem between weighted point sets (BGPG).
+
+Both compute the exponent with :func:`_exponent` (capped at ``_EXP_CAP``: no overflow), so
+another form of the dual (the log-partition form of :mod:`bges.behavior.dual`, the NumPy
+dual BGES uses) changes only the term that averages exp of it. :func:`sinkhorn` is the
+exact entropic OT in the log domain (the particle trust region). ``tests/test_trpo.py``
+checks the per-state dual against an exact entropic OT solver, ``tests/test_dual.py`` both
+duals against the NumPy one.
 
 The features' cosines are most of a WD trust-region step's time, and XLA's CPU cosine (and
 sine, in the gradient) costs ≈ 7 ns an element: :func:`fast_cos` is a range reduction and a
@@ -21,7 +34,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["dual_from_features", "dual_per_state", "fast_cos", "phi", "wd_features"]
+__all__ = [
+    "dual_from_features",
+    "dual_per_state",
+    "fast_cos",
+    "phi",
+    "sinkhorn",
+    "sqeuclidean_cost",
+    "wd_features",
+    "weighted_dual",
+]
 
 _EXP_CAP = 50.0  # the exp-form dual's exponent is capped here (e^50 ≈ 5e21): no overflow
 
@@ -80,6 +102,17 @@ def phi(z: jnp.ndarray, w: jnp.ndarray, b: jnp.ndarray) -> jnp.ndarray:
     return jnp.sqrt(2.0 / w.shape[1]) * fast_cos(z @ w + b)
 
 
+def sqeuclidean_cost(x: jnp.ndarray, y: jnp.ndarray) -> jnp.ndarray:
+    """C_ij = ‖x_i − y_j‖²: x (..., n, a), y (..., m, a) → (..., n, m)."""
+    return jnp.sum((x[..., :, None, :] - y[..., None, :, :]) ** 2, axis=-1)
+
+
+def _exponent(l1: jnp.ndarray, l2: jnp.ndarray, cost: jnp.ndarray, gamma: float) -> jnp.ndarray:
+    """Z = (λ1(x_i) − λ2(y_j) − C_ij)/γ, capped at ``_EXP_CAP``: l1 (..., n), l2 (..., m),
+    cost (..., n, m) → (..., n, m)."""
+    return jnp.minimum((l1[..., :, None] - l2[..., None, :] - cost) / gamma, _EXP_CAP)
+
+
 def dual_per_state(
     p1: jnp.ndarray,
     p2: jnp.ndarray,
@@ -101,6 +134,44 @@ def dual_from_features(p1, p2, phi_x, x, y, w, b, gamma) -> jnp.ndarray:
     """:func:`dual_per_state` with the features φ(x) (S, M, D) of the samples x given."""
     l1 = jnp.einsum("smd,sd->sm", phi_x, p1)
     l2 = jnp.einsum("smd,sd->sm", phi(y, w, b), p2)
-    cost = jnp.sum((x[:, :, None, :] - y[:, None, :, :]) ** 2, axis=-1)  # (S, M, M)
-    expo = jnp.minimum((l1[:, :, None] - l2[:, None, :] - cost) / gamma, _EXP_CAP)
+    expo = _exponent(l1, l2, sqeuclidean_cost(x, y), gamma)  # (S, M, M)
     return l1.mean(1) - l2.mean(1) - gamma * jnp.exp(expo).mean((1, 2)) + gamma
+
+
+def weighted_dual(p1, p2, phi_x, phi_y, x, y, wx, wy, gamma) -> jnp.ndarray:
+    """The exp-form dual of WD_γ between weighted point sets (Eq. 12 with β = 1):
+
+    Σ_i wx_i λ1(x_i) − Σ_j wy_j λ2(y_j) − γ Σ_ij wx_i wy_j exp((λ1(x_i) − λ2(y_j) − C_ij)/γ) + γ,
+
+    C_ij = ‖x_i − y_j‖²,
+
+    with λ1 = phi_x p1, λ2 = phi_y p2; x (n, d), y (m, d), weights summing to 1. A lower bound
+    on WD_γ for every p1, p2.
+    """
+    l1, l2 = phi_x @ p1, phi_y @ p2
+    expo = _exponent(l1, l2, sqeuclidean_cost(x, y), gamma)
+    return wx @ l1 - wy @ l2 - gamma * (wx @ jnp.exp(expo) @ wy) + gamma
+
+
+def sinkhorn(x: jnp.ndarray, y: jnp.ndarray, gamma: float, iters: int):
+    """Entropic OT between the particle sets of every state, in the log domain.
+
+    ``x``, ``y`` (S, M, a) with uniform weights, cost ‖x − y‖². Returns the plans (S, M, M)
+    after ``iters`` Sinkhorn iterations and WD_γ = ⟨π, C⟩ + γ KL(π ‖ μ⊗ν) per state (S,).
+    """
+    cost = sqeuclidean_cost(x, y)
+    log_w = -math.log(x.shape[1])
+
+    def body(_, fg):
+        f, g = fg
+        f = -gamma * jax.nn.logsumexp((g[:, None, :] - cost) / gamma + log_w, axis=2)
+        g = -gamma * jax.nn.logsumexp((f[:, :, None] - cost) / gamma + log_w, axis=1)
+        return f, g
+
+    zeros = jnp.zeros(x.shape[:2], x.dtype)
+    f, g = jax.lax.fori_loop(0, iters, body, (zeros, zeros))
+    log_plan = (f[:, :, None] + g[:, None, :] - cost) / gamma + 2 * log_w
+    plan = jnp.exp(log_plan)
+    value = jnp.sum(plan * cost, axis=(1, 2)) + gamma * jnp.sum(plan * (log_plan - 2 * log_w),
+                                                                axis=(1, 2))  # fmt: skip
+    return plan, value

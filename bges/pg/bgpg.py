@@ -39,7 +39,8 @@ Embeddings (``bgpg_embedding``):
   expectation from the iteration's one batch. Embeddings are standardised per iteration by
   the pooled mean and RMS radius of μ ∪ ν, so σ and γ are in those units.
 
-Both estimators share the exp-form dual of :mod:`bges.behavior.jax_dual`, with weights.
+Both estimators share the exp-form dual of :mod:`bges.behavior.jax_dual` between weighted
+point sets (:func:`~bges.behavior.jax_dual.weighted_dual`).
 """
 
 from __future__ import annotations
@@ -50,31 +51,15 @@ import numpy as np
 import optax
 
 from bges.behavior.embeddings import Trajectory, embed, get_embedding
-from bges.behavior.jax_dual import phi, wd_features
+from bges.behavior.jax_dual import phi, wd_features, weighted_dual
 from bges.common.schedules import make_beta_schedule
 from bges.pg.learner import PGLearner, log_prob, mlp
 from bges.pg.streams import PGAsk, PGResults
 
+# weighted_dual: re-exported (docs/api.md); it lives in bges.behavior.jax_dual
 __all__ = ["BGPG", "BGPG_EMBEDDINGS", "segments", "weighted_dual"]
 
 BGPG_EMBEDDINGS = ("off_policy", "on_policy")
-_EXP_CAP = 50.0
-
-
-def weighted_dual(p1, p2, phi_x, phi_y, x, y, wx, wy, gamma) -> jnp.ndarray:
-    """The exp-form dual of WD_γ between weighted point sets (Eq. 12 with β = 1):
-
-    Σ_i wx_i λ1(x_i) − Σ_j wy_j λ2(y_j) − γ Σ_ij wx_i wy_j exp((λ1(x_i) − λ2(y_j) − C_ij)/γ) + γ,
-
-    C_ij = ‖x_i − y_j‖²,
-
-    with λ1 = phi_x p1, λ2 = phi_y p2; x (n, d), y (m, d), weights summing to 1. A lower bound
-    on WD_γ for every p1, p2.
-    """
-    l1, l2 = phi_x @ p1, phi_y @ p2
-    cost = jnp.sum((x[:, None, :] - y[None, :, :]) ** 2, axis=-1)
-    expo = jnp.minimum((l1[:, None] - l2[None, :] - cost) / gamma, _EXP_CAP)
-    return wx @ l1 - wy @ l2 - gamma * (wx @ jnp.exp(expo) @ wy) + gamma
 
 
 def segments(res: PGResults, horizon: int, embedding) -> tuple[np.ndarray, np.ndarray]:

@@ -47,19 +47,18 @@ episodes that ended in the batch), ``eval_return`` (the mean-action policy's ret
 
 from __future__ import annotations
 
-import math
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 from jax.flatten_util import ravel_pytree
 
-from bges.behavior.jax_dual import dual_from_features, phi, wd_features
+from bges.behavior.jax_dual import dual_from_features, dual_per_state, phi, sinkhorn, wd_features
 from bges.pg.learner import PGLearner, mlp, to_jax
 from bges.pg.trust_regions import TRUST_REGIONS
 
-__all__ = ["TRPO", "TRUST_REGIONS"]
+# dual_per_state, sinkhorn, wd_features: re-exported (docs/api.md); they live in jax_dual
+__all__ = ["TRPO", "TRUST_REGIONS", "dual_per_state", "rkhs_smooth", "sinkhorn", "wd_features"]
 
 _CG_RESIDUAL = 1e-5  # CG stops early once ‖r‖ is below this (‖r‖² < 1e-10)
 
@@ -170,8 +169,7 @@ class TRPO(PGLearner):
             obs_k = batch["obs"][states]
             x = batch["mean_old"][states][:, None, :] + jnp.exp(batch["log_std_old"]) * eps
             y = mlp(theta, obs_k)[:, None, :] + jnp.exp(theta["log_std"]) * eps
-            return jnp.mean(dual_from_features(duals[0], duals[1], phi(x, w, b), x, y, w, b,
-                                               gamma))  # fmt: skip
+            return jnp.mean(dual_per_state(duals[0], duals[1], x, y, w, b, gamma))
 
         def particles_of(theta, batch, eps, states):
             return mlp(theta, batch["obs"][states])[:, None, :] + jnp.exp(theta["log_std"]) * eps
@@ -272,30 +270,6 @@ class TRPO(PGLearner):
             ):
                 return candidate, k
         return old, -1
-
-
-def sinkhorn(x: jnp.ndarray, y: jnp.ndarray, gamma: float, iters: int):
-    """Entropic OT between the particle sets of every state, in the log domain.
-
-    ``x``, ``y`` (S, M, a) with uniform weights, cost ‖x − y‖². Returns the plans (S, M, M)
-    after ``iters`` Sinkhorn iterations and WD_γ = ⟨π, C⟩ + γ KL(π ‖ μ⊗ν) per state (S,).
-    """
-    cost = jnp.sum((x[:, :, None, :] - y[:, None, :, :]) ** 2, axis=-1)
-    log_w = -math.log(x.shape[1])
-
-    def body(_, fg):
-        f, g = fg
-        f = -gamma * jax.nn.logsumexp((g[:, None, :] - cost) / gamma + log_w, axis=2)
-        g = -gamma * jax.nn.logsumexp((f[:, :, None] - cost) / gamma + log_w, axis=1)
-        return f, g
-
-    zeros = jnp.zeros(x.shape[:2], x.dtype)
-    f, g = jax.lax.fori_loop(0, iters, body, (zeros, zeros))
-    log_plan = (f[:, :, None] + g[:, None, :] - cost) / gamma + 2 * log_w
-    plan = jnp.exp(log_plan)
-    value = jnp.sum(plan * cost, axis=(1, 2)) + gamma * jnp.sum(plan * (log_plan - 2 * log_w),
-                                                                axis=(1, 2))  # fmt: skip
-    return plan, value
 
 
 def rkhs_smooth(y: jnp.ndarray, force: jnp.ndarray) -> jnp.ndarray:
