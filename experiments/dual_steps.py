@@ -39,7 +39,7 @@ from bges.app.training import load_expert
 from bges.behavior.regularizers import regularizer_for
 from bges.behavior.wasserstein import WARM_STARTS
 from bges.common.metrics import read_embeddings
-from bges.config import Config, build_config
+from bges.config import Config, load_toml, stored_config
 from bges.es.strategy import behaviour_space
 
 
@@ -54,7 +54,7 @@ def _spearman(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def _load(run_dir: str) -> Config:
-    cfg = build_config(str(Path(run_dir) / "config.toml"))
+    cfg = stored_config(load_toml(Path(run_dir) / "config.toml"))
     if cfg.embedding_norm == "obs":  # its map changed every iteration with the statistics
         raise ValueError(f"{run_dir}: embedding_norm = 'obs' runs cannot be replayed")
     if cfg.regularizer != "wd":

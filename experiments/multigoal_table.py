@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from bges.common.metrics import read_metrics
-from bges.config import from_mapping, load_toml
+from bges.config import load_toml, stored_config
 
 
 def summarise(runs_dir: Path) -> list[dict]:
@@ -46,7 +46,7 @@ def summarise(runs_dir: Path) -> list[dict]:
                     "seed": int(run.name.rsplit("-s", 1)[1]),
                 }
             )
-        beta = from_mapping(load_toml(runs[0] / "config.toml")).beta
+        beta = stored_config(load_toml(runs[0] / "config.toml")).beta
         rows.append(
             {
                 "variant": variant,

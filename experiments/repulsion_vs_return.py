@@ -29,7 +29,7 @@ import numpy as np
 
 from bges.behavior.regularizers import regularizer_for
 from bges.common.metrics import read_embeddings
-from bges.config import build_config, resolve_expert_path
+from bges.config import load_toml, resolve_expert_path, stored_config
 from bges.es.strategy import behaviour_space
 
 
@@ -46,7 +46,7 @@ def _expert(spec: str) -> tuple[np.ndarray, float]:
 
 def correlations(run_dir: str, every: int) -> list[tuple[int, float, float, float]]:
     """Rows (t, corr(dist, R), corr(dist, |R − R̄_ref|), spearman(score, R)) every ``every``."""
-    cfg = build_config(str(Path(run_dir) / "config.toml"))
+    cfg = stored_config(load_toml(Path(run_dir) / "config.toml"))
     if cfg.embedding_norm == "obs":  # its map changed every iteration with the statistics
         raise ValueError(f"{run_dir}: embedding_norm = 'obs' runs cannot be replayed")
     data = read_embeddings(Path(run_dir))

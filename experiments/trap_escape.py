@@ -21,7 +21,7 @@ import numpy as np
 
 from bges.app.trained import run_episodes
 from bges.common.checkpoint import latest_checkpoint, load_checkpoint
-from bges.config import build_config
+from bges.config import load_toml, stored_config
 from bges.envs import wall_boxes
 from bges.envs.make import make_env
 
@@ -65,7 +65,7 @@ def main() -> None:
     print("|---|---|---|---|---|")
     for run_dir in args.run_dirs:
         try:
-            cfg = build_config(str(Path(run_dir) / "config.toml"))
+            cfg = stored_config(load_toml(Path(run_dir) / "config.toml"))
             iteration, state, _ = load_checkpoint(latest_checkpoint(Path(run_dir)))
             returns, pos, far = escape(cfg, state, args.episodes)
         except (OSError, ValueError) as err:

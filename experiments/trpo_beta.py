@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from bges.common.metrics import read_metrics
-from bges.config import build_config
+from bges.config import load_toml, stored_config
 
 
 def final_return(run_dir: str) -> float:
@@ -34,7 +34,7 @@ def main() -> None:
     except (OSError, ValueError) as err:
         parser.error(str(err))
     best = max(scores, key=scores.get)
-    beta = build_config(str(Path(best) / "config.toml")).beta
+    beta = stored_config(load_toml(Path(best) / "config.toml")).beta
     print(f"{beta:g}")
 
 

@@ -41,7 +41,15 @@ def _one_line_error(capsys, code, needle):
         (["--set", "colour=red"], "unknown config key 'colour'"),
         (["--frobnicate"], "unrecognized arguments"),
         (["--set", "expert=missing.npz", "--set", "beta=-0.5"], "expert 'missing.npz'"),
-        (["--set", "init=no-such-run"], "init 'no-such-run': no checkpoint in no-such-run"),
+        (
+            ["--set", "init=no-such-run"],
+            "init 'no-such-run': run directory no-such-run does not exist",
+        ),
+        (["--set", "algo=trpo", "--set", "sigma=0.1"], "'sigma' is not read by algo = 'trpo'"),
+        (["--set", "algo=ppo", "--set", "vf_lr=0.1"], "'vf_lr' is not read by algo = 'ppo'"),
+        (["--config", "hopper-trpo", "--set", "algo=bges"], "'trust_region' is not read by"),
+        (["--set", "algo=nope"], "algo must be one of"),
+        (["--algo", "trpo"], "--algo goes with --list-keys"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(capsys, tmp_path, args, needle):
@@ -103,7 +111,39 @@ def test_existing_run_dir_is_not_overwritten(capsys, tmp_path):
 def test_resume_without_checkpoint_and_eval_without_run(capsys, tmp_path):
     (tmp_path / "empty").mkdir()
     _one_line_error(capsys, train_main(["--resume", str(tmp_path / "empty")]), "no checkpoint")
-    _one_line_error(capsys, eval_main([str(tmp_path / "nothing")]), "no checkpoint")
+    missing = tmp_path / "nothing"
+    gone = f"run directory {missing} does not exist"
+    _one_line_error(capsys, train_main(["--resume", str(missing)]), gone)
+    _one_line_error(capsys, eval_main([str(missing)]), gone)
+    assert not missing.exists()
+
+
+def _help(main, capsys) -> str:
+    with pytest.raises(SystemExit) as done:
+        main(["--help"])
+    assert done.value.code == 0
+    return " ".join(capsys.readouterr().out.split())  # argparse's line breaks undone
+
+
+def test_train_help_describes_every_algorithm_the_set_option_and_the_shipped_configs(capsys):
+    from bges.config import ALGORITHMS, shipped_configs
+
+    text = _help(train_main, capsys)
+    for name, settings in ALGORITHMS.items():
+        assert f"{name} {' '.join(settings.summary.split())}" in text, name
+    assert all(name in text for name in shipped_configs())
+    assert "--set KEY=VALUE set one config key" in text and "TOML literal" in text
+    assert "--algo" in text and "--list-keys" in text
+
+
+def test_bench_help_explains_each_benchmark(capsys):
+    from bges.app.cli import BENCHMARKS, bench_main
+
+    text = _help(bench_main, capsys)
+    assert list(BENCHMARKS) == ["core", "service", "pg", "wd-trust", "all"]
+    for name, doc in BENCHMARKS.items():
+        assert f"{name} {' '.join(doc.split())}" in text, name
+    assert "--set KEY=VALUE override a key of the benchmarked run's config" in text
 
 
 def test_installed_script_exit_code():

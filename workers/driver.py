@@ -48,7 +48,7 @@ from bges.common.checkpoint import (
 )
 from bges.common.metrics import RunLog, metrics_row
 from bges.common.records import ServiceStats
-from bges.config import Config, to_toml
+from bges.config import Config, stored_dict, to_toml
 from workers.master import IterationOutput, Master
 from workers.progress import Progress
 
@@ -230,7 +230,7 @@ def _write_json(path: Path, doc: dict) -> None:
 
 
 def checkpoint_meta(cfg: Config) -> dict:
-    return {"config": cfg.to_dict(), "written_at": time.time()}
+    return {"config": stored_dict(cfg), "written_at": time.time()}
 
 
 class _Run:

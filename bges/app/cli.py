@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +17,7 @@ import numpy as np
 from bges.app.training import prepare
 from bges.behavior.embeddings import get_embedding
 from bges.common.checkpoint import CheckpointError, best_dir, latest_checkpoint, load_checkpoint
-from bges.config import ConfigError, build_config, from_mapping, key_docs, validate
+from bges.config import ALGORITHMS, ConfigError, build_config, shipped_configs, stored_config
 
 
 class UsageError(Exception):
@@ -33,17 +34,57 @@ def _fail(prog: str, message: str, code: int = 2) -> int:
     return code
 
 
-def list_keys() -> str:
-    """Every config key with its default and meaning, one per line (``--list-keys``)."""
-    rows = key_docs()
-    width = max(len(k) for k, _, _ in rows)
-    return "\n".join(f"{k:<{width}}  [{d}]  {doc}" for k, d, doc in rows)
+def list_keys(algo: str | None = None) -> str:
+    """The config keys with their defaults and meanings, grouped by algorithm
+    (``--list-keys [--algo NAME]``; :func:`bges.app.reference.list_keys`)."""
+    from bges.app.reference import list_keys as keys_text
+
+    return keys_text(algo)
+
+
+_SET_HELP = (
+    "set one config key (repeatable; later ones win, over the --config file); VALUE is a TOML "
+    "literal, e.g. --set beta=-0.5 --set hidden_sizes=[32,32] --set env=Hopper-v5 (a bare word "
+    "is a string). A key the run's algorithm does not read is an error"
+)
+
+
+def _entries(items: dict[str, str]) -> str:
+    """``name  text`` lines, the text wrapped under itself."""
+    width = max(len(name) for name in items)
+    indent = " " * (width + 4)
+    return "\n".join(
+        textwrap.fill(f"  {n:<{width}}  {text}", 92, subsequent_indent=indent)
+        for n, text in items.items()
+    )
+
+
+def _train_epilog() -> str:
+    algos = _entries({n: s.summary for n, s in ALGORITHMS.items()})
+    names = shipped_configs()
+    rows = (", ".join(names[i : i + 6]) for i in range(0, len(names), 6))
+    return (
+        f"algorithms (--set algo=NAME; each has its own keys and defaults, see --list-keys "
+        f"--algo NAME):\n{algos}\n\nshipped configs (--config NAME):\n  " + "\n  ".join(rows)
+    )
 
 
 def train_main(argv: list[str] | None = None) -> int:
-    parser = _Parser(prog="bges-train", description="Train a policy with BGES on Ray.")
-    parser.add_argument("--config", help="TOML file or shipped config name (e.g. point)")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    parser = _Parser(
+        prog="bges-train",
+        description=textwrap.fill(
+            "Train a policy on Ray: Behavior-Guided ES and vanilla ES, or the policy-gradient "
+            "learners (TRPO, PPO, behaviour-guided policy gradients, two policies that repel). "
+            "A run's config is its algorithm's defaults, then the --config file, then --set.",
+            92,
+        ),
+        epilog=_train_epilog(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument(
+        "--config", help="a TOML file or the name of a shipped config (listed below)"
+    )
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=_SET_HELP)
     parser.add_argument("--out", help="run directory (default: runs/<env>_<algo>_s<seed>_<time>)")
     parser.add_argument("--resume", metavar="RUN_DIR", help="continue a run from its checkpoint")
     parser.add_argument("--address", help="Ray cluster address (default: RAY_ADDRESS or local)")
@@ -51,12 +92,22 @@ def train_main(argv: list[str] | None = None) -> int:
         "--no-progress", action="store_true", help="no progress bar: one line per iteration"
     )
     parser.add_argument(
-        "--list-keys", action="store_true", help="print every config key, default and meaning"
+        "--list-keys",
+        action="store_true",
+        help="print the config keys with their defaults and meanings: the common keys, then "
+        "each algorithm's",
+    )
+    parser.add_argument(
+        "--algo",
+        choices=list(ALGORITHMS),
+        help="with --list-keys: only the common keys and this algorithm's, with its defaults",
     )
     try:
         args = parser.parse_args(argv)
+        if args.algo and not args.list_keys:
+            raise UsageError("--algo goes with --list-keys (choose a run's with --set algo=NAME)")
         if args.list_keys:
-            print(list_keys())
+            print(list_keys(args.algo))
             return 0
         if args.resume and args.config:
             raise UsageError("--config cannot be combined with --resume (the run has one)")
@@ -124,7 +175,7 @@ def eval_main(argv: list[str] | None = None) -> int:
         if args.best and not (ckpt / "meta.json").is_file():
             raise UsageError(f"{args.run_dir} has no best checkpoint ({ckpt})")
         _, state, meta = load_checkpoint(ckpt)
-        cfg = validate(from_mapping(meta["config"]))
+        cfg = stored_config(meta["config"])
         pair = "policies" in state
         if args.member and not pair:
             raise UsageError(f"--member: {args.run_dir} has one policy")
@@ -167,18 +218,54 @@ def eval_main(argv: list[str] | None = None) -> int:
     return 0
 
 
+BENCHMARKS = {
+    "core": "the BGES master's per-iteration core (Alg. 1 dual update, scores, ES gradient) "
+    "on one core at the paper's settings (App. B.2), in milliseconds",
+    "service": "whole BGES iterations on a local Ray: parallel efficiency against a bare env "
+    "loop, the master's overhead and the bytes per rollout (--set changes the run's config)",
+    "pg": "TRPO iterations on a local Ray with the KL and the WD trust region (hopper-trpo; "
+    "--set changes it): steps/s against the bare loop and the learner's share",
+    "wd-trust": "seconds per policy step of the WD trust region by alternating optimisation "
+    "(T = 1, 5, 10) and by particles (Fig. 9), on one core",
+    "all": "all of them",
+}
+
+
 def bench_main(argv: list[str] | None = None) -> int:
-    parser = _Parser(prog="bges-bench", description="Benchmarks; prints JSON.")
-    parser.add_argument(
-        "what", nargs="?", default="all", choices=["core", "service", "pg", "wd-trust", "all"]
+    parser = _Parser(
+        prog="bges-bench",
+        description="Benchmarks; prints one JSON document (results/performance.md explains "
+        "the numbers).",
+        epilog="benchmarks:\n" + _entries(BENCHMARKS),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("--iterations", type=int, default=4)
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    parser.add_argument(
+        "what",
+        nargs="?",
+        default="all",
+        choices=list(BENCHMARKS),
+        help="which benchmark to run (default: all; listed below)",
+    )
+    parser.add_argument(
+        "--iterations", type=int, default=4, help="timed iterations of service and pg"
+    )
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a key of the benchmarked run's config (service: a BGES config, pg: "
+        "hopper-trpo); VALUE is a TOML literal",
+    )
     try:
         args = parser.parse_args(argv)
         from workers.bench import SERVICE_SETTINGS
 
-        cfg = build_config(None, [*SERVICE_SETTINGS, *args.set])
+        service_cfg = pg_cfg = None
+        if args.what in ("service", "all"):
+            service_cfg = build_config(None, [*SERVICE_SETTINGS, *args.set])
+        if args.what in ("pg", "all"):
+            pg_cfg = build_config("hopper-trpo", args.set)
     except (UsageError, ConfigError) as err:
         return _fail("bges-bench", str(err))
     out = {}
@@ -186,16 +273,16 @@ def bench_main(argv: list[str] | None = None) -> int:
         from bges.app.bench_core import bench_core
 
         out["core"] = bench_core()
-    if args.what in ("service", "all"):
+    if service_cfg is not None:
         from workers.bench import bench_service
 
-        out["service"] = bench_service(cfg, args.iterations)
+        out["service"] = bench_service(service_cfg, args.iterations)
     if args.what in ("wd-trust", "all"):
         out["wd_trust"] = _bench_wd_trust_one_core()
-    if args.what in ("pg", "all"):
+    if pg_cfg is not None:
         from workers.bench import bench_pg
 
-        out["pg"] = bench_pg(build_config("hopper-trpo", args.set), args.iterations)
+        out["pg"] = bench_pg(pg_cfg, args.iterations)
     print(json.dumps(out, indent=1))
     return 0
 

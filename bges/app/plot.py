@@ -25,11 +25,12 @@ from matplotlib.patches import Rectangle  # noqa: E402
 from bges.common.checkpoint import latest_checkpoint, load_checkpoint  # noqa: E402
 from bges.config import (  # noqa: E402
     PACKAGE_DIR,
-    Config,
     ConfigError,
     from_mapping,
     load_toml,
     resolve_expert_path,
+    settings_of,
+    stored_config,
 )
 from bges.envs import POINT_ID, QUADRUPED_ID, wall_boxes  # noqa: E402
 
@@ -38,24 +39,24 @@ NOT_GROUPED = {
     "num_workers",
     "cpus_per_worker",
     "chunk_pairs",
+    "chunk_streams",
+    "learner_threads",
     "checkpoint_every",
     "save_embeddings",
 }
 # settings only the WD regulariser reads: runs with a KDE divergence (Fig. 6) ignore them
 WD_ONLY = {"gamma", "relative_gamma", "cost", "num_features", "dual_steps", "dual_warm_start"}
-# settings vanilla ES (algo = "es", β = 0) does not read: ES runs group together whatever they say
-ES_IGNORES = WD_ONLY | {
-    "beta",
-    "beta_schedule",
-    "beta_decay_iters",
-    "beta_patience",
-    "beta_step",
-    "embedding",
-    "regularizer",
-    "num_prev",
-    "expert",
-    "embedding_norm",
-}
+
+
+def ignored_keys(cfg: dict) -> set[str]:
+    """Keys that do not change the results of a run with config ``cfg``: those of
+    :data:`NOT_GROUPED`, those its algorithm does not read (vanilla ES's tolerated
+    behaviour keys among them), and the WD's for a KDE divergence."""
+    reads = set(settings_of(cfg.get("algo", "bges")).reads)
+    ignored = NOT_GROUPED | (set(cfg) - reads)
+    if cfg.get("regularizer", "wd") != "wd":
+        ignored |= WD_ONLY
+    return ignored
 
 
 @functools.cache  # one read of each file per process, however many runs name it
@@ -82,7 +83,7 @@ def load_run(run_dir: Path) -> tuple[dict, dict[str, np.ndarray]]:
     cfg_path, metrics_path = run_dir / "config.toml", run_dir / "metrics.parquet"
     if not cfg_path.is_file() or not metrics_path.is_file():
         raise ConfigError(f"{run_dir} is not a run directory (no config.toml/metrics.parquet)")
-    cfg = {**Config().to_dict(), **load_toml(cfg_path)}  # keys added later: their defaults
+    cfg = stored_config(load_toml(cfg_path)).to_dict()  # keys it does not store: defaults
     cfg["expert"] = shipped_expert_name(cfg["expert"])
     table = pq.read_table(metrics_path)
     return cfg, {name: table.column(name).to_numpy() for name in table.column_names}
@@ -95,9 +96,7 @@ def group_runs(runs: list[tuple[Path, dict, dict]]) -> dict[str, list[tuple[Path
     """Group runs by config minus seed; labels name only the keys that differ."""
 
     def key(cfg: dict) -> tuple:
-        ignored = NOT_GROUPED | (ES_IGNORES if cfg.get("algo") == "es" else set())
-        if cfg.get("regularizer", "wd") != "wd":
-            ignored = ignored | WD_ONLY
+        ignored = ignored_keys(cfg)
         return tuple(sorted((k, "-" if k in ignored else str(v)) for k, v in cfg.items()))
 
     keys = [key(cfg) for _, cfg, _ in runs]

@@ -23,7 +23,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from bges.common.checkpoint import checkpoint_dir, load_checkpoint  # noqa: E402
-from bges.config import Config, ConfigError, from_mapping, load_toml, validate  # noqa: E402
+from bges.config import Config, ConfigError, load_toml, stored_config  # noqa: E402
 from bges.envs.multigoal import GOALS  # noqa: E402
 
 __all__ = ["checkpoint_iterations", "multigoal_snapshots", "plot_multigoal"]
@@ -45,7 +45,7 @@ def _config(run_dir: Path) -> Config:
     path = run_dir / "config.toml"
     if not path.is_file():
         raise ConfigError(f"{run_dir} is not a run directory (no config.toml)")
-    cfg = validate(from_mapping(load_toml(path)))
+    cfg = stored_config(load_toml(path))
     if cfg.algo != "repulsion":
         raise ConfigError(f"--multigoal needs an algo = 'repulsion' run; {run_dir} is {cfg.algo!r}")
     return cfg

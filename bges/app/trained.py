@@ -15,7 +15,7 @@ import numpy as np
 from bges.behavior.embeddings import get_embedding
 from bges.common.checkpoint import best_dir, latest_checkpoint, load_checkpoint
 from bges.common.running_stat import RunningStat
-from bges.config import Config, from_mapping, validate
+from bges.config import Config, stored_config
 from bges.envs.make import env_spaces, run_env
 from bges.es.rollout import build_policy, rollout
 from bges.pg.gaussian import mean_action
@@ -116,7 +116,7 @@ def load_policy(
     ValueError for a bad ``member``."""
     ckpt = best_dir(Path(run_dir)) if best else latest_checkpoint(Path(run_dir))
     iteration, state, meta = load_checkpoint(ckpt)
-    cfg = validate(from_mapping(meta["config"]))
+    cfg = stored_config(meta["config"])
     state = member_state(state, member)
     theta, mean, std = policy_from_state(state, cfg)
     return TrainedPolicy(cfg, theta, mean, std, iteration, ckpt, state)

@@ -26,7 +26,10 @@ from bges.config import (
     build_config,
     from_mapping,
     parse_set,
+    reject_unread,
+    resolve,
     resolve_expert_path,
+    stored_config,
     validate,
 )
 
@@ -107,7 +110,7 @@ def load_init(cfg: Config) -> dict | None:
     try:
         ckpt = path if (path / "meta.json").is_file() else latest_checkpoint(path)
         _, state, meta = load_checkpoint(ckpt)
-        source = validate(from_mapping(meta["config"]))
+        source = stored_config(meta["config"])
         theta = np.asarray(state["theta"], dtype=np.float64)
         obs_stat = np.asarray(state["obs_stat"], dtype=np.float64)
     except CheckpointError as err:
@@ -154,17 +157,21 @@ def _check_new_run_dir(run_dir: Path) -> None:
 
 
 def _config_of(config: Config | str | Mapping | None, overrides: Sequence[str]) -> Config:
+    """A Config as given (its values are all explicit) with ``overrides``; a mapping or a
+    TOML file resolved like ``--config`` (the algorithm's defaults under them)."""
+    changes = parse_set(list(overrides))
     if isinstance(config, Config):
-        return validate(from_mapping(parse_set(list(overrides)), config))
+        reject_unread(changes.get("algo", config.algo), changes)
+        return validate(from_mapping(changes, config))
     if isinstance(config, Mapping):
-        return validate(from_mapping(parse_set(list(overrides)), from_mapping(dict(config))))
+        return resolve({**config, **changes})
     return build_config(config, list(overrides))
 
 
 def _resume_plan(run_dir: Path, overrides: Sequence[str]) -> RunPlan:
     try:
         iteration, state, meta = load_checkpoint(latest_checkpoint(run_dir))
-        base = from_mapping(meta["config"])
+        base = stored_config(meta["config"])
     except CheckpointError as err:
         raise ConfigError(str(err)) from None
     except (ConfigError, KeyError, TypeError) as err:
@@ -176,6 +183,7 @@ def _resume_plan(run_dir: Path, overrides: Sequence[str]) -> RunPlan:
             f"cannot change {', '.join(bad)} when resuming; only "
             f"{', '.join(sorted(RESUMABLE_KEYS))}"
         )
+    reject_unread(base.algo, changes)
     cfg = validate(from_mapping(changes, base))
     if iteration >= cfg.iterations:
         raise ConfigError(

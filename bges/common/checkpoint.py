@@ -104,7 +104,10 @@ def save_best(run_dir: Path, iteration: int, policy: dict, eval_return: float, m
 
 
 def latest_checkpoint(run_dir: Path) -> Path:
-    """The newest complete checkpoint of a run; ``CheckpointError`` when there is none."""
+    """The newest complete checkpoint of a run; ``CheckpointError`` when the run directory
+    does not exist or has none."""
+    if not Path(run_dir).is_dir():
+        raise CheckpointError(f"run directory {run_dir} does not exist")
     folder = Path(run_dir) / "checkpoints"
     found = sorted(p for p in folder.glob("ckpt-*") if (p / "meta.json").is_file())
     if not found:

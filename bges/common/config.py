@@ -1,10 +1,12 @@
 """The run configuration's keys: one frozen dataclass, their meanings, and TOML in and out.
 
-Sources, later ones winning: the defaults below, a TOML file (``--config``: a path, or the
-name of a config shipped in ``bges/configs``), then ``--set key=value`` overrides whose
-values are parsed as TOML literals (``beta=-0.5``, ``env="bges/Point-v0"`` or plain
-``env=bges/Point-v0``). The rules the values must satisfy, and which algorithm reads which
-key, are :mod:`bges.config`, which builds and validates a run's config from these pieces.
+Sources, later ones winning: the chosen algorithm's defaults, a TOML file (``--config``: a
+path, or the name of a config shipped in ``bges/configs``), then ``--set key=value``
+overrides whose values are parsed as TOML literals (``beta=-0.5``, ``env="bges/Point-v0"``
+or plain ``env=bges/Point-v0``). Each algorithm declares the keys it reads and its own
+defaults as an :class:`AlgorithmSettings` next to its family (:mod:`bges.es.settings`,
+:mod:`bges.pg.settings`); :mod:`bges.config` composes them, resolves and validates a run's
+config.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import dataclasses
 import json
 import os
 import sys
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -41,8 +44,11 @@ def _key(default: Any, doc: str, *, factory: bool = False) -> Any:
 class Config:
     """Hyper-parameters of a run; names follow the paper (Alg. 7, B.2) where it has them.
 
-    The defaults are the recommended BGES setup of the Swimmer experiment (Fig. 6; see
-    ``results/swimmer``); the shipped configs in ``bges/configs`` set what differs.
+    Every run carries all keys; an algorithm reads the common ones (:data:`COMMON_KEYS`) and
+    those its :class:`AlgorithmSettings` names. The field defaults are the recommended BGES
+    setup of the Swimmer experiment (Fig. 6; see ``results/swimmer``); each other algorithm
+    changes some of them (``bges.config.algorithm_defaults``), and the shipped configs in
+    ``bges/configs`` set what differs per environment.
     """
 
     env: str = _key(
@@ -121,26 +127,33 @@ class Config:
         "(the same with WD_γ by Sinkhorn on `wd_action_samples` particles per state, Fig. 9), "
         "`none` (surrogate ascent)",
     )
-    steps_per_iteration: int = _key(1024, "`trpo`: timesteps per iteration (all streams)")
+    steps_per_iteration: int = _key(1024, "policy gradients: timesteps per iteration (all streams)")
     num_streams: int = _key(
-        8, "`trpo`: environment streams the batch is split into (each its own env episode)"
+        8, "policy gradients: environment streams the batch is split into (each its own episode)"
     )
-    discount: float = _key(0.99, "`trpo`: γ of the returns")
-    gae_lambda: float = _key(0.98, "`trpo`: λ of GAE")
+    discount: float = _key(0.99, "`trpo`, `ppo`, `bgpg`: γ of the returns")
+    gae_lambda: float = _key(0.98, "`trpo`, `ppo`, `bgpg`: λ of GAE")
     max_kl: float = _key(0.01, "`trpo` `kl`: trust-region bound on the mean KL")
     cg_iters: int = _key(10, "`trpo` `kl`: conjugate-gradient iterations")
     cg_damping: float = _key(0.1, "`trpo` `kl`: damping added to the Fisher-vector products")
     line_search_steps: int = _key(10, "`trpo` `kl`: halvings of the backtracking line search")
-    vf_epochs: int = _key(5, "`trpo`: epochs of the value-network fit per iteration")
-    vf_lr: float = _key(1e-3, "`trpo`: Adam step of the value network")
-    vf_batch_size: int = _key(64, "`trpo`: minibatch of the value-network fit")
-    policy_lr: float = _key(3e-4, "`trpo` `wd` / `none`: Adam step of the policy")
-    dual_lr: float = _key(0.01, "`trpo` `wd`: ascent step of the test functions (B.1: 0.01)")
+    vf_epochs: int = _key(5, "`trpo`, `bgpg`: epochs of the value-network fit per iteration")
+    vf_lr: float = _key(1e-3, "`trpo`, `bgpg`: Adam step of the value network")
+    vf_batch_size: int = _key(64, "`trpo`, `bgpg`: minibatch of the value-network fit")
+    policy_lr: float = _key(
+        3e-4,
+        "policy gradients: Adam step of the policy (`trpo`: with `wd` or `none`; `ppo`: its start)",
+    )
+    dual_lr: float = _key(
+        0.01, "`trpo` `wd`, `bgpg`: ascent step of the test functions (B.1: 0.01)"
+    )
     wd_action_samples: int = _key(
         10, "`trpo` `wd`: actions sampled per state and policy (the embedding, B.1: 10)"
     )
     wd_states: int = _key(
-        0, "`trpo` `wd`: states per iteration the WD term compares (0 = every state)"
+        0,
+        "`trpo` `wd`, `bgpg` `off_policy`: states per iteration the WD term compares (0 = every "
+        "state)",
     )
     ao_steps: int = _key(
         1, "`trpo` `wd`: test-function ascent steps per policy step (Fig. 9's T ∈ {1, 5, 10})"
@@ -152,7 +165,7 @@ class Config:
         "until WD_γ(π_old, π_new) − WD_γ(π_old, π_old) ≤ `max_wd` and the surrogate improves",
     )
     wd_kernel_width: float = _key(
-        0.1, "`trpo` `wd`: σ of the RBF kernel exp(−‖x − y‖²/σ²) of the test functions"
+        0.1, "`trpo` `wd`, `bgpg`: σ of the RBF kernel exp(−‖x − y‖²/σ²) of the test functions"
     )
     ppo_epochs: int = _key(10, "`ppo`: epochs over the batch per iteration")
     ppo_minibatches: int = _key(32, "`ppo`: minibatches per epoch")
@@ -162,11 +175,11 @@ class Config:
     max_grad_norm: float = _key(0.5, "`ppo`: global gradient-norm clip")
     anneal_lr: bool = _key(True, "`ppo`: the step size falls linearly to 0 over the run")
     reward_scaling: bool = _key(
-        False, "policy gradients: divide rewards by the running std of the discounted return"
+        False, "`ppo`: divide rewards by the running std of the discounted return"
     )
     obs_clip: float = _key(0.0, "policy gradients: clip normalised observations (0 = off)")
     policy_init: str = _key(
-        "glorot", "policy gradients: `glorot` or `orthogonal` (gain √2) initial weights"
+        "glorot", "`trpo`, `ppo`, `bgpg`: `glorot` or `orthogonal` (gain √2) initial weights"
     )
     bgpg_embedding: str = _key(
         "off_policy",
@@ -190,7 +203,9 @@ class Config:
     fitness_shaping: str = _key(
         "centered_rank", "`centered_rank`, `zscore` or `none` (raw R_k − R_t and WD_k)"
     )
-    policy: str = _key("linear", "`linear` or `mlp` (tanh)")
+    policy: str = _key(
+        "linear", "`linear` or `mlp` (tanh); the policy gradients take `mlp` (a Gaussian MLP)"
+    )
     hidden_sizes: tuple[int, ...] = _key((64, 64), "`mlp`: hidden layer sizes")
     policy_bias: bool = _key(False, "`linear`: add a bias term")
     obs_norm: bool = _key(True, "running observation normalisation, merged exactly from workers")
@@ -215,7 +230,9 @@ class Config:
     )
     eval_episodes: int = _key(1, "episodes of the unperturbed θ_t per iteration (eval_return)")
     eval_every: int = _key(
-        1, "`trpo`: iterations between eval episodes (and at the last); ES evaluates every one"
+        1,
+        "policy gradients: iterations between eval episodes (and at the last); ES evaluates "
+        "every one",
     )
 
     @property
@@ -244,11 +261,64 @@ class Config:
 
 FIELDS = {f.name: f for f in dataclasses.fields(Config)}
 
+#: keys every algorithm reads: the env and episode length, the run's length, seed and
+#: checkpoints, the workers, the eval episodes, the observation normalisation and the
+#: policy's hidden layers
+COMMON_KEYS = (
+    "env", "env_kwargs", "algo", "horizon", "iterations", "hidden_sizes", "obs_norm",
+    "num_workers", "cpus_per_worker", "seed", "checkpoint_every", "eval_episodes",
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class AlgorithmSettings:
+    """What one algorithm (``cfg.algo = name``) reads of a :class:`Config`, and its recipe.
+
+    Attributes:
+        name: the value of ``algo``.
+        family: ``"es"`` (the ask/tell ES strategy) or ``"pg"`` (the JAX learners).
+        summary: one line for ``--help``, ``--list-keys`` and docs/configuration.md.
+        keys: the keys it reads besides :data:`COMMON_KEYS`, in the order they are listed.
+        defaults: its own defaults, where they differ from the keys' field defaults (the
+            recipe; a shipped config then sets only what depends on the environment).
+        tolerates: keys it accepts without reading them. ``es`` is BGES's baseline at β = 0,
+            so a BGES config (its β, embedding and dual) runs as its ES baseline with
+            ``--set algo=es``; no other algorithm tolerates any key.
+        check: the algorithm's validation rules beyond the single keys' ones; raises
+            :class:`ConfigError` naming the first bad value.
+    """
+
+    name: str
+    family: str
+    summary: str
+    keys: tuple[str, ...]
+    defaults: Mapping[str, Any]
+    check: Callable[[Config], None]
+    tolerates: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        names = (*self.keys, *self.tolerates, *self.defaults)
+        unknown = sorted(set(names) - set(FIELDS))
+        if unknown:
+            raise ValueError(f"algorithm {self.name!r} names unknown keys {unknown}")
+        if set(COMMON_KEYS) & set(self.keys) or set(self.keys) & set(self.tolerates):
+            raise ValueError(f"algorithm {self.name!r} lists a key twice")
+
+    @property
+    def reads(self) -> tuple[str, ...]:
+        """Every key the algorithm reads: the common ones, then its own."""
+        return (*COMMON_KEYS, *self.keys)
+
+    @property
+    def accepts(self) -> frozenset[str]:
+        """The keys a config of this algorithm may set: those it reads and tolerates."""
+        return frozenset((*self.reads, *self.tolerates))
+
 
 def key_docs() -> list[tuple[str, str, str]]:
     """(key, default as TOML, meaning) of every config key, in declaration order."""
     defaults = Config().to_dict()
-    return [(name, _toml_value(defaults[name]), f.metadata["doc"]) for name, f in FIELDS.items()]
+    return [(name, toml_value(defaults[name]), f.metadata["doc"]) for name, f in FIELDS.items()]
 
 
 _TOML_TYPES = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}
@@ -360,20 +430,22 @@ def parse_set(items: list[str]) -> dict[str, Any]:
     return out
 
 
-def _toml_value(value: Any) -> str:
+def toml_value(value: Any) -> str:
     """One value as a TOML literal (bool, number, string, list or inline table)."""
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, str):
         return json.dumps(value)
     if isinstance(value, list | tuple):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
     if isinstance(value, dict):
-        items = ", ".join(f"{json.dumps(str(k))} = {_toml_value(v)}" for k, v in value.items())
+        items = ", ".join(f"{json.dumps(str(k))} = {toml_value(v)}" for k, v in value.items())
         return "{" + items + "}" if items else "{}"
     return repr(value)
 
 
-def to_toml(cfg: Config) -> str:
-    """The resolved config as TOML (written to the run directory)."""
-    return "".join(f"{key} = {_toml_value(value)}\n" for key, value in cfg.to_dict().items())
+def to_toml(cfg: Config, keys: Collection[str] | None = None) -> str:
+    """The config as TOML, one ``key = value`` line per key of ``keys`` (default: all), in
+    declaration order."""
+    items = cfg.to_dict().items()
+    return "".join(f"{k} = {toml_value(v)}\n" for k, v in items if keys is None or k in keys)

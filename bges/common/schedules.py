@@ -70,11 +70,13 @@ class BetaSchedule:
 
 
 def make_beta_schedule(cfg) -> BetaSchedule:
-    """The schedule of a run config (:class:`bges.config.Config`); β = 0 for ES."""
-    return BetaSchedule(
-        cfg.beta_schedule,
-        cfg.effective_beta,
-        cfg.beta_decay_iters,
-        cfg.beta_patience,
-        cfg.beta_step,
-    )
+    """The schedule of a run config (:class:`bges.config.Config`); β = 0 for ES. It reads
+    the keys of its own kind only (``beta_decay_iters`` for ``linear``, ``beta_patience``
+    and ``beta_step`` for ``adaptive``)."""
+    kind = cfg.beta_schedule
+    knobs: dict = {}
+    if kind == "linear":
+        knobs["decay_iters"] = cfg.beta_decay_iters
+    elif kind == "adaptive":
+        knobs.update(patience=cfg.beta_patience, step_size=cfg.beta_step)
+    return BetaSchedule(kind, cfg.effective_beta, **knobs)

@@ -122,7 +122,9 @@ class PGLearner:
         vparams = init_params(init, obs_dim, 1, cfg.hidden_sizes, out_scale=1.0, orthogonal=ortho)
         vparams.pop("log_std")
         self.value = vparams
-        self._vf_opt = optax.adam(cfg.vf_lr)
+        # the value optimizer's state does not depend on its step, so a learner that fits the
+        # value otherwise (PPO's joint loss) keeps the same state without reading ``vf_lr``
+        self._vf_opt = optax.adam(cfg.vf_lr if self.fits_value else 0.0)
         self._pi_opt = optax.adam(cfg.policy_lr)
         self.vf_state = self._vf_opt.init(to_jax(self.value))
         self.pi_state = self._pi_opt.init(to_jax(self.policy))
@@ -156,6 +158,10 @@ class PGLearner:
             obs_clip=cfg.obs_clip or None,
             return_discount=self.return_discount,
         )
+
+    #: whether :meth:`tell` fits the value network by its own Adam (``vf_epochs`` epochs of
+    #: ``vf_batch_size`` minibatches at ``vf_lr``); PPO fits it in its joint loss instead
+    fits_value: bool = True
 
     #: the discount of the running return the rewards are scaled by (None: no scaling)
     return_discount: float | None = None

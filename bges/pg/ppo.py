@@ -31,6 +31,8 @@ _REWARD_CLIP = 10.0
 class PPO(PGLearner):
     """The learner of ``algo = "ppo"``; ``cfg`` is a validated Config."""
 
+    fits_value = False  # the value network learns in the joint loss
+
     def __init__(self, cfg, obs_dim: int, act_dim: int):
         super().__init__(cfg, obs_dim, act_dim)
         self.return_discount = cfg.discount if cfg.reward_scaling else None

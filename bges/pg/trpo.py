@@ -57,7 +57,7 @@ from jax.flatten_util import ravel_pytree
 
 from bges.behavior.jax_dual import dual_from_features, phi, wd_features
 from bges.pg.learner import PGLearner, mlp, to_jax
-from bges.pg.trust_regions import TRUST_REGIONS
+from bges.pg.settings import TRUST_REGIONS
 
 __all__ = ["TRPO", "TRUST_REGIONS"]
 

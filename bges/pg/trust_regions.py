@@ -1,4 +1,6 @@
-"""Names of the policy-gradient trust regions (kept apart from the JAX learner, so config
-validation does not import JAX)."""
+"""Names of the policy-gradient trust regions (:mod:`bges.pg.settings` declares them, with
+the rest of the family's settings, apart from the JAX learner)."""
 
-TRUST_REGIONS = ("kl", "wd", "wd_particles", "none")
+from bges.pg.settings import TRUST_REGIONS
+
+__all__ = ["TRUST_REGIONS"]
