@@ -29,6 +29,7 @@ from bges.config import (
     reject_unread,
     resolve,
     resolve_expert_path,
+    settings_of,
     stored_config,
     validate,
 )
@@ -220,13 +221,15 @@ def prepare(
         _check_new_run_dir(plan.run_dir)
     cfg = plan.cfg
     check_env(cfg)
-    plan.expert = load_expert(cfg.expert)
+    accepts = settings_of(cfg.algo).accepts
+    if "expert" in accepts:
+        plan.expert = load_expert(cfg.expert)
     if plan.expert is not None and plan.expert.shape[1] != embedding_dim(cfg):
         raise ConfigError(
             f"expert embeddings have dimension {plan.expert.shape[1]}, but {cfg.embedding!r} "
             f"on {cfg.env} with horizon {cfg.horizon} gives {embedding_dim(cfg)}"
         )
-    if plan.state is None:
+    if plan.state is None and "init" in accepts:
         plan.init = load_init(cfg)  # a resumed run has its own θ
     return plan
 

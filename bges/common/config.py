@@ -370,6 +370,8 @@ def from_mapping(values: dict[str, Any], base: Config | None = None) -> Config:
         if key not in FIELDS:
             raise ConfigError(f"unknown config key {key!r}")
         changes[key] = _coerce(key, value)
+    if base is not None and not changes:
+        return base
     return dataclasses.replace(base or Config(), **changes)
 
 

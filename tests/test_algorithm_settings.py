@@ -1,0 +1,238 @@
+"""Each algorithm's settings (bges.es.settings, bges.pg.settings) say what the code reads,
+resolve every shipped config as before, and keep 0.2's run directories loadable."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import types
+from pathlib import Path
+
+import pytest
+
+from bges.common.config import FIELDS, Config
+from bges.config import (
+    ALGORITHMS,
+    ConfigError,
+    algorithm_defaults,
+    build_config,
+    shipped_configs,
+    stored_config,
+    stored_dict,
+    to_toml,
+)
+
+TESTS = Path(__file__).resolve().parent
+REFERENCE = json.loads((TESTS / "reference_configs.json").read_text())
+
+# -- the declaration against the code ------------------------------------------------------
+
+_READS: set[str] = set()
+
+
+class _RecordingConfig(Config):
+    """A Config that notes every key read from it (in :data:`_READS`)."""
+
+    def __getattribute__(self, name: str):
+        if name in FIELDS:
+            _READS.add(name)
+        return object.__getattribute__(self, name)
+
+
+def _recording(cfg: Config) -> Config:
+    return _RecordingConfig(**{name: getattr(cfg, name) for name in FIELDS})
+
+
+_PG_BATCH = ["steps_per_iteration=64", "num_streams=2", "eval_every=1"]
+# (algorithm, config, --set): one short iteration each, together taking every branch
+# that reads keys of its own (the trust regions, BGPG's two embeddings)
+_ONE_ITERATION = [
+    ("bges", "swimmer", ["horizon=20", "num_perturbations=4", "noise_size=100000",
+                         "num_features=20", "dual_steps=3"]),
+    ("es", "swimmer", ["algo=es", "horizon=20", "num_perturbations=4", "noise_size=100000"]),
+    ("trpo", "hopper-trpo", ["trust_region=kl", "dual_steps=2", *_PG_BATCH]),
+    ("trpo", "hopper-trpo", ["trust_region=wd", "max_wd=1.0", "wd_states=16", "dual_steps=2",
+                             *_PG_BATCH]),
+    ("trpo", "hopper-trpo", ["trust_region=wd_particles", "wd_states=16", "dual_steps=2",
+                             *_PG_BATCH]),
+    ("ppo", "hopper-ppo", ["ppo_minibatches=2", "ppo_epochs=1", *_PG_BATCH]),
+    ("bgpg", "hopper-bgpg", ["wd_states=16", "dual_steps=2", *_PG_BATCH]),
+    ("bgpg", "point-bgpg", ["steps_per_iteration=100", "num_streams=2", "dual_steps=2",
+                            "eval_every=1"]),
+    ("repulsion", "multigoal", ["steps_per_iteration=120", "num_streams=2", "dual_steps=2"]),
+]  # fmt: skip
+
+
+def _keys_read(config: str, sets: list[str], run_dir: Path) -> set[str]:
+    """Every key one iteration of ``algo`` reads, in one process: the checks before Ray, the
+    algorithm's construction, ask, the workers' rollouts and task split, tell, and its
+    checkpoint state."""
+
+    cfg = _recording(build_config(config, sets))
+    _READS.clear()
+    with _eager():
+        _one_iteration(cfg, run_dir)
+    return set(_READS)
+
+
+@contextlib.contextmanager
+def _eager():
+    """``jax.jit`` that traces without compiling: a compiled function's reads of the config
+    happen when it is traced, and XLA's compiles of the learners' updates would take most
+    of a minute. Its outputs are zeros of the traced shapes."""
+    import jax
+    import jax.numpy as jnp
+
+    def trace_only(fn, *_, **__):
+        def call(*args, **kwargs):
+            shapes = jax.eval_shape(fn, *args, **kwargs)
+            return jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+
+        return call
+
+    jit, jax.jit = jax.jit, trace_only
+    try:
+        yield
+    finally:
+        jax.jit = jit
+
+
+def _one_iteration(cfg: Config, run_dir: Path) -> None:
+    from bges.algorithms import make_algorithm
+    from bges.app.training import prepare
+    from bges.behavior.embeddings import get_embedding
+    from bges.envs.make import run_env
+    from bges.es.noise import NoiseTable
+    from bges.es.rollout import build_policy, rollout_ask
+    from bges.pg.streams import collect_ask
+    from workers.pool import WorkerPool
+
+    plan = prepare(cfg, run_dir)
+    algorithm, noise = make_algorithm(plan.cfg, plan.expert, plan.init)
+    env, pool = run_env(cfg), types.SimpleNamespace(cfg=cfg, workers=[None, None])
+    ask = algorithm.ask()
+    if noise is not None:
+        policy = build_policy(cfg)
+        table = NoiseTable(noise, policy.num_params)
+        results = rollout_ask(env, policy, table, ask, cfg.horizon, get_embedding(cfg.embedding))
+        WorkerPool.chunks(pool, ask.num_pairs)
+    else:
+        results = collect_ask(env, ask, cfg.horizon)
+        WorkerPool.stream_groups(pool, cfg.num_streams)
+    algorithm.tell(ask, results)
+    algorithm.load_state_dict(algorithm.state_dict())
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize(
+    "algo, config, sets", _ONE_ITERATION, ids=[f"{a}-{c}-{s[0]}" for a, c, s in _ONE_ITERATION]
+)
+def test_every_key_an_algorithm_reads_is_declared(algo, config, sets, tmp_path):
+    """The keys one iteration reads are among those the algorithm's settings name (for
+    ``es``: or tolerate); a key read but not declared would be rejected when set."""
+    assert build_config(config, sets).algo == algo
+    read = _keys_read(config, sets, tmp_path / "run")
+    settings = ALGORITHMS[algo]
+    assert read - settings.accepts == set(), f"{algo} reads undeclared keys"
+    assert set(settings.keys) & read, algo  # the recording saw the algorithm's own keys
+
+
+@pytest.mark.unit
+def test_each_algorithm_has_one_declaration_of_valid_defaults():
+    for name, settings in ALGORITHMS.items():
+        assert settings.name == name and settings.family in ("es", "pg")
+        assert set(settings.defaults) <= set(settings.reads), name
+        assert algorithm_defaults(name).algo == name
+        assert build_config(None, [f"algo={name}"]) == algorithm_defaults(name)
+    assert algorithm_defaults("bges") == Config()  # the field defaults are BGES's recipe
+
+
+# -- resolution ------------------------------------------------------------------------------
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("name", sorted(REFERENCE))
+def test_every_shipped_config_resolves_as_before_for_every_key_it_reads(name):
+    """tests/reference_configs.json holds every shipped config's values before the settings
+    were split by algorithm."""
+    assert sorted(REFERENCE) == shipped_configs()
+    cfg = build_config(name)
+    got, want = cfg.to_dict(), REFERENCE[name]
+    diff = {k: (got[k], want[k]) for k in ALGORITHMS[cfg.algo].accepts if got[k] != want[k]}
+    assert diff == {}
+
+
+@pytest.mark.unit
+def test_a_policy_gradient_algorithm_alone_gets_its_recipe():
+    trpo = build_config(None, ["algo=trpo", "env=Hopper-v5"])
+    hopper = build_config("hopper-trpo")
+    for key in ALGORITHMS["trpo"].keys:
+        assert getattr(trpo, key) == getattr(hopper, key), key
+    assert (trpo.policy, trpo.hidden_sizes, trpo.num_features, trpo.wd_states) == (
+        "mlp", (32, 32), 100, 64,
+    )  # fmt: skip
+    ppo = build_config(None, ["algo=ppo"])
+    assert (ppo.steps_per_iteration, ppo.policy_init, ppo.reward_scaling) == (
+        2048, "orthogonal", True,
+    )  # fmt: skip
+    assert build_config(None, ["algo=bgpg"]).beta_schedule == "constant"
+    assert build_config(None, ["algo=repulsion"]).activation == "relu"
+
+
+@pytest.mark.unit
+def test_the_last_algo_wins_and_its_defaults_are_the_base(tmp_path):
+    f = tmp_path / "c.toml"
+    f.write_text('algo = "trpo"\nenv = "Hopper-v5"\nnum_features = 50\n')
+    cfg = build_config(str(f), ["algo=bgpg"])
+    assert cfg.algo == "bgpg" and cfg.num_features == 50 and cfg.wd_kernel_width == 1.0
+    with pytest.raises(ConfigError, match="'max_kl' is not read by algo = 'bgpg'"):
+        build_config(str(f), ["algo=bgpg", "max_kl=0.02"])
+    with pytest.raises(ConfigError, match="'sigma' is not read by algo = 'trpo'"):
+        build_config(None, ["algo=trpo", "sigma=0.1"])
+
+
+@pytest.mark.unit
+def test_a_key_the_algorithm_does_not_read_in_a_toml_file_is_one_line(tmp_path):
+    f = tmp_path / "c.toml"
+    f.write_text('algo = "ppo"\ntrust_region = "wd"\n')
+    with pytest.raises(ConfigError) as err:
+        build_config(str(f))
+    assert str(err.value).count("\n") == 0
+    assert "'trust_region' is not read by algo = 'ppo'" in str(err.value)
+
+
+@pytest.mark.unit
+def test_es_runs_a_bges_config_as_its_baseline():
+    es = build_config("imitation", ["algo=es"])
+    assert es.expert == "swimmer" and es.effective_beta == 0.0
+    with pytest.raises(ConfigError, match="'trust_region' is not read by algo = 'es'"):
+        build_config("imitation", ["algo=es", "trust_region=wd"])
+
+
+# -- run directories -------------------------------------------------------------------------
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("name", ["hopper-trpo", "multigoal", "imitation", "hopper-ppo"])
+def test_a_run_directory_stores_the_keys_its_algorithm_reads_and_reads_them_back(name, tmp_path):
+    cfg = build_config(name, ["seed=3"])
+    f = tmp_path / "config.toml"
+    f.write_text(to_toml(cfg))
+    assert build_config(str(f)) == cfg  # --config takes a run's config.toml
+    assert stored_config(stored_dict(cfg)) == cfg
+    assert set(stored_dict(cfg)) == ALGORITHMS[cfg.algo].accepts
+
+
+def _config_02(name: str, **changes) -> dict:
+    """A config as 0.2 stored it: every key (tests/reference_configs.json's rows)."""
+    return {**REFERENCE[name], **changes}
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("name", ["hopper-trpo", "hopper-ppo", "multigoal", "swimmer"])
+def test_a_full_02_config_loads_with_the_keys_its_algorithm_does_not_read_dropped(name):
+    old = _config_02(name)
+    assert set(old) == set(FIELDS)
+    cfg = stored_config(old)
+    assert cfg == build_config(name)
+    assert stored_config(_config_02(name, sigma=0.5, embedding="actions")).algo == cfg.algo
