@@ -8,6 +8,7 @@ import json
 import types
 from pathlib import Path
 
+import pyarrow.parquet as pq
 import pytest
 
 from bges.common.config import FIELDS, Config
@@ -236,3 +237,75 @@ def test_a_full_02_config_loads_with_the_keys_its_algorithm_does_not_read_droppe
     cfg = stored_config(old)
     assert cfg == build_config(name)
     assert stored_config(_config_02(name, sigma=0.5, embedding="actions")).algo == cfg.algo
+
+
+# -- end to end ------------------------------------------------------------------------------
+
+
+def _summary(capsys) -> dict:
+    return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+
+@pytest.mark.e2e
+@pytest.mark.parametrize(
+    "algo, env, want",
+    [
+        ("trpo", "Hopper-v5", {"steps_per_iteration": 1024, "hidden_sizes": [32, 32]}),
+        ("ppo", "Walker2d-v5", {"steps_per_iteration": 2048, "policy_init": "orthogonal"}),
+    ],
+)
+def test_a_policy_gradient_algorithm_trains_from_its_own_defaults(
+    ray_session, capsys, tmp_path, algo, env, want
+):
+    """``bges-train --set algo=NAME --set env=ENV``: the algorithm's recipe, no other key."""
+    from bges.app.cli import train_main
+    from bges.config import load_toml
+
+    run = tmp_path / algo
+    args = ["--set", f"algo={algo}", "--set", f"env={env}", "--set", "iterations=2"]
+    assert train_main([*args, "--set", "num_workers=2", "--no-progress", "--out", str(run)]) == 0
+    assert _summary(capsys)["iteration"] == 2
+    stored = load_toml(run / "config.toml")
+    assert stored["policy"] == "mlp" and "sigma" not in stored
+    assert {k: stored[k] for k in want} == want
+    rows = pq.read_table(run / "metrics.parquet").to_pylist()
+    assert [r["timesteps"] for r in rows][0] >= want["steps_per_iteration"]
+
+
+def _as_02(run: Path) -> None:
+    """Rewrite a run directory's config as 0.2 wrote it: every key, in config.toml and in
+    each checkpoint's meta."""
+    from bges.common.config import to_toml as every_key_as_toml
+    from bges.config import load_toml
+
+    cfg = stored_config(load_toml(run / "config.toml"))
+    (run / "config.toml").write_text(every_key_as_toml(cfg))
+    for meta_path in (run / "checkpoints").glob("*/meta.json"):
+        doc = json.loads(meta_path.read_text())
+        assert set(doc["meta"]["config"]) == ALGORITHMS[cfg.algo].accepts
+        doc["meta"]["config"] = cfg.to_dict()
+        meta_path.write_text(json.dumps(doc))
+
+
+@pytest.mark.e2e
+def test_a_run_directory_written_by_02_resumes_evaluates_plots_and_loads(
+    ray_session, capsys, tmp_path
+):
+    from bges import load_policy
+    from bges.app.cli import eval_main, plot_main, train_main
+
+    run = tmp_path / "run"
+    tiny = ["horizon=30", "num_perturbations=4", "iterations=2", "noise_size=50000",
+            "num_features=20", "dual_steps=3", "checkpoint_every=1", "num_workers=2"]  # fmt: skip
+    sets = [arg for item in tiny for arg in ("--set", item)]
+    assert train_main(["--config", "point", *sets, "--no-progress", "--out", str(run)]) == 0
+    capsys.readouterr()
+    _as_02(run)
+    assert "trust_region" in (run / "config.toml").read_text()
+    assert eval_main([str(run), "--episodes", "1"]) == 0
+    assert json.loads(capsys.readouterr().out)["episodes"] == 1
+    assert load_policy(run).config == build_config("point", tiny)
+    assert plot_main([str(run), "-o", str(tmp_path / "p.png"), "--trajectories"]) == 0
+    assert train_main(["--resume", str(run), "--set", "iterations=3", "--no-progress"]) == 0
+    assert _summary(capsys)["iteration"] == 3
+    assert "trust_region" not in (run / "config.toml").read_text()  # now the keys it reads
