@@ -21,10 +21,12 @@ PG_CONFIGS = [n for n in shipped_configs() if n not in ES_CONFIGS]
 # one or two tiny iterations of each policy-gradient config (whole episodes for repulsion)
 PG_TINY = {
     "repulsion": ["steps_per_iteration=120", "num_streams=2", "dual_steps=5"],
-    "trpo": ["steps_per_iteration=256", "num_streams=4", "horizon=64", "wd_states=32"],
-    "bgpg": ["steps_per_iteration=256", "num_streams=4", "horizon=64", "wd_states=32"],
+    "trpo": ["steps_per_iteration=256", "num_streams=4", "horizon=64", "wd_states=32",
+             "dual_steps=5"],
+    "bgpg": ["steps_per_iteration=256", "num_streams=4", "horizon=64", "wd_states=32",
+             "dual_steps=5"],
     "ppo": ["steps_per_iteration=256", "num_streams=4", "horizon=64", "ppo_minibatches=4"],
-}
+}  # fmt: skip
 
 
 def test_the_paper_experiments_are_shipped():
@@ -34,7 +36,7 @@ def test_the_paper_experiments_are_shipped():
 @pytest.mark.parametrize("name", PG_CONFIGS)
 def test_shipped_policy_gradient_config_runs_two_iterations(name):
     algo = build_config(name).algo
-    cfg = build_config(name, [*PG_TINY[algo], "eval_every=1", "dual_steps=5"])
+    cfg = build_config(name, [*PG_TINY[algo], "eval_every=1"])
     learner, _ = make_algorithm(cfg)
     env = run_env(cfg)
     theta0 = learner.theta.copy()
