@@ -44,6 +44,7 @@ RESUMABLE_KEYS = {
     "num_workers",
     "cpus_per_worker",
     "chunk_pairs",
+    "chunk_streams",
 }
 
 

@@ -2,9 +2,10 @@
 the keys they read, their defaults and their validation rules (no JAX: :mod:`bges.config`
 composes them without starting the learner).
 
-TRPO, PPO and BGPG share the learner skeleton of :mod:`bges.pg.learner` (a Gaussian tanh
-MLP, GAE advantages, ``steps_per_iteration`` timesteps in ``num_streams`` streams); TRPO and
-PPO also fit the value network by its own Adam, which PPO replaces by its joint loss. Each
+All four roll out a Gaussian MLP in ``num_streams`` streams of ``steps_per_iteration``
+timesteps in all (:data:`PG_KEYS`). TRPO, PPO and BGPG share the learner skeleton of
+:mod:`bges.pg.learner` (GAE advantages, :data:`LEARNER_KEYS`); TRPO and BGPG fit the value
+network by its own Adam (:data:`VALUE_FIT_KEYS`), PPO in its joint loss. Each
 default set is the recipe of the shipped configs: TRPO the reference implementation's MuJoCo
 defaults with App. B.1's WD trust region (``hopper-trpo``), PPO the well-known single-file
 implementation's (``hopper-ppo``), BGPG App. B.1's behaviour term on the TRPO batch
