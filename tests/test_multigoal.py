@@ -178,7 +178,7 @@ def test_bad_repulsion_settings_are_one_line(capsys, tmp_path):
         ("multigoal", ["steps_per_iteration=3200", "num_streams=4"], "multiple of horizon"),
         ("multigoal", ["action_noise=0"], "action_noise must be > 0"),
         ("multigoal", ["activation=sigmoid"], "activation must be one of"),
-        ("hopper-trpo", ["activation=relu"], "is for algo = 'repulsion'"),
+        ("hopper-trpo", ["activation=relu"], "'activation' is not read by algo = 'trpo'"),
     ]
     for config, sets, needle in cases:
         out = tmp_path / "run"
