@@ -117,7 +117,8 @@ def configuration_markdown() -> str:
         *_table(common_keys()),
     ]
     for name, settings in ALGORITHMS.items():
-        lines += ["", f'### `algo = "{name}"`', "", f"{settings.summary}.", ""]
+        summary = settings.summary[0].upper() + settings.summary[1:]
+        lines += ["", f'### `algo = "{name}"`', "", f"{summary}.", ""]
         lines += _table(algorithm_keys(name))
         note = _tolerated_note(name, quote="`")
         if note:
