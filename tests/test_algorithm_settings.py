@@ -236,7 +236,9 @@ def test_a_full_02_config_loads_with_the_keys_its_algorithm_does_not_read_droppe
     assert set(old) == set(FIELDS)
     cfg = stored_config(old)
     assert cfg == build_config(name)
-    assert stored_config(_config_02(name, sigma=0.5, embedding="actions")).algo == cfg.algo
+    unread = {"trust_region": "wd", "num_streams": 3} if cfg.algo == "bges" else {"sigma": 0.5}
+    assert not set(unread) & ALGORITHMS[cfg.algo].accepts
+    assert stored_config(_config_02(name, **unread)) == cfg  # what the run did not read
 
 
 # -- end to end ------------------------------------------------------------------------------
