@@ -53,11 +53,11 @@ from bges.behavior.embeddings import Trajectory, embed, get_embedding
 from bges.behavior.jax_dual import phi, wd_features
 from bges.common.schedules import make_beta_schedule
 from bges.pg.learner import PGLearner, log_prob, mlp
+from bges.pg.settings import BGPG_EMBEDDINGS
 from bges.pg.streams import PGAsk, PGResults
 
 __all__ = ["BGPG", "BGPG_EMBEDDINGS", "segments", "weighted_dual"]
 
-BGPG_EMBEDDINGS = ("off_policy", "on_policy")
 _EXP_CAP = 50.0
 
 
