@@ -54,12 +54,12 @@ from bges.behavior.embeddings import Trajectory, embed, get_embedding
 from bges.behavior.jax_dual import phi, wd_features, weighted_dual
 from bges.common.schedules import make_beta_schedule
 from bges.pg.learner import PGLearner, log_prob, mlp
+from bges.pg.settings import BGPG_EMBEDDINGS
 from bges.pg.streams import PGAsk, PGResults
 
 # weighted_dual: re-exported (docs/api.md); it lives in bges.behavior.jax_dual
 __all__ = ["BGPG", "BGPG_EMBEDDINGS", "segments", "weighted_dual"]
 
-BGPG_EMBEDDINGS = ("off_policy", "on_policy")
 
 
 def segments(res: PGResults, horizon: int, embedding) -> tuple[np.ndarray, np.ndarray]:

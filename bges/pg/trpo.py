@@ -55,7 +55,7 @@ from jax.flatten_util import ravel_pytree
 
 from bges.behavior.jax_dual import dual_from_features, dual_per_state, phi, sinkhorn, wd_features
 from bges.pg.learner import PGLearner, mlp, to_jax
-from bges.pg.trust_regions import TRUST_REGIONS
+from bges.pg.settings import TRUST_REGIONS
 
 # dual_per_state, sinkhorn, wd_features: re-exported (docs/api.md); they live in jax_dual
 __all__ = ["TRPO", "TRUST_REGIONS", "dual_per_state", "rkhs_smooth", "sinkhorn", "wd_features"]
