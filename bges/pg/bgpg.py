@@ -61,7 +61,6 @@ from bges.pg.streams import PGAsk, PGResults
 __all__ = ["BGPG", "BGPG_EMBEDDINGS", "segments", "weighted_dual"]
 
 
-
 def segments(res: PGResults, horizon: int, embedding) -> tuple[np.ndarray, np.ndarray]:
     """The batch's trajectories: pieces of each stream's chunk between episode ends.
 
