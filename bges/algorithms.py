@@ -1,25 +1,28 @@
 """One registry of algorithms: ``cfg.algo`` → the ask/tell object the master runs.
 
 Every algorithm has ``ask()``, ``tell(ask, results) -> IterationResult``, ``state_dict()`` /
-``load_state_dict()``, ``normalization()`` and an ``obs_stat``; :func:`policy_snapshot`
-says what a "best" checkpoint keeps of an ask. ES (``bges``, ``es``) also needs the shared
-noise table, which :func:`make_algorithm` returns for the service to put in the object store.
-The policy-gradient learners import JAX only here, on the master.
+``load_state_dict()``, ``normalization()`` and an ``obs_stat``; its asks follow the task
+protocol of :mod:`bges.common.tasks`. ES (``bges``, ``es``) also needs the shared noise
+table, which :func:`make_algorithm` returns for the service to put in the object store, and
+:func:`worker_kit` gives a rollout worker what it runs tasks with. The policy-gradient
+learners import JAX only here, on the master.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from bges.behavior.embeddings import get_embedding
 from bges.common.config import Config
 from bges.common.running_stat import RunningStat
+from bges.common.tasks import WorkerKit
 from bges.config import PG_ALGOS
-from bges.envs.make import env_spaces
+from bges.envs.make import env_spaces, run_env
 from bges.es.noise import NoiseTable, make_noise, noise_seed
 from bges.es.rollout import build_policy, initial_theta
 from bges.es.strategy import BGES
 
-__all__ = ["ES_ALGOS", "PG_ALGOS", "make_algorithm", "policy_snapshot"]
+__all__ = ["ES_ALGOS", "PG_ALGOS", "make_algorithm", "worker_kit"]
 
 ES_ALGOS = ("bges", "es")
 
@@ -71,12 +74,12 @@ def _pg_learner(algo: str) -> type:
     return TRPO
 
 
-def policy_snapshot(ask) -> dict:
-    """What a checkpoint of the policy an ask rolled out keeps (besides its statistics):
-    ES ``theta`` (P,), policy gradients the Gaussian ``policy`` (bges.pg.gaussian), Alg. 8 both
-    ``policies``."""
-    if hasattr(ask, "theta"):
-        return {"theta": np.asarray(ask.theta)}
-    if hasattr(ask, "members"):
-        return {"policies": [policy_snapshot(m)["policy"] for m in ask.members]}
-    return {"policy": {k: np.asarray(v) for k, v in ask.policy.items()}}
+def worker_kit(cfg: Config, noise: np.ndarray | None = None) -> WorkerKit:
+    """What a rollout worker of a run holds: the run's env and horizon, and with the ES noise
+    block ``noise`` the deterministic policy, the noise table and the embedding map."""
+    kit = WorkerKit(run_env(cfg), cfg.horizon)
+    if noise is not None:
+        kit.policy = build_policy(cfg)
+        kit.noise = NoiseTable(noise, kit.policy.num_params)
+        kit.embedding = get_embedding(cfg.embedding)
+    return kit

@@ -207,7 +207,7 @@ def test_bges_train_job_on_three_node_cluster(cluster, tmp_path):
     summary_path = run_dir / "summary.json"
     assert summary_path.is_file(), f"no {summary_path}; run dir: {sorted(os.listdir(run_dir))}"
     summary = json.loads(summary_path.read_text())
-    per_node = summary["rollouts_per_node"]
+    per_node = summary["episodes_per_node"]
     assert set(per_node) == workers, (per_node, workers, head)
     assert all(n > 0 for n in per_node.values()), per_node
     assert {w["node_id"] for w in summary["worker_locations"]} == workers, summary

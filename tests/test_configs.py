@@ -107,7 +107,7 @@ def test_shipped_expert_reproduces_its_returns_above_360():
         runs = [rollout(env, policy, theta, mean, std, cfg.horizon, s, emb) for s in seeds]
     finally:
         env.close()
-    np.testing.assert_allclose([r.reward for r in runs], returns[[0, 7]], rtol=1e-6)
+    np.testing.assert_allclose([r.episode_return for r in runs], returns[[0, 7]], rtol=1e-6)
     np.testing.assert_allclose(runs[1].embedding, embeddings[7], rtol=1e-5)
     assert returns.shape == (20,) and returns.mean() > 360.0
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import gymnasium as gym
@@ -18,7 +19,7 @@ from bges.config import build_config
 from bges.envs import MULTIGOAL_ID
 from bges.envs.multigoal import goal_index, multigoal_reward
 from bges.pg.repulsion import episodes, pair_scores
-from bges.pg.streams import PGResults, collect_ask
+from bges.pg.streams import Chunk, PGResults, StreamState, collect_ask
 
 TINY = ["steps_per_iteration=600", "num_streams=4", "iterations=3", "checkpoint_every=1"]
 
@@ -70,19 +71,23 @@ def test_the_embedding_is_the_mean_x_displacement():
     horizon, steps = 3, 6  # two episodes of 3 steps
     obs = np.array([[1.0, 0], [2, 0], [4, 0], [0, 0], [-1, 0], [-1, 0]])
     nxt = np.array([[2.0, 0], [4, 0], [7, 0], [-1, 0], [-1, 0], [-3, 0]])
-    chunk = {
-        "obs": obs,
-        "next_obs": nxt,
-        "actions": nxt - obs,
-        "rewards": np.arange(steps, dtype=float),
-        "terminated": np.zeros(steps, bool),
-        "episode_lengths": np.array([3, 3]),
-    }
+    chunk = Chunk(
+        obs=obs,
+        next_obs=nxt,
+        actions=nxt - obs,
+        rewards=np.arange(steps, dtype=float),
+        terminated=np.zeros(steps, bool),
+        truncated=np.array([False, False, True, False, False, True]),
+        episode_returns=np.array([3.0, 12.0]),
+        episode_lengths=np.array([3, 3]),
+        obs_stat=np.zeros(5),
+        state=StreamState(np.zeros(0), np.zeros(2), 0, 2, 0.0),
+    )
     ep = episodes(PGResults([chunk], np.zeros(0), np.zeros(0)), horizon)
     np.testing.assert_allclose(ep["embedding"], [(1 + 3 + 6) / 3, (-1 - 1 - 3) / 3])
     np.testing.assert_allclose(ep["returns"], [3.0, 12.0])
     np.testing.assert_allclose(ep["final"], [[7, 0], [-3, 0]])
-    chunk["episode_lengths"] = np.array([2, 4])
+    chunk = dataclasses.replace(chunk, episode_lengths=np.array([2, 4]))
     with pytest.raises(ValueError, match="exactly horizon"):
         episodes(PGResults([chunk], np.zeros(0), np.zeros(0)), horizon)
 

@@ -34,15 +34,13 @@ def test_rewards_are_scaled_by_the_running_std_of_the_discounted_return():
     assert ask.return_discount == pytest.approx(0.99)
     res = collect_ask(env, ask, 1000)
     scaled = learner.scaled_rewards(res)
-    returns = np.concatenate([c["disc_returns"] for c in res.chunks])
+    returns = np.concatenate([c.disc_returns for c in res.chunks])
     for c, r in zip(res.chunks, scaled, strict=True):
-        np.testing.assert_allclose(r, np.clip(c["rewards"] / (returns.std() + 1e-8), -10, 10))
+        np.testing.assert_allclose(r, np.clip(c.rewards / (returns.std() + 1e-8), -10, 10))
     # G_t = 0.99 G_{t−1} + r_t within an episode
     c = res.chunks[0]
-    t = int(np.argmax(~c["terminated"][:-1] & ~c["terminated"][1:]))
-    assert c["disc_returns"][t + 1] == pytest.approx(
-        0.99 * c["disc_returns"][t] + c["rewards"][t + 1]
-    )
+    t = int(np.argmax(~c.terminated[:-1] & ~c.terminated[1:]))
+    assert c.disc_returns[t + 1] == pytest.approx(0.99 * c.disc_returns[t] + c.rewards[t + 1])
 
 
 def test_ppo_state_round_trips_bit_for_bit():

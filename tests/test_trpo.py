@@ -14,7 +14,7 @@ import pytest
 from bges.behavior.jax_dual import dual_per_state, fast_cos, wd_features
 from bges.config import build_config
 from bges.envs.make import make_env
-from bges.pg.gaussian import init_params, log_prob, mean_action
+from bges.pg.gaussian import init_params, mean_action
 from bges.pg.learner import gae as _gae
 from bges.pg.streams import StreamState, collect, collect_ask
 from bges.pg.trpo import TRPO
@@ -36,17 +36,19 @@ def test_a_stream_continues_its_episode_bit_for_bit_in_another_env_instance():
                     np.random.default_rng(5))  # fmt: skip
     rng = np.random.default_rng(5)
     a = collect(gym.make("Hopper-v5"), params, mean, std, 300, 1000, 0, 3, None, rng)
-    state = StreamState.from_dict(a["state"])
+    state = StreamState.from_dict(a.state.to_dict())  # as a checkpoint keeps it
     b = collect(gym.make("Hopper-v5"), params, mean, std, 300, 1000, 0, 3, state, rng)
     for key in ("obs", "actions", "rewards", "terminated", "next_obs"):
-        np.testing.assert_array_equal(whole[key], np.concatenate([a[key], b[key]]))
-    assert whole["terminated"].sum() >= 2  # episodes ended inside the chunks and restarted
-    lengths = np.concatenate([a["episode_lengths"], b["episode_lengths"]])
+        np.testing.assert_array_equal(
+            getattr(whole, key), np.concatenate([getattr(a, key), getattr(b, key)])
+        )
+    assert whole.terminated.sum() >= 2  # episodes ended inside the chunks and restarted
+    lengths = np.concatenate([a.episode_lengths, b.episode_lengths])
     assert lengths.sum() <= 600 and (lengths > 0).all()
-    # the log-probabilities are those of the sampled actions under the policy
-    norm = whole["obs"]
+    # the actions are the policy's samples μ(s) + σ·ε with the chunk's noise
+    eps = np.random.default_rng(5).standard_normal(3)
     np.testing.assert_allclose(
-        whole["logp"], log_prob(mean_action(params, norm), params["log_std"], whole["actions"])
+        whole.actions[0], mean_action(params, whole.obs[0]) + np.exp(params["log_std"]) * eps
     )
 
 
@@ -63,27 +65,26 @@ def test_a_deepmind_control_stream_continues_bit_for_bit_with_flat_observations(
     whole = collect(env, params, mean, std, 600, horizon, 0, 3, None, np.random.default_rng(5))
     rng = np.random.default_rng(5)
     a = collect(make_env(env_id, horizon), params, mean, std, 300, horizon, 0, 3, None, rng)
-    state = StreamState.from_dict(a["state"])
-    b = collect(make_env(env_id, horizon), params, mean, std, 300, horizon, 0, 3, state, rng)
+    b = collect(make_env(env_id, horizon), params, mean, std, 300, horizon, 0, 3, a.state, rng)
     for key in ("obs", "actions", "rewards", "truncated", "next_obs"):
-        np.testing.assert_array_equal(whole[key], np.concatenate([a[key], b[key]]))
+        np.testing.assert_array_equal(
+            getattr(whole, key), np.concatenate([getattr(a, key), getattr(b, key)])
+        )
     # episodes of exactly `horizon` steps, cut by the stream, not by dm_control
-    assert np.flatnonzero(whole["truncated"]).tolist() == [249, 499]
-    np.testing.assert_array_equal(whole["episode_lengths"], [horizon, horizon])
-    assert not whole["terminated"].any() and (whole["rewards"] >= 0).all()
-    assert np.ptp(whole["obs"][:, 8:], axis=0).min() > 0  # the velocities move
+    assert np.flatnonzero(whole.truncated).tolist() == [249, 499]
+    np.testing.assert_array_equal(whole.episode_lengths, [horizon, horizon])
+    assert not whole.terminated.any() and (whole.rewards >= 0).all()
+    assert np.ptp(whole.obs[:, 8:], axis=0).min() > 0  # the velocities move
 
 
 def test_gae_bootstraps_at_truncation_and_chunk_end_and_not_after_termination():
-    chunk = {
-        "rewards": np.array([1.0, 1.0, 1.0, 1.0]),
-        "terminated": np.array([False, True, False, False]),
-        "truncated": np.array([False, False, True, False]),
-    }
+    rewards = np.array([1.0, 1.0, 1.0, 1.0])
+    terminated = np.array([False, True, False, False])
+    truncated = np.array([False, False, True, False])
     v = np.array([0.5, 0.5, 0.5, 0.5])
     v_next = np.array([2.0, 9.0, 3.0, 4.0])
     g, lam = 0.9, 0.8
-    adv = _gae(chunk, v, v_next, g, lam)
+    adv = _gae(rewards, terminated, truncated, v, v_next, g, lam)
     d = np.array([1 + g * 2 - 0.5, 1 - 0.5, 1 + g * 3 - 0.5, 1 + g * 4 - 0.5])
     expected = np.array([d[0] + g * lam * d[1], d[1], d[2], d[3]])
     np.testing.assert_allclose(adv, expected)

@@ -6,7 +6,7 @@
 - ``master_overhead_frac``: share of iteration wall time in which the workers were not
   rolling out: 1 − (mean worker busy time) / (iteration wall time). It includes the
   master's test-function update and gradient step, dispatch latency and the tail of the
-  last chunks; ``update_frac`` and ``dispatch_frac`` split it.
+  last tasks; ``update_frac`` and ``dispatch_frac`` split it.
 - ``bytes_per_rollout``: pickled bytes of the workers' results per rollout, next to the
   embedding's own bytes.
 """
@@ -82,7 +82,7 @@ def bench_service(cfg: Config, iterations: int = 4) -> dict:
     it_s = np.array([o.iteration_s for o in outs])
     busy = np.array([np.mean(o.busy_s) for o in outs])
     update = np.array([o.update_s for o in outs])
-    rollouts = sum(o.rollouts for o in outs)
+    episodes = sum(o.episodes for o in outs)
     embed_bytes = int(outs[0].embeddings["embeddings"].shape[-1]) * 4
     bare_sps = float(np.mean(bare))
     sps = steps / wall
@@ -101,7 +101,7 @@ def bench_service(cfg: Config, iterations: int = 4) -> dict:
         "master_overhead_frac": float(np.mean(1.0 - busy / it_s)),
         "update_frac": float(np.mean(update / it_s)),
         "dispatch_frac": float(np.mean(1.0 - busy / it_s - update / it_s)),
-        "bytes_per_rollout": sum(o.bytes_returned for o in outs) / rollouts,
+        "bytes_per_rollout": sum(o.bytes_returned for o in outs) / episodes,
         "embedding_bytes": embed_bytes,
         "bytes_target": 2 * embed_bytes + 256,
     }
@@ -112,7 +112,7 @@ def bare_pg_steps_per_s(cfg: Config, seconds: float = 2.0) -> float:
     (:func:`bges.pg.streams.collect`, the workers' own loop) on one env."""
     from bges.envs.make import env_spaces
     from bges.pg.gaussian import init_params
-    from bges.pg.streams import StreamState, collect
+    from bges.pg.streams import collect
 
     obs_dim, act_dim, _, _ = env_spaces(cfg.env, cfg.env_kwargs)
     params = init_params(np.random.default_rng(0), obs_dim, act_dim, cfg.hidden_sizes)
@@ -121,8 +121,7 @@ def bare_pg_steps_per_s(cfg: Config, seconds: float = 2.0) -> float:
     steps, state = 0, None
     start = time.perf_counter()
     while time.perf_counter() - start < seconds:
-        out = collect(env, params, mean, std, 256, cfg.horizon, 0, 0, state, rng)
-        state = StreamState.from_dict(out["state"])
+        state = collect(env, params, mean, std, 256, cfg.horizon, 0, 0, state, rng).state
         steps += 256
     elapsed = time.perf_counter() - start
     env.close()

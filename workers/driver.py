@@ -266,7 +266,7 @@ class _Run:
             "master_restarts": 0,
             "dropped_pairs": 0,
             "wd_flat_iterations": 0,
-            "rollouts_per_node": {},
+            "episodes_per_node": {},
         }
 
     def record(self, out: IterationOutput) -> dict:
@@ -284,7 +284,7 @@ class _Run:
         self.runlog.log(row, out.embeddings)
         if out.worker_failures:
             log.warning(
-                "iteration %d: %d worker failure(s), chunks re-dispatched",
+                "iteration %d: %d worker failure(s), tasks re-dispatched",
                 r.iteration,
                 out.worker_failures,
             )
@@ -301,8 +301,8 @@ class _Run:
                 r.dropped_pairs,
             )
         s = self.summary
-        for node, n in out.rollouts_per_node.items():
-            s["rollouts_per_node"][node] = s["rollouts_per_node"].get(node, 0) + n
+        for node, n in out.episodes_per_node.items():
+            s["episodes_per_node"][node] = s["episodes_per_node"].get(node, 0) + n
         s["worker_failures"] += out.worker_failures
         s["dropped_pairs"] += r.dropped_pairs or 0
         s["wd_flat_iterations"] += r.wd_flat or 0

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import ray
 
-from bges.algorithms import make_algorithm, policy_snapshot
+from bges.algorithms import make_algorithm
 from bges.common.config import Config
 from bges.common.records import IterationResult
 from workers.pool import WorkerPool
@@ -30,9 +30,9 @@ class IterationOutput:
     update_s: float
     worker_failures: int
     bytes_returned: int
-    rollouts: int
+    episodes: int  # episodes the workers finished (training and eval)
     busy_s: list[float] = field(default_factory=list)  # per worker
-    rollouts_per_node: dict[str, int] = field(default_factory=dict)
+    episodes_per_node: dict[str, int] = field(default_factory=dict)
     # the policy whose eval return ``result`` reports: θ_t and the observation statistics
     # it was normalised with (what a "best" checkpoint keeps)
     policy: dict = field(default_factory=dict)
@@ -65,14 +65,7 @@ class Master:
         t1 = time.perf_counter()
         result = self.algorithm.tell(ask, results)
         t2 = time.perf_counter()
-        embeddings = None
-        if self.cfg.save_embeddings and hasattr(results, "embeddings"):
-            embeddings = {
-                "embeddings": results.embeddings,
-                "rewards": results.rewards,
-                "eval_embeddings": results.eval_embeddings,
-                "eval_rewards": results.eval_rewards,
-            }
+        embeddings = results.embeddings_to_save() if self.cfg.save_embeddings else None
         return IterationOutput(
             result=result,
             iteration_s=t2 - t0,
@@ -80,10 +73,10 @@ class Master:
             update_s=t2 - t1,
             worker_failures=stats.failures,
             bytes_returned=stats.bytes_returned,
-            rollouts=stats.rollouts,
+            episodes=stats.episodes,
             busy_s=stats.busy_s,
-            rollouts_per_node=stats.rollouts_per_node,
-            policy={**policy_snapshot(ask), "obs_stat": obs_stat},
+            episodes_per_node=stats.episodes_per_node,
+            policy={**ask.policy_snapshot(), "obs_stat": obs_stat},
             embeddings=embeddings,
         )
 

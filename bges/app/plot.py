@@ -181,8 +181,8 @@ def plot_trajectories(ax, runs: list[tuple[Path, dict, dict]], episodes: int = 3
         for e in range(episodes):
             r = rollout(env, policy, theta, mean, std, cfg.horizon, 10_000 + e, _path)
             xy = r.embedding.reshape(-1, 2)
-            ax.plot(xy[:, 0], xy[:, 1], color=f"C{i % 10}", alpha=0.7,
-                    label=f"{run_dir.name} ({r.reward:.0f})" if e == 0 else None)  # fmt: skip
+            label = f"{run_dir.name} ({r.episode_return:.0f})" if e == 0 else None
+            ax.plot(xy[:, 0], xy[:, 1], color=f"C{i % 10}", alpha=0.7, label=label)
     if env is not None:
         _draw_walls(ax, env)
         goal = getattr(env.unwrapped, "goal", None)

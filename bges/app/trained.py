@@ -141,7 +141,7 @@ def run_episodes(
         ]
     finally:
         env.close()
-    return np.array([r.reward for r in runs]), np.array([r.embedding for r in runs])
+    return np.array([r.episode_return for r in runs]), np.array([r.embedding for r in runs])
 
 
 def save_expert(path, cfg: Config, state: dict, returns, embeddings, embedding: str) -> None:

@@ -132,7 +132,8 @@ class RunLog:
         self.tb.flush()
 
     def _write_embeddings(self, iteration: int, emb: dict) -> None:
-        """``emb``: ``embeddings`` (pairs, 2, k), ``rewards`` (pairs, 2), ``eval_*``."""
+        """``emb``: ``embeddings`` (pairs, 2, k), ``returns`` (pairs, 2), ``eval_*``
+        (:meth:`bges.es.strategy.Results.embeddings_to_save`)."""
         self.emb_dir.mkdir(parents=True, exist_ok=True)
         pairs = emb["embeddings"].shape[0]
         vectors = [*emb["embeddings"][:, 0], *emb["embeddings"][:, 1], *emb["eval_embeddings"]]
@@ -145,7 +146,7 @@ class RunLog:
                     [np.arange(pairs), np.arange(pairs), -np.ones(n_eval)]
                 ).astype(np.int64),
                 "reward": np.concatenate(
-                    [emb["rewards"][:, 0], emb["rewards"][:, 1], emb["eval_rewards"]]
+                    [emb["returns"][:, 0], emb["returns"][:, 1], emb["eval_returns"]]
                 ),
                 "embedding": pa.array(
                     [v.astype(np.float32) for v in vectors], type=pa.list_(pa.float32())

@@ -1,20 +1,23 @@
 """Rollouts of (perturbed) policies in gymnasium environments, without Ray.
 
-The Ray rollout worker calls these same functions; a whole iteration can also be rolled out
-in one process with :func:`rollout_ask`. A rollout returns only what the master needs —
-return, length, the embedded trajectory Φ(τ) and the partial observation statistics —
-never the raw trajectory.
+An ES iteration's tasks (:class:`PairsTask`: the antithetic pairs θ_t ± σε_k of a range of
+pairs; :class:`CenterTask`: θ_t itself, the eval episodes) run these functions, on a Ray
+worker or in this process (:func:`rollout_ask`). A rollout returns only what the master
+needs — return, length, the embedded trajectory Φ(τ) and the partial observation statistics
+— never the raw trajectory.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import gymnasium as gym
 import numpy as np
 
 from bges.behavior.embeddings import EmbeddingFn, Trajectory, embed, fields_used
+from bges.common.tasks import EVAL, WorkerKit, run_in_process
 from bges.envs.make import (  # noqa: F401  (documented here too)
     env_spaces,
     headless,
@@ -24,7 +27,9 @@ from bges.envs.make import (  # noqa: F401  (documented here too)
 )
 from bges.es.noise import NoiseTable
 from bges.es.policies import LinearPolicy, MLPPolicy, RunningStat, make_policy
-from bges.es.strategy import Ask, Results
+
+if TYPE_CHECKING:  # the ask and results live with the strategy, which imports this module
+    from bges.es.strategy import Ask, Results
 
 Policy = LinearPolicy | MLPPolicy
 
@@ -42,7 +47,9 @@ def initial_theta(policy: Policy, seed: int) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Rollout:
-    reward: float  # NaN when the env produced a non-finite reward or observation
+    """One episode of a deterministic policy, as the master sees it."""
+
+    episode_return: float  # the return; NaN when the env produced a non-finite reward or obs
     length: int
     embedding: np.ndarray  # (k,) float32
     obs_stat: np.ndarray  # packed RunningStat, (2·obs_dim + 1,)
@@ -96,20 +103,43 @@ def rollout(
     return Rollout(total, t, emb, stat.to_array())
 
 
+@dataclass(frozen=True)
+class PairRollouts:
+    """The antithetic rollouts of c pairs, in pair order (column 0: θ + σε_k, 1: θ − σε_k)."""
+
+    returns: np.ndarray  # (c, 2)
+    lengths: np.ndarray  # (c, 2) int64
+    embeddings: np.ndarray  # (c, 2, k) float32 Φ(τ)
+    obs_stats: np.ndarray  # (c, 2, 2·obs_dim + 1) packed RunningStat per rollout
+
+    @property
+    def episodes(self) -> int:
+        return int(self.returns.size)
+
+
+@dataclass(frozen=True)
+class EvalRollouts:
+    """The rollouts of θ_t itself, one per eval seed: R_t and the current policy's Φ."""
+
+    returns: np.ndarray  # (eval_episodes,)
+    lengths: np.ndarray  # (eval_episodes,) int64
+    embeddings: np.ndarray  # (eval_episodes, k) float32
+
+    @property
+    def episodes(self) -> int:
+        return int(self.returns.size)
+
+
 def rollout_pairs(
     env: gym.Env,
     policy: Policy,
     noise: NoiseTable,
     ask: Ask,
-    pair_ids: np.ndarray,
+    pair_ids,
     horizon: int,
     embedding: EmbeddingFn,
-) -> dict[str, np.ndarray]:
-    """Antithetic rollouts θ ± σε for the pairs ``pair_ids``; arrays in that order.
-
-    Returns ``rewards`` (c, 2), ``lengths`` (c, 2), ``embeddings`` (c, 2, k) float32 and
-    ``obs_stats`` (c, 2, 2·obs_dim + 1), where c = len(pair_ids).
-    """
+) -> PairRollouts:
+    """Antithetic rollouts θ ± σε for the pairs ``pair_ids`` (ints), in that order."""
     out: list[list[Rollout]] = []
     for p in pair_ids:
         eps = noise.slice(int(ask.indices[p]))
@@ -129,27 +159,50 @@ def rollout_pairs(
                 )
             )
         out.append(pair)
-    return {
-        "rewards": np.array([[r.reward for r in pair] for pair in out]),
-        "lengths": np.array([[r.length for r in pair] for pair in out], dtype=np.int64),
-        "embeddings": np.array([[r.embedding for r in pair] for pair in out], np.float32),
-        "obs_stats": np.array([[r.obs_stat for r in pair] for pair in out]),
-    }
+    return PairRollouts(
+        returns=np.array([[r.episode_return for r in pair] for pair in out]),
+        lengths=np.array([[r.length for r in pair] for pair in out], dtype=np.int64),
+        embeddings=np.array([[r.embedding for r in pair] for pair in out], np.float32),
+        obs_stats=np.array([[r.obs_stat for r in pair] for pair in out]),
+    )
 
 
 def rollout_center(
     env: gym.Env, policy: Policy, ask: Ask, horizon: int, embedding: EmbeddingFn
-) -> dict[str, np.ndarray]:
+) -> EvalRollouts:
     """Roll out θ_t itself once per eval seed: R_t and the embedding of the current policy."""
     runs = [
         rollout(env, policy, ask.theta, ask.obs_mean, ask.obs_std, horizon, int(s), embedding)
         for s in ask.eval_seeds
     ]
-    return {
-        "eval_rewards": np.array([r.reward for r in runs]),
-        "eval_lengths": np.array([r.length for r in runs], dtype=np.int64),
-        "eval_embeddings": np.array([r.embedding for r in runs], dtype=np.float32),
-    }
+    return EvalRollouts(
+        returns=np.array([r.episode_return for r in runs]),
+        lengths=np.array([r.length for r in runs], dtype=np.int64),
+        embeddings=np.array([r.embedding for r in runs], dtype=np.float32),
+    )
+
+
+@dataclass(frozen=True)
+class PairsTask:
+    """The pairs ``start`` … ``stop − 1`` of an ES iteration (task id = ``start``)."""
+
+    id: int
+    start: int
+    stop: int
+
+    def run(self, ask: Ask, kit: WorkerKit) -> PairRollouts:
+        pairs = range(self.start, self.stop)
+        return rollout_pairs(kit.env, kit.policy, kit.noise, ask, pairs, kit.horizon, kit.embedding)
+
+
+@dataclass(frozen=True)
+class CenterTask:
+    """The eval episodes of θ_t."""
+
+    id: int = EVAL
+
+    def run(self, ask: Ask, kit: WorkerKit) -> EvalRollouts:
+        return rollout_center(kit.env, kit.policy, ask, kit.horizon, kit.embedding)
 
 
 def rollout_ask(
@@ -160,7 +213,6 @@ def rollout_ask(
     horizon: int,
     embedding: EmbeddingFn,
 ) -> Results:
-    """A whole iteration's rollouts in this process (the no-Ray path of ask/tell)."""
-    pairs = rollout_pairs(env, policy, noise, ask, np.arange(ask.num_pairs), horizon, embedding)
-    center = rollout_center(env, policy, ask, horizon, embedding)
-    return Results(**pairs, **center)
+    """A whole iteration's rollouts in this process (the no-Ray path of ask/tell): the same
+    tasks and assembly as on the service's workers."""
+    return run_in_process(ask, WorkerKit(env, horizon, policy, noise, embedding))

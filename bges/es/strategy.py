@@ -41,8 +41,9 @@ test-function features all come from seeded generators whose state is checkpoint
 
 from __future__ import annotations
 
+import math
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -54,8 +55,10 @@ from bges.common.optim import make_optimizer
 from bges.common.records import IterationResult
 from bges.common.running_stat import RunningStat
 from bges.common.schedules import make_beta_schedule
+from bges.common.tasks import EVAL, TaskResult
 from bges.es.estimator import antithetic_gradient, bges_fitness
 from bges.es.noise import NoiseTable
+from bges.es.rollout import CenterTask, EvalRollouts, PairRollouts, PairsTask
 
 
 def _identity(z: np.ndarray) -> np.ndarray:
@@ -90,9 +93,17 @@ def behaviour_space(
     return Standardizer.fit(expert)
 
 
+TASKS_PER_WORKER = 16  # pair tasks per worker by default: small, so none waits for the slowest
+
+
 @dataclass(frozen=True)
 class Ask:
-    """What the rollout workers need for one iteration; no noise vectors, only indices."""
+    """What the rollout workers need for one iteration; no noise vectors, only indices.
+
+    Its tasks (:mod:`bges.common.tasks`): the eval episodes of θ_t (:class:`CenterTask`, id
+    −1) and the pairs in consecutive ranges of ``chunk_pairs`` (:class:`PairsTask`, id = the
+    first pair).
+    """
 
     iteration: int
     theta: np.ndarray  # (P,) float64, θ_t
@@ -102,10 +113,44 @@ class Ask:
     eval_seeds: np.ndarray  # (eval_episodes,) int64 env seeds for rolling out θ_t itself
     obs_mean: np.ndarray  # (obs_dim,) normalisation frozen for this iteration
     obs_std: np.ndarray  # (obs_dim,)
+    chunk_pairs: int = 0  # pairs per task; 0: enough for 16 tasks per worker
 
     @property
     def num_pairs(self) -> int:
         return int(self.indices.shape[0])
+
+    def tasks(self, num_workers: int) -> list[CenterTask | PairsTask]:
+        """The eval task first, then the pair tasks in pair order."""
+        n = self.num_pairs
+        size = self.chunk_pairs or math.ceil(n / (num_workers * TASKS_PER_WORKER))
+        pairs = [PairsTask(s, s, min(s + size, n)) for s in range(0, n, size)]
+        return [CenterTask(), *pairs]
+
+    def assemble(self, done: Mapping[int, TaskResult]) -> Results:
+        """The :class:`Results` of every task's output, in pair order."""
+        center: EvalRollouts = done[EVAL].output
+        parts: list[PairRollouts] = []
+        start = 0
+        while start < self.num_pairs:  # a pair task's id is its first pair
+            parts.append(done[start].output)
+            start += parts[-1].returns.shape[0]
+
+        def pairs(name: str) -> np.ndarray:
+            return np.concatenate([getattr(p, name) for p in parts])
+
+        return Results(
+            returns=pairs("returns"),
+            lengths=pairs("lengths"),
+            embeddings=pairs("embeddings"),
+            obs_stats=pairs("obs_stats"),
+            eval_returns=center.returns,
+            eval_lengths=center.lengths,
+            eval_embeddings=center.embeddings,
+        )
+
+    def policy_snapshot(self) -> dict:
+        """What a checkpoint of the policy rolled out keeps: ``theta`` (P,)."""
+        return {"theta": np.asarray(self.theta)}
 
 
 @dataclass
@@ -116,13 +161,33 @@ class Results:
     they are merged in pair order so the result does not depend on arrival order.
     """
 
-    rewards: np.ndarray  # (pairs, 2) returns of θ + σε_k (col 0) and θ − σε_k (col 1)
+    returns: np.ndarray  # (pairs, 2) returns of θ + σε_k (col 0) and θ − σε_k (col 1)
     lengths: np.ndarray  # (pairs, 2) episode lengths
     embeddings: np.ndarray  # (pairs, 2, k) float32 Φ(τ)
     obs_stats: np.ndarray  # (pairs, 2, 2·obs_dim + 1)
-    eval_rewards: np.ndarray  # (eval_episodes,) returns of θ_t
+    eval_returns: np.ndarray  # (eval_episodes,) returns of θ_t
     eval_lengths: np.ndarray  # (eval_episodes,)
     eval_embeddings: np.ndarray  # (eval_episodes, k)
+
+    @property
+    def rewards(self) -> np.ndarray:
+        """``returns`` under its 0.2 name."""
+        return self.returns
+
+    @property
+    def eval_rewards(self) -> np.ndarray:
+        """``eval_returns`` under its 0.2 name."""
+        return self.eval_returns
+
+    def embeddings_to_save(self) -> dict[str, np.ndarray]:
+        """Φ(τ) of every rollout and its return, for ``embeddings.parquet``
+        (:meth:`bges.common.metrics.RunLog.log`)."""
+        return {
+            "embeddings": self.embeddings,
+            "returns": self.returns,
+            "eval_embeddings": self.eval_embeddings,
+            "eval_returns": self.eval_returns,
+        }
 
 
 class BGES:
@@ -175,6 +240,7 @@ class BGES:
             eval_seeds=seeds[cfg.num_pairs :],
             obs_mean=mean,
             obs_std=std,
+            chunk_pairs=cfg.chunk_pairs,
         )
 
     def normalization(self) -> tuple[np.ndarray, np.ndarray]:
@@ -200,15 +266,15 @@ class BGES:
         if ask.iteration != self.iteration:
             raise ValueError(f"results are for iteration {ask.iteration}, not {self.iteration}")
         pairs, _, embed_dim = res.embeddings.shape
-        finite = np.isfinite(res.rewards).all(axis=1) & np.isfinite(res.embeddings).all(axis=(1, 2))
+        finite = np.isfinite(res.returns).all(axis=1) & np.isfinite(res.embeddings).all(axis=(1, 2))
         dropped = int(pairs - finite.sum())
-        rewards = res.rewards[finite]
+        returns = res.returns[finite]
         embeddings = res.embeddings[finite]
-        eval_return = float(np.mean(res.eval_rewards))
+        eval_return = float(np.mean(res.eval_returns))
 
         beta = self.schedule.step(self.iteration, eval_return)
         wd_scores, wd_estimate = None, 0.0
-        if self.beta_max != 0.0 and rewards.shape[0] > 0:
+        if self.beta_max != 0.0 and returns.shape[0] > 0:
             self._ensure_regularizer(embed_dim)
             space, nu = self.fixed_space, self._reference_set(res.eval_embeddings)
             if space is None:  # the statistics this iteration's ask normalised with
@@ -219,8 +285,8 @@ class BGES:
             wd_scores = self.regularizer.scores(x).reshape(-1, 2)  # step 5 (Eq. 5)
 
         grad = np.zeros_like(self.theta)
-        if rewards.shape[0] > 0:  # step 6
-            fitness = bges_fitness(rewards, wd_scores, beta, cfg.fitness_shaping, eval_return)
+        if returns.shape[0] > 0:  # step 6
+            fitness = bges_fitness(returns, wd_scores, beta, cfg.fitness_shaping, eval_return)
             eps = self.noise.rows(ask.indices[finite])
             grad = antithetic_gradient(fitness, eps, cfg.sigma)
             self.theta = self.optimizer.step(self.theta, grad)
@@ -241,8 +307,8 @@ class BGES:
             timesteps_total=self.timesteps_total,
             timesteps=steps,
             eval_return=eval_return,
-            reward_mean=float(rewards.mean()) if rewards.size else float("nan"),
-            reward_max=float(rewards.max()) if rewards.size else float("nan"),
+            reward_mean=float(returns.mean()) if returns.size else float("nan"),
+            reward_max=float(returns.max()) if returns.size else float("nan"),
             wd_estimate=wd_estimate,
             wd_flat=int(wd_scores is not None and bool(np.ptp(wd_scores) == 0.0)),
             grad_norm=float(np.linalg.norm(grad)),

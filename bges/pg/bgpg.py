@@ -85,13 +85,13 @@ def segments(res: PGResults, horizon: int, embedding) -> tuple[np.ndarray, np.nd
     """
     embs, ids, start_id = [], [], 0
     for c in res.chunks:
-        done = c["terminated"] | c["truncated"]
+        done = c.done
         ends = [*np.flatnonzero(done[:-1]), done.shape[0] - 1]
         start = 0
         for k, end in enumerate(ends):
-            obs = np.concatenate([c["obs"][start : end + 1], c["next_obs"][end : end + 1]])
+            obs = np.concatenate([c.obs[start : end + 1], c.next_obs[end : end + 1]])
             traj = Trajectory(
-                obs, c["actions"][start : end + 1], c["rewards"][start : end + 1],
+                obs, c.actions[start : end + 1], c.rewards[start : end + 1],
                 np.zeros((obs.shape[0], 2)),
             )  # fmt: skip
             embs.append(embed(embedding, traj, horizon))

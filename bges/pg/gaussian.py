@@ -14,7 +14,15 @@ import math
 
 import numpy as np
 
-__all__ = ["ACTIVATIONS", "init_params", "log_prob", "mean_action", "num_layers", "sample"]
+__all__ = [
+    "ACTIVATIONS",
+    "init_params",
+    "log_prob",
+    "mean_action",
+    "num_layers",
+    "sample",
+    "sample_action",
+]
 
 _LOG_2PI = math.log(2.0 * math.pi)
 ACTIVATIONS = ("tanh", "relu")
@@ -80,13 +88,24 @@ def log_prob(mean: np.ndarray, log_std: np.ndarray, action: np.ndarray) -> np.nd
     return -0.5 * np.sum(z * z + 2.0 * log_std + _LOG_2PI, axis=-1)
 
 
+def sample_action(
+    params: dict[str, np.ndarray],
+    obs: np.ndarray,
+    rng: np.random.Generator,
+    activation: str = "tanh",
+) -> np.ndarray:
+    """One action a = μ(s) + σ·ε for a normalised observation (d,)."""
+    mean = mean_action(params, obs, activation)
+    return mean + np.exp(params["log_std"]) * rng.standard_normal(mean.shape)
+
+
 def sample(
     params: dict[str, np.ndarray],
     obs: np.ndarray,
     rng: np.random.Generator,
     activation: str = "tanh",
 ) -> tuple[np.ndarray, float]:
-    """One action a = μ(s) + σ·ε for a normalised observation (d,), and its log-probability."""
+    """:func:`sample_action` and its log-probability."""
+    action = sample_action(params, obs, rng, activation)
     mean = mean_action(params, obs, activation)
-    action = mean + np.exp(params["log_std"]) * rng.standard_normal(mean.shape)
     return action, float(log_prob(mean, params["log_std"], action))

@@ -1,13 +1,18 @@
 """What the policy-gradient learners share (JAX on the master; :mod:`bges.pg.trpo`,
-:mod:`bges.pg.ppo`, :mod:`bges.pg.bgpg` build on it).
+:mod:`bges.pg.ppo`, :mod:`bges.pg.bgpg` build on it, and :mod:`bges.pg.repulsion` on its
+:class:`StreamLearner`).
 
-:class:`PGLearner` is the ask/tell skeleton: ``ask`` freezes the observation statistics and
-hands the Gaussian policy and the rollout streams' states to the workers; ``tell`` builds the
-batch (values, GAE advantages with γ = ``discount`` and λ = ``gae_lambda``, normalised), calls
-the subclass's :meth:`~PGLearner.update_policy`, fits the value network (``vf_epochs`` epochs
-of minibatch Adam at ``vf_lr``) and reports an :class:`~bges.common.records.IterationResult`. The
-networks are tanh MLPs: the policy's mean (:mod:`bges.pg.gaussian`, same parameters as NumPy
-arrays on the workers) with a state-independent log-std, and a separate value network.
+:class:`StreamLearner` is what every learner on rollout streams has: the observation
+statistics the workers normalise with, the streams' states, the seeds of an iteration's
+chunks and eval episodes, the counters, and their checkpoint state.
+:class:`PGLearner` is the ask/tell skeleton of one policy with a value network: ``ask``
+freezes the observation statistics and hands the Gaussian policy and the rollout streams'
+states to the workers; ``tell`` builds the batch (values, GAE advantages with γ =
+``discount`` and λ = ``gae_lambda``, normalised), calls the subclass's
+:meth:`~PGLearner.update_policy`, fits the value network (``vf_epochs`` epochs of minibatch
+Adam at ``vf_lr``) and reports an :class:`~bges.common.records.IterationResult`. The networks
+are tanh MLPs: the policy's mean (:mod:`bges.pg.gaussian`, same parameters as NumPy arrays on
+the workers) with a state-independent log-std, and a separate value network.
 """
 
 from __future__ import annotations
@@ -22,9 +27,9 @@ import optax
 from bges.common.records import IterationResult
 from bges.common.running_stat import RunningStat
 from bges.pg.gaussian import init_params
-from bges.pg.streams import PGAsk, PGResults, StreamState
+from bges.pg.streams import PGAsk, PGResults, StreamState, load_streams, streams_state
 
-__all__ = ["PGLearner", "gae", "gaussian_kl", "log_prob", "mlp", "value"]
+__all__ = ["PGLearner", "StreamLearner", "gae", "gaussian_kl", "log_prob", "mlp", "value"]
 
 LOG_2PI = math.log(2.0 * math.pi)
 
@@ -77,13 +82,19 @@ def to_numpy(tree: dict) -> dict:
     return {k: np.asarray(v, dtype=np.float64) for k, v in tree.items()}
 
 
-def gae(chunk: dict, values, next_values, discount: float, lam: float, rewards=None) -> np.ndarray:
-    """GAE advantages of one stream's contiguous chunk (T,); the chunk's last step and every
-    truncated step bootstrap with V(s'), a terminated one does not. ``rewards`` replaces the
-    chunk's own (e.g. scaled ones)."""
-    rewards = chunk["rewards"] if rewards is None else rewards
-    term = chunk["terminated"]
-    done = term | chunk["truncated"]
+def gae(
+    rewards: np.ndarray,
+    terminated: np.ndarray,
+    truncated: np.ndarray,
+    values: np.ndarray,
+    next_values: np.ndarray,
+    discount: float,
+    lam: float,
+) -> np.ndarray:
+    """GAE advantages of one stream's contiguous chunk, all arrays (T,); the chunk's last step
+    and every truncated step bootstrap with V(s'), a terminated one does not."""
+    term = terminated
+    done = term | truncated
     delta = rewards + discount * next_values * (~term) - values
     adv = np.zeros_like(delta)
     running = 0.0
@@ -104,7 +115,84 @@ def restore_tree(template, leaves: list) -> object:
 # -- the learner skeleton -------------------------------------------------------------------
 
 
-class PGLearner:
+class StreamLearner:
+    """The part of a learner on rollout streams that is not its update; ``cfg`` is a
+    validated Config. Subclasses hold their policies and streams and build their asks from
+    :meth:`member_ask`."""
+
+    #: hidden units of the policies' mean networks as the workers run them
+    activation: str = "tanh"
+    #: the discount of the running return the rewards are scaled by (None: no scaling)
+    return_discount: float | None = None
+
+    def __init__(self, cfg, obs_dim: int, act_dim: int):
+        self.cfg = cfg
+        self.obs_dim, self.act_dim = obs_dim, act_dim
+        self.obs_stat = RunningStat.zeros(obs_dim)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.iteration = 0
+        self.timesteps_total = 0
+
+    def normalization(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.obs_stat.normalization(self.cfg.obs_norm)
+
+    def member_ask(self, policy: dict, streams: list[StreamState | None], run_seed: int) -> PGAsk:
+        """One policy's part of this iteration's ask: the chunks' noise seeds and the eval
+        seeds (eval episodes every ``eval_every`` iterations and at the last) from ``rng``."""
+        cfg = self.cfg
+        seeds = self.rng.integers(0, 2**31 - 1, size=cfg.num_streams + cfg.eval_episodes)
+        n = self.iteration + 1
+        evaluate = n % cfg.eval_every == 0 or n == cfg.iterations
+        mean, std = self.normalization()
+        return PGAsk(
+            iteration=self.iteration,
+            policy={k: v.copy() for k, v in policy.items()},
+            obs_mean=mean,
+            obs_std=std,
+            steps=cfg.steps_per_iteration // cfg.num_streams,
+            streams=list(streams),
+            noise_seeds=seeds[: cfg.num_streams],
+            eval_seeds=seeds[cfg.num_streams :] if evaluate else seeds[:0],
+            run_seed=run_seed,
+            obs_clip=cfg.obs_clip or None,
+            return_discount=self.return_discount,
+            activation=self.activation,
+            chunk_streams=cfg.chunk_streams,
+        )
+
+    def check_iteration(self, ask) -> None:
+        if ask.iteration != self.iteration:
+            raise ValueError(f"results are for iteration {ask.iteration}, not {self.iteration}")
+
+    def absorb(self, res: PGResults) -> list[StreamState]:
+        """Merge the chunks' observation statistics (in stream order) and return where each
+        stream stands now."""
+        for c in res.chunks:
+            self.obs_stat = self.obs_stat.merge(RunningStat.from_array(c.obs_stat))
+        return [c.state for c in res.chunks]
+
+    def count(self, timesteps: int) -> None:
+        """The iteration is done: ``timesteps`` more environment steps."""
+        self.timesteps_total += timesteps
+        self.iteration += 1
+
+    def stream_learner_state(self) -> dict:
+        """Checkpoint state of this part (streams excepted: their layout is the subclass's)."""
+        return {
+            "obs_stat": self.obs_stat.to_array(),
+            "rng": self.rng.bit_generator.state,
+            "iteration": self.iteration,
+            "timesteps_total": self.timesteps_total,
+        }
+
+    def load_stream_learner_state(self, state: dict) -> None:
+        self.obs_stat = RunningStat.from_array(np.asarray(state["obs_stat"]))
+        self.rng.bit_generator.state = state["rng"]
+        self.iteration = int(state["iteration"])
+        self.timesteps_total = int(state["timesteps_total"])
+
+
+class PGLearner(StreamLearner):
     """Ask/tell skeleton of a policy-gradient learner; ``cfg`` is a validated Config.
 
     Subclasses implement :meth:`update_policy`; they may add state through
@@ -112,8 +200,7 @@ class PGLearner:
     """
 
     def __init__(self, cfg, obs_dim: int, act_dim: int):
-        self.cfg = cfg
-        self.obs_dim, self.act_dim = obs_dim, act_dim
+        super().__init__(cfg, obs_dim, act_dim)
         init = np.random.default_rng([cfg.seed, 0x7E7A])
         ortho = cfg.policy_init == "orthogonal"
         self.policy = init_params(
@@ -126,43 +213,16 @@ class PGLearner:
         self._pi_opt = optax.adam(cfg.policy_lr)
         self.vf_state = self._vf_opt.init(to_jax(self.value))
         self.pi_state = self._pi_opt.init(to_jax(self.policy))
-        self.obs_stat = RunningStat.zeros(obs_dim)
-        self.streams: list[dict | None] = [None] * cfg.num_streams
-        self.rng = np.random.default_rng(cfg.seed)
-        self.iteration = 0
-        self.timesteps_total = 0
+        self.streams: list[StreamState | None] = [None] * cfg.num_streams
         self._compile_common()
 
     # -- ask ---------------------------------------------------------------------------------
-    def normalization(self) -> tuple[np.ndarray, np.ndarray]:
-        return self.obs_stat.normalization(self.cfg.obs_norm)
-
     def ask(self) -> PGAsk:
-        cfg = self.cfg
-        seeds = self.rng.integers(0, 2**31 - 1, size=cfg.num_streams + cfg.eval_episodes)
-        n = self.iteration + 1
-        evaluate = n % cfg.eval_every == 0 or n == cfg.iterations
-        mean, std = self.normalization()
-        return PGAsk(
-            iteration=self.iteration,
-            policy={k: v.copy() for k, v in self.policy.items()},
-            obs_mean=mean,
-            obs_std=std,
-            steps=cfg.steps_per_iteration // cfg.num_streams,
-            streams=list(self.streams),
-            noise_seeds=seeds[: cfg.num_streams],
-            eval_seeds=seeds[cfg.num_streams :] if evaluate else seeds[:0],
-            run_seed=cfg.seed,
-            obs_clip=cfg.obs_clip or None,
-            return_discount=self.return_discount,
-        )
-
-    #: the discount of the running return the rewards are scaled by (None: no scaling)
-    return_discount: float | None = None
+        return self.member_ask(self.policy, self.streams, self.cfg.seed)
 
     def scaled_rewards(self, res: PGResults) -> list[np.ndarray]:
         """Each chunk's rewards as the advantages see them (the learners' own by default)."""
-        return [c["rewards"] for c in res.chunks]
+        return [c.rewards for c in res.chunks]
 
     # -- tell --------------------------------------------------------------------------------
     def batch(self, ask: PGAsk, res: PGResults) -> tuple[dict, np.ndarray]:
@@ -174,9 +234,9 @@ class PGLearner:
             z = (o - ask.obs_mean) / ask.obs_std
             return z if ask.obs_clip is None else np.clip(z, -ask.obs_clip, ask.obs_clip)
 
-        obs = norm(np.concatenate([c["obs"] for c in res.chunks])).astype(np.float32)
-        next_obs = norm(np.concatenate([c["next_obs"] for c in res.chunks])).astype(np.float32)
-        actions = np.concatenate([c["actions"] for c in res.chunks]).astype(np.float32)
+        obs = norm(np.concatenate([c.obs for c in res.chunks])).astype(np.float32)
+        next_obs = norm(np.concatenate([c.next_obs for c in res.chunks])).astype(np.float32)
+        actions = np.concatenate([c.actions for c in res.chunks]).astype(np.float32)
         n = obs.shape[0]
         both = self._value(to_jax(self.value), np.concatenate([obs, next_obs]))
         values, next_values = np.split(np.asarray(both, np.float64), [n])
@@ -184,7 +244,9 @@ class PGLearner:
         for c, rewards in zip(res.chunks, self.scaled_rewards(res), strict=True):
             end = start + rewards.shape[0]
             v, v_next = values[start:end], next_values[start:end]
-            adv.append(gae(c, v, v_next, cfg.discount, cfg.gae_lambda, rewards))
+            adv.append(
+                gae(rewards, c.terminated, c.truncated, v, v_next, cfg.discount, cfg.gae_lambda)
+            )
             start = end
         adv = np.concatenate(adv)
         targets = adv + values
@@ -229,8 +291,7 @@ class PGLearner:
         return float(self._vf_loss(vparams, obs, targets))
 
     def tell(self, ask: PGAsk, res: PGResults) -> IterationResult:
-        if ask.iteration != self.iteration:
-            raise ValueError(f"results are for iteration {ask.iteration}, not {self.iteration}")
+        self.check_iteration(ask)
         batch, _ = self.batch(ask, res)
         old = to_jax(self.policy)
         new, info = self.update_policy(old, batch)
@@ -243,13 +304,10 @@ class PGLearner:
         value_loss = info.pop("value_loss", None)
         if value_loss is None:
             value_loss = self.fit_value(batch)
-        for c in res.chunks:  # observation statistics, in stream order
-            self.obs_stat = self.obs_stat.merge(RunningStat.from_array(c["obs_stat"]))
-        self.streams = [c["state"] for c in res.chunks]
-        steps = int(batch["obs"].shape[0] + res.eval_lengths.sum())
-        self.timesteps_total += steps
-        self.iteration += 1
-        episodes = np.concatenate([c["episode_returns"] for c in res.chunks])
+        self.streams = self.absorb(res)
+        steps = res.timesteps
+        self.count(steps)
+        episodes = res.episode_returns
         return IterationResult(
             iteration=ask.iteration + 1,
             timesteps_total=self.timesteps_total,
@@ -314,11 +372,8 @@ class PGLearner:
             "value": {k: v.copy() for k, v in self.value.items()},
             "vf_opt": [np.asarray(x) for x in jax.tree_util.tree_leaves(self.vf_state)],
             "pi_opt": [np.asarray(x) for x in jax.tree_util.tree_leaves(self.pi_state)],
-            "obs_stat": self.obs_stat.to_array(),
-            "streams": [None if s is None else dict(s) for s in self.streams],
-            "rng": self.rng.bit_generator.state,
-            "iteration": self.iteration,
-            "timesteps_total": self.timesteps_total,
+            "streams": streams_state(self.streams),
+            **self.stream_learner_state(),
             **self.extra_state(),
         }
 
@@ -327,13 +382,8 @@ class PGLearner:
         self.value = {k: np.asarray(v, np.float64) for k, v in state["value"].items()}
         self.vf_state = restore_tree(self.vf_state, state["vf_opt"])
         self.pi_state = restore_tree(self.pi_state, state["pi_opt"])
-        self.obs_stat = RunningStat.from_array(np.asarray(state["obs_stat"]))
-        self.streams = [
-            None if s is None else StreamState.from_dict(s).to_dict() for s in state["streams"]
-        ]
-        self.rng.bit_generator.state = state["rng"]
-        self.iteration = int(state["iteration"])
-        self.timesteps_total = int(state["timesteps_total"])
+        self.streams = load_streams(state["streams"])
+        self.load_stream_learner_state(state)
         self.load_extra_state(state)
 
     @property

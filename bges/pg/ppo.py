@@ -53,12 +53,10 @@ class PPO(PGLearner):
             return super().scaled_rewards(res)
         for c in res.chunks:  # the statistics include this batch, as NormalizeReward's do
             self.return_stat = self.return_stat.merge(
-                RunningStat.from_batch(c["disc_returns"][:, None])
+                RunningStat.from_batch(c.disc_returns[:, None])
             )
         std = float(np.sqrt(self.return_stat.var[0]))
-        return [
-            np.clip(c["rewards"] / (std + 1e-8), -_REWARD_CLIP, _REWARD_CLIP) for c in res.chunks
-        ]
+        return [np.clip(c.rewards / (std + 1e-8), -_REWARD_CLIP, _REWARD_CLIP) for c in res.chunks]
 
     def _compile_ppo(self) -> None:
         cfg = self.cfg

@@ -45,11 +45,17 @@ import optax
 
 from bges.behavior.wasserstein import WassersteinRegularizer
 from bges.common.records import IterationResult
-from bges.common.running_stat import RunningStat
 from bges.common.schedules import make_beta_schedule
 from bges.pg.gaussian import init_params
-from bges.pg.learner import log_prob, restore_tree, to_numpy
-from bges.pg.streams import PairAsk, PairResults, PGAsk, PGResults
+from bges.pg.learner import StreamLearner, log_prob, restore_tree, to_numpy
+from bges.pg.streams import (
+    PairAsk,
+    PairResults,
+    PGResults,
+    StreamState,
+    load_streams,
+    streams_state,
+)
 
 __all__ = ["MEMBERS", "PairLearner", "episodes", "pair_scores"]
 
@@ -65,14 +71,15 @@ def episodes(res: PGResults, horizon: int) -> dict[str, np.ndarray]:
     """
     parts = {k: [] for k in ("obs", "next_obs", "actions", "rewards")}
     for c in res.chunks:
-        n = c["obs"].shape[0]
-        if n % horizon or c["terminated"].any() or np.any(c["episode_lengths"] != horizon):
+        n = c.steps
+        if n % horizon or c.terminated.any() or np.any(c.episode_lengths != horizon):
             raise ValueError(
                 f"algo = 'repulsion' needs episodes of exactly horizon = {horizon} steps "
                 "(an env that never terminates, chunks of whole episodes)"
             )
         for k in parts:
-            parts[k].append(c[k].reshape(n // horizon, horizon, *c[k].shape[1:]))
+            steps = getattr(c, k)
+            parts[k].append(steps.reshape(n // horizon, horizon, *steps.shape[1:]))
     out = {k: np.concatenate(v) for k, v in parts.items()}
     out["returns"] = out.pop("rewards").sum(axis=1)
     out["embedding"] = out["next_obs"][:, :, 0].mean(axis=1) - out["obs"][:, 0, 0]
@@ -104,17 +111,19 @@ def pair_scores(
     return l1 - gamma * w.mean(axis=1), -l2 - gamma * w.mean(axis=0)
 
 
-class PairLearner:
+class PairLearner(StreamLearner):
     """The learner of ``algo = "repulsion"`` (Alg. 8); ``cfg`` is a validated Config.
 
-    Ask/tell like the other learners: :meth:`ask` gives a :class:`~bges.pg.streams.PairAsk`
-    (one :class:`~bges.pg.streams.PGAsk` per policy), :meth:`tell` takes its
+    Ask/tell like the other learners, on the same :class:`~bges.pg.learner.StreamLearner`
+    (observation statistics shared by both policies, stream states, seeds, counters):
+    :meth:`ask` gives a :class:`~bges.pg.streams.PairAsk` (one
+    :class:`~bges.pg.streams.PGAsk` per policy), :meth:`tell` takes its
     :class:`~bges.pg.streams.PairResults`.
     """
 
     def __init__(self, cfg, obs_dim: int, act_dim: int):
-        self.cfg = cfg
-        self.obs_dim, self.act_dim = obs_dim, act_dim
+        super().__init__(cfg, obs_dim, act_dim)
+        self.activation = cfg.activation
         init = np.random.default_rng([cfg.seed, 0xA8])
         log_std = math.log(cfg.action_noise)
         self.policies = [
@@ -125,11 +134,7 @@ class PairLearner:
         self.opt_states = [self._opt.init(self._trainable(p)) for p in self.policies]
         self.reg = WassersteinRegularizer.from_config(cfg, 1)
         self.schedule = make_beta_schedule(cfg)
-        self.obs_stat = RunningStat.zeros(obs_dim)
-        self.streams: list[list] = [[None] * cfg.num_streams for _ in MEMBERS]
-        self.rng = np.random.default_rng(cfg.seed)
-        self.iteration = 0
-        self.timesteps_total = 0
+        self.streams: list[list[StreamState | None]] = [[None] * cfg.num_streams for _ in MEMBERS]
         activation = cfg.activation
 
         def loss(trainable, log_std, obs, act, adv):
@@ -151,42 +156,20 @@ class PairLearner:
         return {k: jnp.asarray(v, jnp.float32) for k, v in policy.items() if k != "log_std"}
 
     # -- ask ---------------------------------------------------------------------------------
-    def normalization(self) -> tuple[np.ndarray, np.ndarray]:
-        return self.obs_stat.normalization(self.cfg.obs_norm)
-
     def run_seed(self, member: int) -> int:
         """Seed of member ``member``'s env resets (distinct per policy and run seed)."""
         return 2 * self.cfg.seed + member
 
     def ask(self) -> PairAsk:
-        cfg = self.cfg
-        n = self.iteration + 1
-        evaluate = n % cfg.eval_every == 0 or n == cfg.iterations
-        mean, std = self.normalization()
-        members = []
-        for k, policy in enumerate(self.policies):
-            seeds = self.rng.integers(0, 2**31 - 1, size=cfg.num_streams + cfg.eval_episodes)
-            members.append(
-                PGAsk(
-                    iteration=self.iteration,
-                    policy={name: v.copy() for name, v in policy.items()},
-                    obs_mean=mean,
-                    obs_std=std,
-                    steps=cfg.steps_per_iteration // cfg.num_streams,
-                    streams=list(self.streams[k]),
-                    noise_seeds=seeds[: cfg.num_streams],
-                    eval_seeds=seeds[cfg.num_streams :] if evaluate else seeds[:0],
-                    run_seed=self.run_seed(k),
-                    obs_clip=cfg.obs_clip or None,
-                    activation=cfg.activation,
-                )
-            )
-        return PairAsk(iteration=self.iteration, members=tuple(members))
+        members = tuple(
+            self.member_ask(policy, self.streams[k], self.run_seed(k))
+            for k, policy in enumerate(self.policies)
+        )
+        return PairAsk(iteration=self.iteration, members=members)
 
     # -- tell --------------------------------------------------------------------------------
     def tell(self, ask: PairAsk, res: PairResults) -> IterationResult:
-        if ask.iteration != self.iteration:
-            raise ValueError(f"results are for iteration {ask.iteration}, not {self.iteration}")
+        self.check_iteration(ask)
         cfg = self.cfg
         batches = [episodes(r, cfg.horizon) for r in res.members]
         x, y = batches[0]["embedding"], batches[1]["embedding"]
@@ -211,16 +194,9 @@ class PairLearner:
             )
             self.policies[k] = {**to_numpy(trainable), "log_std": self.policies[k]["log_std"]}
             losses.append(float(value))
-        for k, r in enumerate(res.members):
-            for c in r.chunks:
-                self.obs_stat = self.obs_stat.merge(RunningStat.from_array(c["obs_stat"]))
-            self.streams[k] = [c["state"] for c in r.chunks]
-        steps = sum(
-            int(sum(c["obs"].shape[0] for c in r.chunks) + r.eval_lengths.sum())
-            for r in res.members
-        )
-        self.timesteps_total += steps
-        self.iteration += 1
+        self.streams = [self.absorb(r) for r in res.members]  # π^a's statistics first
+        steps = res.timesteps
+        self.count(steps)
         returns = np.concatenate([b["returns"] for b in batches])
         return IterationResult(
             iteration=ask.iteration + 1,
@@ -248,11 +224,8 @@ class PairLearner:
             ],
             "regularizer": self.reg.state_dict(),
             **self.schedule.state_dict(),
-            "obs_stat": self.obs_stat.to_array(),
-            "streams": [[None if s is None else dict(s) for s in m] for m in self.streams],
-            "rng": self.rng.bit_generator.state,
-            "iteration": self.iteration,
-            "timesteps_total": self.timesteps_total,
+            "streams": [streams_state(m) for m in self.streams],
+            **self.stream_learner_state(),
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -265,11 +238,8 @@ class PairLearner:
         ]
         self.reg.load_state_dict(state["regularizer"])
         self.schedule.load_state_dict(state)
-        self.obs_stat = RunningStat.from_array(np.asarray(state["obs_stat"]))
-        self.streams = [[None if s is None else dict(s) for s in m] for m in state["streams"]]
-        self.rng.bit_generator.state = state["rng"]
-        self.iteration = int(state["iteration"])
-        self.timesteps_total = int(state["timesteps_total"])
+        self.streams = [load_streams(m) for m in state["streams"]]
+        self.load_stream_learner_state(state)
 
     @property
     def theta(self) -> np.ndarray:

@@ -20,6 +20,8 @@ their streams start a new episode at every iteration.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -27,14 +29,20 @@ import mujoco
 import numpy as np
 
 from bges.common.running_stat import RunningStat
-from bges.pg.gaussian import mean_action, sample
+from bges.common.tasks import EVAL, TaskResult, WorkerKit, run_in_process
+from bges.pg.gaussian import mean_action, sample_action
 
 __all__ = [
+    "Chunk",
+    "EvalEpisodes",
+    "EvalTask",
     "PGAsk",
     "PGResults",
     "PairAsk",
     "PairResults",
+    "StreamChunks",
     "StreamState",
+    "StreamsTask",
     "collect",
     "collect_ask",
     "episode_seed",
@@ -42,57 +50,10 @@ __all__ = [
 ]
 
 _STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
+TASKS_PER_WORKER = 2  # stream tasks per worker by default: few, large (a round trip costs ms)
 
 
 @dataclass(frozen=True)
-class PGAsk:
-    """What the rollout workers need for one policy-gradient iteration."""
-
-    iteration: int
-    policy: dict  # {name: (…) float64} Gaussian policy (bges.pg.gaussian)
-    obs_mean: np.ndarray  # (obs_dim,) frozen for this iteration
-    obs_std: np.ndarray  # (obs_dim,)
-    steps: int  # timesteps per stream
-    streams: list  # per stream: a StreamState dict, or None (a new episode)
-    noise_seeds: np.ndarray  # (num_streams,) seeds of each chunk's action noise
-    eval_seeds: np.ndarray  # (eval_episodes,) env seeds of the mean-action episodes
-    run_seed: int
-    obs_clip: float | None = None  # clip normalised observations to ±obs_clip (PPO)
-    return_discount: float | None = None  # track the discounted return (reward scaling)
-    activation: str = "tanh"  # hidden units of the policy's mean network
-
-    @property
-    def num_streams(self) -> int:
-        return len(self.streams)
-
-
-@dataclass
-class PGResults:
-    """What the workers return for a :class:`PGAsk`: one dict per stream (in stream order,
-    :func:`bges.pg.streams.collect`) and the eval episodes."""
-
-    chunks: list
-    eval_returns: np.ndarray  # (eval_episodes,)
-    eval_lengths: np.ndarray  # (eval_episodes,)
-
-
-@dataclass(frozen=True)
-class PairAsk:
-    """One iteration of two policies (Alg. 8): a :class:`PGAsk` per member, rolled out by
-    the same workers (a task names the member and the stream)."""
-
-    iteration: int
-    members: tuple  # (PGAsk of π^a, PGAsk of π^b)
-
-
-@dataclass
-class PairResults:
-    """The :class:`PGResults` of each member of a :class:`PairAsk`, in member order."""
-
-    members: list
-
-
-@dataclass
 class StreamState:
     """Where a stream's episode stands between iterations (arrays and ints only)."""
 
@@ -123,6 +84,49 @@ class StreamState:
             float(d["ep_return"]),
             float(d.get("disc_return", 0.0)),
         )
+
+
+def streams_state(streams: list[StreamState | None]) -> list[dict | None]:
+    """Stream states as checkpoint state (dicts of arrays and numbers; None: a new episode)."""
+    return [None if s is None else s.to_dict() for s in streams]
+
+
+def load_streams(state: list[dict | None]) -> list[StreamState | None]:
+    """The inverse of :func:`streams_state`."""
+    return [None if s is None else StreamState.from_dict(s) for s in state]
+
+
+@dataclass(frozen=True)
+class Chunk:
+    """One stream's ``steps`` timesteps of an iteration (T = steps; d, a the observation and
+    action sizes). Per-step ``rewards``; the returns are those of the episodes that ended in
+    the chunk."""
+
+    obs: np.ndarray  # (T, d) raw observations the actions were taken at
+    next_obs: np.ndarray  # (T, d) raw observations after each step
+    actions: np.ndarray  # (T, a) sampled, unclipped
+    rewards: np.ndarray  # (T,)
+    terminated: np.ndarray  # (T,) bool: the episode ended in a terminal state
+    truncated: np.ndarray  # (T,) bool: the time limit (``horizon``), not the chunk's end
+    episode_returns: np.ndarray  # (episodes,) of the episodes that ended in the chunk
+    episode_lengths: np.ndarray  # (episodes,) int64
+    obs_stat: np.ndarray  # packed RunningStat of ``obs``, (2·d + 1,)
+    state: StreamState  # where the stream stands after the chunk
+    # (T,) the running discounted return G_t that reward scaling divides by; None without
+    disc_returns: np.ndarray | None = None
+
+    @property
+    def steps(self) -> int:
+        return int(self.rewards.shape[0])
+
+    @property
+    def done(self) -> np.ndarray:
+        """(T,) bool: an episode ended at this step (terminated or truncated)."""
+        return self.terminated | self.truncated
+
+    @property
+    def episodes(self) -> int:
+        return int(self.episode_returns.shape[0])
 
 
 def episode_seed(run_seed: int, stream: int, episode: int) -> int:
@@ -209,7 +213,7 @@ def collect(
     obs_clip: float | None = None,
     return_discount: float | None = None,
     activation: str = "tanh",
-) -> dict:
+) -> Chunk:
     """``steps`` timesteps of the stochastic policy on one stream.
 
     Args:
@@ -221,16 +225,9 @@ def collect(
         run_seed, stream: seed the env resets (:func:`episode_seed`).
         state: where the stream stopped last iteration; None starts a new episode.
         rng: the action noise of this chunk.
-        return_discount: if given, also return ``disc_returns`` (T,), the running
+        return_discount: if given, the chunk also has ``disc_returns`` (T,), the running
             discounted return G_t = γ·G_{t−1}·(1 − terminated) + r_t that reward scaling
             divides by (as gymnasium's NormalizeReward keeps it).
-
-    Returns:
-        ``obs`` (T, d), ``next_obs`` (T, d) raw observations; ``actions`` (T, a) sampled,
-        unclipped; ``logp`` (T,); ``rewards`` (T,); ``terminated``, ``truncated`` (T,) bool
-        (truncated = the time limit, not the end of the chunk); ``episode_returns``,
-        ``episode_lengths`` of the episodes that ended in the chunk; ``obs_stat`` the packed
-        :class:`RunningStat` of ``obs``; ``state`` the stream's :class:`StreamState` dict.
     """
     if state is None or not _restore(env, state, run_seed, stream):
         state = _reset(env, run_seed, stream, 0 if state is None else state.episode)
@@ -238,34 +235,26 @@ def collect(
     flat = _flattener(env)
     space = env.action_space
     low, high = np.asarray(space.low, np.float64), np.asarray(space.high, np.float64)
-    out = {
-        "obs": np.empty((steps, d)),
-        "next_obs": np.empty((steps, d)),
-        "actions": np.empty((steps, a)),
-        "logp": np.empty(steps),
-        "rewards": np.empty(steps),
-        "terminated": np.zeros(steps, dtype=bool),
-        "truncated": np.zeros(steps, dtype=bool),
-    }
-    if return_discount is not None:
-        out["disc_returns"] = np.empty(steps)
+    obs_out, next_out = np.empty((steps, d)), np.empty((steps, d))
+    actions, rewards = np.empty((steps, a)), np.empty(steps)
+    terminal, truncation = np.zeros(steps, dtype=bool), np.zeros(steps, dtype=bool)
+    disc_returns = None if return_discount is None else np.empty(steps)
     returns, lengths = [], []
     obs, elapsed, ep_return, disc = state.obs, state.elapsed, state.ep_return, state.disc_return
     inv_std = 1.0 / obs_std
     for t in range(steps):
         z = _normalise(obs, obs_mean, inv_std, obs_clip)
-        action, logp = sample(params, z, rng, activation)
+        action = sample_action(params, z, rng, activation)
         next_obs, reward, terminated, _, _ = env.unwrapped.step(np.clip(action, low, high))
         next_obs = flat(next_obs)
         elapsed += 1
         ep_return += float(reward)
         truncated = elapsed >= horizon and not terminated
-        out["obs"][t], out["next_obs"][t], out["actions"][t] = obs, next_obs, action
-        out["logp"][t], out["rewards"][t] = logp, reward
-        out["terminated"][t], out["truncated"][t] = terminated, truncated
-        if return_discount is not None:
+        obs_out[t], next_out[t], actions[t], rewards[t] = obs, next_obs, action, reward
+        terminal[t], truncation[t] = terminated, truncated
+        if disc_returns is not None:
             disc = return_discount * disc + float(reward)
-            out["disc_returns"][t] = disc
+            disc_returns[t] = disc
             if terminated:
                 disc = 0.0
         if terminated or truncated:
@@ -275,13 +264,19 @@ def collect(
             obs, elapsed, ep_return = state.obs, 0, 0.0
         else:
             obs = next_obs
-    out["episode_returns"] = np.array(returns)
-    out["episode_lengths"] = np.array(lengths, dtype=np.int64)
-    out["obs_stat"] = RunningStat.from_batch(out["obs"]).to_array()
-    out["state"] = StreamState(
-        _physics(env), obs, elapsed, state.episode, ep_return, disc
-    ).to_dict()
-    return out
+    return Chunk(
+        obs=obs_out,
+        next_obs=next_out,
+        actions=actions,
+        rewards=rewards,
+        terminated=terminal,
+        truncated=truncation,
+        episode_returns=np.array(returns),
+        episode_lengths=np.array(lengths, dtype=np.int64),
+        obs_stat=RunningStat.from_batch(obs_out).to_array(),
+        state=StreamState(_physics(env), obs, elapsed, state.episode, ep_return, disc),
+        disc_returns=disc_returns,
+    )
 
 
 def run_mean_episode(
@@ -316,9 +311,8 @@ def chunk_noise(ask: PGAsk, stream: int) -> np.random.Generator:
     return np.random.default_rng([int(ask.noise_seeds[stream]), stream])
 
 
-def collect_stream(env: gym.Env, ask: PGAsk, stream: int, horizon: int) -> dict:
-    """One stream's chunk of ``ask`` (what a rollout worker runs)."""
-    state = ask.streams[stream]
+def collect_stream(env: gym.Env, ask: PGAsk, stream: int, horizon: int) -> Chunk:
+    """One stream's chunk of ``ask``."""
     return collect(
         env,
         ask.policy,
@@ -328,7 +322,7 @@ def collect_stream(env: gym.Env, ask: PGAsk, stream: int, horizon: int) -> dict:
         horizon,
         ask.run_seed,
         stream,
-        None if state is None else StreamState.from_dict(state),
+        ask.streams[stream],
         chunk_noise(ask, stream),
         ask.obs_clip,
         ask.return_discount,
@@ -336,23 +330,201 @@ def collect_stream(env: gym.Env, ask: PGAsk, stream: int, horizon: int) -> dict:
     )
 
 
-def run_eval(env: gym.Env, ask: PGAsk, horizon: int) -> dict:
-    """The mean-action eval episodes of ``ask``: ``eval_returns``, ``eval_lengths``."""
+@dataclass(frozen=True)
+class EvalEpisodes:
+    """The mean-action episodes of an iteration's eval."""
+
+    returns: np.ndarray  # (eval_episodes,)
+    lengths: np.ndarray  # (eval_episodes,) int64
+
+    @property
+    def episodes(self) -> int:
+        return int(self.returns.shape[0])
+
+
+def run_eval(env: gym.Env, ask: PGAsk, horizon: int) -> EvalEpisodes:
+    """The mean-action eval episodes of ``ask``."""
     runs = [
         run_mean_episode(
             env, ask.policy, ask.obs_mean, ask.obs_std, horizon, s, ask.obs_clip, ask.activation
         )
         for s in ask.eval_seeds
     ]
-    return {
-        "eval_returns": np.array([r for r, _ in runs]),
-        "eval_lengths": np.array([n for _, n in runs], dtype=np.int64),
-    }
+    return EvalEpisodes(
+        np.array([r for r, _ in runs]), np.array([n for _, n in runs], dtype=np.int64)
+    )
+
+
+@dataclass(frozen=True)
+class StreamChunks:
+    """The chunks of a task's streams, in stream order."""
+
+    chunks: tuple[Chunk, ...]
+
+    @property
+    def episodes(self) -> int:
+        return sum(c.episodes for c in self.chunks)
+
+
+@dataclass(frozen=True)
+class StreamsTask:
+    """Consecutive ``streams`` of policy ``member`` (0 unless the ask has two policies);
+    id = member · num_streams + its first stream."""
+
+    id: int
+    member: int
+    streams: tuple[int, ...]
+
+    def run(self, ask: PGAsk | PairAsk, kit: WorkerKit) -> StreamChunks:
+        m = ask.members[self.member]
+        return StreamChunks(tuple(collect_stream(kit.env, m, j, kit.horizon) for j in self.streams))
+
+
+@dataclass(frozen=True)
+class EvalTask:
+    """The eval episodes of policy ``member``; id −1 − member."""
+
+    id: int
+    member: int
+
+    def run(self, ask: PGAsk | PairAsk, kit: WorkerKit) -> EvalEpisodes:
+        return run_eval(kit.env, ask.members[self.member], kit.horizon)
+
+
+def stream_tasks(members: tuple[PGAsk, ...], num_workers: int) -> list[StreamsTask | EvalTask]:
+    """The tasks of an iteration of one or two policies: the eval tasks first (only in
+    iterations that evaluate), then each member's streams in groups of ``chunk_streams``
+    (by default as many as give every worker ``TASKS_PER_WORKER`` tasks)."""
+    n = members[0].num_streams
+    size = members[0].chunk_streams or math.ceil(n / (num_workers * TASKS_PER_WORKER))
+    evals = [EvalTask(EVAL - k, k) for k, m in enumerate(members) if len(m.eval_seeds)]
+    streams = [
+        StreamsTask(k * n + s, k, tuple(range(s, min(s + size, n))))
+        for k in range(len(members))
+        for s in range(0, n, size)
+    ]
+    return [*evals, *streams]
+
+
+def assemble_streams(members: tuple[PGAsk, ...], done: Mapping[int, TaskResult]) -> list:
+    """Each member's :class:`PGResults` from the outputs of :func:`stream_tasks`, by id."""
+    n = members[0].num_streams
+    results = []
+    for k in range(len(members)):
+        chunks: list[Chunk] = []
+        while len(chunks) < n:  # a streams task's id is its first stream's
+            chunks.extend(done[k * n + len(chunks)].output.chunks)
+        evals = done[EVAL - k].output if (EVAL - k) in done else None
+        results.append(
+            PGResults(
+                chunks=chunks,
+                eval_returns=np.zeros(0) if evals is None else evals.returns,
+                eval_lengths=np.zeros(0, np.int64) if evals is None else evals.lengths,
+            )
+        )
+    return results
+
+
+@dataclass(frozen=True)
+class PGAsk:
+    """What the rollout workers need for one policy-gradient iteration.
+
+    Its tasks (:func:`stream_tasks`): the eval episodes (:class:`EvalTask`, in iterations that
+    evaluate) and the streams in groups (:class:`StreamsTask`).
+    """
+
+    iteration: int
+    policy: dict  # {name: (…) float64} Gaussian policy (bges.pg.gaussian)
+    obs_mean: np.ndarray  # (obs_dim,) frozen for this iteration
+    obs_std: np.ndarray  # (obs_dim,)
+    steps: int  # timesteps per stream
+    streams: list  # per stream: its StreamState, or None (a new episode)
+    noise_seeds: np.ndarray  # (num_streams,) seeds of each chunk's action noise
+    eval_seeds: np.ndarray  # (eval_episodes,) env seeds of the mean-action episodes
+    run_seed: int
+    obs_clip: float | None = None  # clip normalised observations to ±obs_clip (PPO)
+    return_discount: float | None = None  # track the discounted return (reward scaling)
+    activation: str = "tanh"  # hidden units of the policy's mean network
+    chunk_streams: int = 0  # streams per task; 0: two tasks per worker
+
+    @property
+    def num_streams(self) -> int:
+        return len(self.streams)
+
+    @property
+    def members(self) -> tuple[PGAsk]:
+        """The policies rolled out: this one (a :class:`PairAsk` has two)."""
+        return (self,)
+
+    def tasks(self, num_workers: int) -> list[StreamsTask | EvalTask]:
+        return stream_tasks(self.members, num_workers)
+
+    def assemble(self, done: Mapping[int, TaskResult]) -> PGResults:
+        return assemble_streams(self.members, done)[0]
+
+    def policy_snapshot(self) -> dict:
+        """What a checkpoint of the policy rolled out keeps: the Gaussian ``policy``."""
+        return {"policy": {k: np.asarray(v) for k, v in self.policy.items()}}
+
+
+@dataclass
+class PGResults:
+    """What the workers return for a :class:`PGAsk`: one :class:`Chunk` per stream (in stream
+    order) and the eval episodes (none in iterations that do not evaluate)."""
+
+    chunks: list[Chunk]
+    eval_returns: np.ndarray  # (eval_episodes,)
+    eval_lengths: np.ndarray  # (eval_episodes,)
+
+    @property
+    def timesteps(self) -> int:
+        """Environment steps of the chunks and the eval episodes."""
+        return int(sum(c.steps for c in self.chunks) + self.eval_lengths.sum())
+
+    @property
+    def episode_returns(self) -> np.ndarray:
+        """Returns of the episodes that ended in the batch, in stream order."""
+        return np.concatenate([c.episode_returns for c in self.chunks])
+
+    def embeddings_to_save(self) -> None:
+        """None: the policy-gradient learners save no embeddings."""
+        return None
+
+
+@dataclass(frozen=True)
+class PairAsk:
+    """One iteration of two policies (Alg. 8): a :class:`PGAsk` per member, rolled out by
+    the same workers (a task names the member and the streams)."""
+
+    iteration: int
+    members: tuple  # (PGAsk of π^a, PGAsk of π^b)
+
+    def tasks(self, num_workers: int) -> list[StreamsTask | EvalTask]:
+        return stream_tasks(self.members, num_workers)
+
+    def assemble(self, done: Mapping[int, TaskResult]) -> PairResults:
+        return PairResults(assemble_streams(self.members, done))
+
+    def policy_snapshot(self) -> dict:
+        """Both members' Gaussian ``policies``, π^a's first."""
+        return {"policies": [m.policy_snapshot()["policy"] for m in self.members]}
+
+
+@dataclass
+class PairResults:
+    """The :class:`PGResults` of each member of a :class:`PairAsk`, in member order."""
+
+    members: list
+
+    @property
+    def timesteps(self) -> int:
+        return sum(r.timesteps for r in self.members)
+
+    def embeddings_to_save(self) -> None:
+        return None
 
 
 def collect_ask(env: gym.Env, ask: PGAsk | PairAsk, horizon: int) -> PGResults | PairResults:
-    """A whole iteration's rollouts in this process (the no-Ray path of the learners)."""
-    if isinstance(ask, PairAsk):
-        return PairResults([collect_ask(env, m, horizon) for m in ask.members])
-    chunks = [collect_stream(env, ask, j, horizon) for j in range(ask.num_streams)]
-    return PGResults(chunks=chunks, **run_eval(env, ask, horizon))
+    """A whole iteration's rollouts in this process (the no-Ray path of the learners): the
+    same tasks and assembly as on the service's workers."""
+    return run_in_process(ask, WorkerKit(env, horizon))

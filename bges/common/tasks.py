@@ -1,0 +1,94 @@
+"""The service protocol: an iteration's ask splits into tasks, a worker runs a task and returns
+a typed result, the ask assembles the results (docs/vocabulary.md names the words).
+
+Every ask (:class:`bges.es.strategy.Ask`, :class:`bges.pg.streams.PGAsk`,
+:class:`bges.pg.streams.PairAsk`) has
+
+- ``tasks(num_workers) -> list[Task]``: small task dataclasses that cover the iteration's work
+  exactly once. A task's ``id`` is the index of its first pair or stream (member k's streams
+  counted from k·num_streams); the eval task of member k has id ``−1 − k``;
+- ``assemble(done: Mapping[int, TaskResult]) -> results``: the iteration's results, put
+  together by task id, so they do not depend on which worker ran what or when;
+- ``policy_snapshot() -> dict``: what a checkpoint of the policy it rolled out keeps.
+
+A task has ``id`` and ``run(ask, kit) -> output``, where ``kit`` is the
+:class:`WorkerKit` of the process that runs it and ``output`` says how many ``episodes`` it
+finished. :func:`run_task` is what a worker runs (on Ray, or in this process:
+:func:`run_in_process`); nothing here imports Ray.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, Generic, Protocol, TypeVar
+
+__all__ = ["EVAL", "Ask", "Task", "TaskResult", "Work", "WorkerKit", "run_in_process", "run_task"]
+
+EVAL = -1  # the id of the (first member's) eval task
+
+T = TypeVar("T")
+
+
+class Output(Protocol):
+    @property
+    def episodes(self) -> int:
+        """Episodes (reset to end) the task finished."""
+        ...
+
+
+@dataclass
+class WorkerKit:
+    """What a worker process holds to run tasks: an env and the episode length limit, and for
+    ES the deterministic policy object, the noise table and the embedding map Φ."""
+
+    env: Any
+    horizon: int
+    policy: Any = None
+    noise: Any = None
+    embedding: Any = None
+
+
+class Task(Protocol):
+    id: int
+
+    def run(self, ask: Any, kit: WorkerKit) -> Output: ...
+
+
+class Ask(Protocol):
+    def tasks(self, num_workers: int) -> list[Task]: ...
+
+    def assemble(self, done: Mapping[int, TaskResult]) -> Any: ...
+
+    def policy_snapshot(self) -> dict: ...
+
+
+@dataclass(frozen=True)
+class Work:
+    """What running a task cost: seconds busy on the worker, episodes finished."""
+
+    busy_s: float
+    episodes: int
+
+
+@dataclass(frozen=True)
+class TaskResult(Generic[T]):
+    """A task's output, whatever the family, with its cost."""
+
+    task_id: int
+    work: Work
+    output: T
+
+
+def run_task(ask: Ask, task: Task, kit: WorkerKit) -> TaskResult:
+    """Run ``task`` of ``ask`` with ``kit``, timed."""
+    start = time.perf_counter()
+    output = task.run(ask, kit)
+    return TaskResult(task.id, Work(time.perf_counter() - start, output.episodes), output)
+
+
+def run_in_process(ask: Ask, kit: WorkerKit) -> Any:
+    """A whole iteration's tasks, one after another in this process, assembled (the no-Ray
+    path of ask/tell; the same tasks and assembly as the service's)."""
+    return ask.assemble({t.id: run_task(ask, t, kit) for t in ask.tasks(1)})
