@@ -1,2 +1,3 @@
 """Pieces both families share: the run configuration's keys, per-iteration records and the
-run log, checkpoints, optimisers, β schedules and running observation statistics."""
+run log, checkpoints, optimisers, β schedules, running observation statistics, and the
+service protocol (tasks and their typed results, :mod:`bges.common.tasks`)."""

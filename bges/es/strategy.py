@@ -134,15 +134,11 @@ class Ask:
         while start < self.num_pairs:  # a pair task's id is its first pair
             parts.append(done[start].output)
             start += parts[-1].returns.shape[0]
-
-        def pairs(name: str) -> np.ndarray:
-            return np.concatenate([getattr(p, name) for p in parts])
-
         return Results(
-            returns=pairs("returns"),
-            lengths=pairs("lengths"),
-            embeddings=pairs("embeddings"),
-            obs_stats=pairs("obs_stats"),
+            returns=np.concatenate([p.returns for p in parts]),
+            lengths=np.concatenate([p.lengths for p in parts]),
+            embeddings=np.concatenate([p.embeddings for p in parts]),
+            obs_stats=np.concatenate([p.obs_stats for p in parts]),
             eval_returns=center.returns,
             eval_lengths=center.lengths,
             eval_embeddings=center.embeddings,

@@ -69,19 +69,27 @@ def episodes(res: PGResults, horizon: int) -> dict[str, np.ndarray]:
     ``embedding`` (M,) the mean x-displacement Φ(τ) = (1/H) Σ_t (x_t − x_0), ``final`` (M, d)
     the last states.
     """
-    parts = {k: [] for k in ("obs", "next_obs", "actions", "rewards")}
+
+    def whole(steps: np.ndarray) -> np.ndarray:  # (T, …) → (T / H, H, …)
+        return steps.reshape(-1, horizon, *steps.shape[1:])
+
+    obs, next_obs, actions, rewards = [], [], [], []
     for c in res.chunks:
-        n = c.steps
-        if n % horizon or c.terminated.any() or np.any(c.episode_lengths != horizon):
+        if c.steps % horizon or c.terminated.any() or np.any(c.episode_lengths != horizon):
             raise ValueError(
                 f"algo = 'repulsion' needs episodes of exactly horizon = {horizon} steps "
                 "(an env that never terminates, chunks of whole episodes)"
             )
-        for k in parts:
-            steps = getattr(c, k)
-            parts[k].append(steps.reshape(n // horizon, horizon, *steps.shape[1:]))
-    out = {k: np.concatenate(v) for k, v in parts.items()}
-    out["returns"] = out.pop("rewards").sum(axis=1)
+        obs.append(whole(c.obs))
+        next_obs.append(whole(c.next_obs))
+        actions.append(whole(c.actions))
+        rewards.append(whole(c.rewards))
+    out = {
+        "obs": np.concatenate(obs),
+        "next_obs": np.concatenate(next_obs),
+        "actions": np.concatenate(actions),
+        "returns": np.concatenate(rewards).sum(axis=1),
+    }
     out["embedding"] = out["next_obs"][:, :, 0].mean(axis=1) - out["obs"][:, 0, 0]
     out["final"] = out["next_obs"][:, -1, :]
     return out

@@ -10,6 +10,11 @@ iteration's ask hands it to whichever worker runs that stream. A chunk is theref
 function of (policy, stream state, seeds): a re-dispatched chunk, or one run on another
 worker, gives the same data, and a run is deterministic for a seed whatever the worker count.
 
+The workers' tasks (:mod:`bges.common.tasks`): a :class:`StreamsTask` collects the
+:class:`Chunk`s of a group of one policy's streams, an :class:`EvalTask` runs the mean-action
+eval episodes; a :class:`PGAsk` (or the :class:`PairAsk` of two policies) splits itself into
+them and assembles their outputs into :class:`PGResults`.
+
 Envs are stepped through ``env.unwrapped`` with the time limit (``horizon``) kept here.
 The physics state is MuJoCo's (``mj_getState``) of a gymnasium MuJoCo env or of a DeepMind
 Control task through shimmy (whose ``Dict`` observations are flattened as
@@ -43,10 +48,14 @@ __all__ = [
     "StreamChunks",
     "StreamState",
     "StreamsTask",
+    "assemble_streams",
     "collect",
     "collect_ask",
     "episode_seed",
+    "load_streams",
     "run_mean_episode",
+    "stream_tasks",
+    "streams_state",
 ]
 
 _STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
