@@ -129,6 +129,31 @@ def _loop(cfg, n: int) -> list:
     return out
 
 
+def test_the_learner_state_keeps_its_layout_and_resumes_the_loop_bit_for_bit():
+    """PairLearner's checkpoint state is the layout of 0.2 (one list of stream dicts per
+    policy), and a learner loaded from it goes on as the one that wrote it."""
+    cfg = build_config("multigoal", TINY)
+    env = gym.make(cfg.env)
+    a, _ = make_algorithm(cfg)
+    ask = a.ask()
+    a.tell(ask, collect_ask(env, ask, cfg.horizon))
+    state = a.state_dict()
+    assert set(state) == {
+        "policies", "pi_opts", "regularizer", "beta", "best_return", "stagnation", "obs_stat",
+        "streams", "rng", "iteration", "timesteps_total",
+    }  # fmt: skip
+    assert [len(m) for m in state["streams"]] == [cfg.num_streams] * 2
+    assert all(
+        set(s) >= {"physics", "obs", "elapsed", "episode"} for m in state["streams"] for s in m
+    )
+    b, _ = make_algorithm(cfg)
+    b.load_state_dict(state)
+    next_a, next_b = a.ask(), b.ask()
+    ra = a.tell(next_a, collect_ask(env, next_a, cfg.horizon))
+    rb = b.tell(next_b, collect_ask(env, next_b, cfg.horizon))
+    assert ra == rb
+
+
 def test_a_service_run_repeats_the_one_process_loop_and_resumes_bit_for_bit(ray_session, tmp_path):
     from workers.driver import train
 
