@@ -119,6 +119,8 @@ def test_a_killed_worker_s_streams_are_re_dispatched_and_the_iteration_is_unchan
     expected, expected_theta, _, _ = two_iterations(kill=False)
     out, theta, victim, pids = two_iterations(kill=True)
     assert out.worker_failures >= 1
+    # episodes that ended in the chunks, each counted once though its task ran twice
+    assert out.episodes == expected.episodes > 0
     assert victim not in pids and len(pids) == 2  # Ray restarted the process
     assert out.result.reward_mean == expected.result.reward_mean
     assert out.result.kl == expected.result.kl

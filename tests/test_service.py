@@ -112,8 +112,11 @@ def test_killed_worker_is_restarted_and_its_work_redispatched(ray_session):
     cfg = Config(**{**SWIMMER, "horizon": 1000, "num_perturbations": 40, "chunk_pairs": 1})
     reference = Master.remote(cfg)
     try:
-        expected = ray.get(reference.run_iteration.remote()).result
+        first = ray.get(reference.run_iteration.remote())
+        expected = first.result
         expected_theta = ray.get(reference.theta.remote())
+        # the pool counts episodes: both rollouts of every pair and θ_t's eval episodes
+        assert first.episodes == 2 * 40 + cfg.eval_episodes == sum(first.episodes_per_node.values())
     finally:
         ray.kill(reference)
 
@@ -124,7 +127,7 @@ def test_killed_worker_is_restarted_and_its_work_redispatched(ray_session):
         time.sleep(0.8)  # mid-iteration: 40 rollouts of 1000 steps take a few seconds
         os.kill(victim, signal.SIGKILL)
         out = ray.get(ref, timeout=120)
-        assert out.worker_failures >= 1
+        assert out.worker_failures >= 1 and out.episodes == first.episodes  # counted once
         assert ray.get(master.failures_total.remote()) == out.worker_failures
         new_pids = {loc["pid"] for loc in ray.get(master.worker_locations.remote())}
         assert victim not in new_pids and len(new_pids) == 2  # Ray restarted the process

@@ -7,8 +7,8 @@
   rolling out: 1 − (mean worker busy time) / (iteration wall time). It includes the
   master's test-function update and gradient step, dispatch latency and the tail of the
   last tasks; ``update_frac`` and ``dispatch_frac`` split it.
-- ``bytes_per_rollout``: pickled bytes of the workers' results per rollout, next to the
-  embedding's own bytes.
+- ``bytes_per_rollout``: pickled bytes of the tasks' outputs per episode (an ES rollout),
+  next to the embedding's own bytes.
 """
 
 from __future__ import annotations
