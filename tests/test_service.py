@@ -116,7 +116,8 @@ def test_killed_worker_is_restarted_and_its_work_redispatched(ray_session):
         expected = first.result
         expected_theta = ray.get(reference.theta.remote())
         # the pool counts episodes: both rollouts of every pair and θ_t's eval episodes
-        assert first.episodes == 2 * 40 + cfg.eval_episodes == sum(first.episodes_per_node.values())
+        total = 2 * cfg.num_pairs + cfg.eval_episodes  # 40 perturbations: 20 pairs
+        assert first.episodes == total == sum(first.episodes_per_node.values())
     finally:
         ray.kill(reference)
 
