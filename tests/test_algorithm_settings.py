@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import types
 from pathlib import Path
 
 import pyarrow.parquet as pq
@@ -106,20 +105,18 @@ def _one_iteration(cfg: Config, run_dir: Path) -> None:
     from bges.es.noise import NoiseTable
     from bges.es.rollout import build_policy, rollout_ask
     from bges.pg.streams import collect_ask
-    from workers.pool import WorkerPool
 
     plan = prepare(cfg, run_dir)
     algorithm, noise = make_algorithm(plan.cfg, plan.expert, plan.init)
-    env, pool = run_env(cfg), types.SimpleNamespace(cfg=cfg, workers=[None, None])
+    env = run_env(cfg)
     ask = algorithm.ask()
     if noise is not None:
         policy = build_policy(cfg)
         table = NoiseTable(noise, policy.num_params)
         results = rollout_ask(env, policy, table, ask, cfg.horizon, get_embedding(cfg.embedding))
-        WorkerPool.chunks(pool, ask.num_pairs)
     else:
         results = collect_ask(env, ask, cfg.horizon)
-        WorkerPool.stream_groups(pool, cfg.num_streams)
+    ask.tasks(2)  # the split into worker tasks reads the config too
     algorithm.tell(ask, results)
     algorithm.load_state_dict(algorithm.state_dict())
 
