@@ -246,7 +246,7 @@ def test_plot_curves_trajectories_and_table(ray_session, capsys, tmp_path):
     assert plot_main([*runs, "-o", str(png), "--trajectories", "--table", str(table)]) == 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
     rows = table.read_text().splitlines()
-    assert len(rows) == 3 and "| 0, 1 |" in rows[2]  # one group, both seeds
+    assert len(rows) == 3 and "| 2 (0, 1) |" in rows[2]  # one group, both seeds
     # runs of two envs: a curves panel for each, paths for the maze only (three panels)
     swimmer = tmp_path / "swimmer"
     assert train_main([*TINY, "--out", str(swimmer)]) == 0

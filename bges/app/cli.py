@@ -333,6 +333,11 @@ def plot_main(argv: list[str] | None = None) -> int:
     try:
         args = parser.parse_args(argv)
         run_dirs = [Path(d) for d in args.run_dirs]
+        from bges.app.plot import check_output
+
+        check_output(Path(args.output), "-o", figure=True)
+        if args.table:
+            check_output(Path(args.table), "--table", figure=False)
         if args.multigoal:
             if len(run_dirs) != 1 or args.table or args.trajectories:
                 raise UsageError("--multigoal draws one run, without --table or --trajectories")
@@ -349,7 +354,7 @@ def plot_main(argv: list[str] | None = None) -> int:
         plot_runs(run_dirs, Path(args.output), args.trajectories, args.metric)
         if args.table:
             Path(args.table).write_text(results_table(run_dirs))
-    except (UsageError, ConfigError, CheckpointError) as err:
+    except (UsageError, ConfigError, CheckpointError, OSError) as err:
         return _fail("bges-plot", str(err))
     return 0
 

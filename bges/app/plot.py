@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import re
+from collections import Counter
 from pathlib import Path
 
 import matplotlib
@@ -20,6 +21,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pyarrow.parquet as pq  # noqa: E402
+from matplotlib.backend_bases import FigureCanvasBase  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
 from bges.common.checkpoint import latest_checkpoint, load_checkpoint  # noqa: E402
@@ -57,6 +59,27 @@ def ignored_keys(cfg: dict) -> set[str]:
     if cfg.get("regularizer", "wd") != "wd":
         ignored |= WD_ONLY
     return ignored
+
+
+def check_output(path: Path, option: str, figure: bool) -> None:
+    """Raise ConfigError (one line) unless ``path`` can be written: no folder there, no file
+    among its parents, and for a figure (``figure``) a suffix matplotlib writes (without
+    one, matplotlib writes ``path.png``). Called before any run is read."""
+    if figure and path.suffix:
+        formats = FigureCanvasBase.get_supported_filetypes()
+        if path.suffix[1:].lower() not in formats:
+            raise ConfigError(
+                f"{option} {path}: cannot write a {path.suffix} figure; "
+                f"give one of {', '.join('.' + f for f in sorted(formats))}"
+            )
+    target = path.with_name(path.name + ".png") if figure and not path.suffix else path
+    if target.is_dir():
+        raise ConfigError(f"{option} {target} is a folder; give a file name")
+    for parent in target.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ConfigError(f"{option} {path}: {parent} is a file, not a folder")
+            break
 
 
 @functools.cache  # one read of each file per process, however many runs name it
@@ -195,11 +218,35 @@ def plot_trajectories(ax, runs: list[tuple[Path, dict, dict]], episodes: int = 3
     ax.legend(fontsize=7, loc="best", framealpha=0.8)
 
 
+def seed_list(seeds: list[int]) -> str:
+    """The number of runs and their seeds, three or more consecutive seeds as a range:
+    ``[0, 1, 2, 3, 4]`` → ``"5 (0–4)"``, ``[7]`` → ``"1 (7)"``, ``[2, 0, 0]`` → ``"3 (0 ×2, 2)"``.
+    """
+    counts = Counter(seeds)
+    parts: list[str] = []
+    block: list[int] = []  # consecutive seeds of one run each
+
+    def flush() -> None:
+        parts.extend([f"{block[0]}–{block[-1]}"] if len(block) >= 3 else map(str, block))
+        block.clear()
+
+    for seed in sorted(counts):
+        if block and (seed != block[-1] + 1 or counts[seed] > 1):
+            flush()
+        if counts[seed] > 1:
+            parts.append(f"{seed} ×{counts[seed]}")
+        else:
+            block.append(seed)
+    flush()
+    return f"{len(seeds)} ({', '.join(parts)})"
+
+
 def results_table(run_dirs: list[Path]) -> str:
     """A markdown table, one row per config group: final eval return over seeds and cost.
 
-    Final eval return = the eval return of each run's last evaluated iteration; timesteps
-    and wall time are the medians over the group's runs.
+    "seeds" is the number of runs in the group and their seeds (:func:`seed_list`). Final
+    eval return = the eval return of each run's last evaluated iteration; timesteps and wall
+    time are the medians over the group's runs.
     """
     runs = [(d, *load_run(d)) for d in run_dirs]
     lines = [
@@ -209,12 +256,12 @@ def results_table(run_dirs: list[Path]) -> str:
     ]
     for label, members in sorted(group_runs(runs).items()):
         finals = np.array([metric_curve(d, m, "eval_return")[1][-1] for d, _, m in members])
-        seeds = sorted(int(cfg.get("seed", 0)) for _, cfg, _ in members)
+        seeds = [int(cfg.get("seed", 0)) for _, cfg, _ in members]
         its = int(np.median([len(m["iteration"]) for _, _, m in members]))
         steps = float(np.median([m["timesteps_total"][-1] for _, _, m in members]))
         wall = float(np.median([m["wall_s"][-1] for _, _, m in members]))
         lines.append(
-            f"| {label} | {', '.join(map(str, seeds))} | {np.median(finals):.1f} "
+            f"| {label} | {seed_list(seeds)} | {np.median(finals):.1f} "
             f"| {finals.min():.1f} – {finals.max():.1f} | {its} | {steps:.3g} | {wall:.0f} s |"
         )
     return "\n".join(lines) + "\n"
