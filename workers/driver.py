@@ -2,8 +2,9 @@
 
 ``bges-train`` (and :func:`bges.train`) call :func:`train` once the config is validated and
 the run directory checked. Without an address (and no ``RAY_ADDRESS``) a local Ray is
-started on loopback with one CPU per worker; with one, the driver joins that cluster (this
-is how ``ray job submit`` runs it).
+started on loopback with the CPUs this process may use; with one, the driver joins that
+cluster (this is how ``ray job submit`` runs it). Rollout workers that need more CPUs than
+the cluster has are refused before any actor is created.
 
 The loop in :func:`train` reads top to bottom: one ``run_iteration`` call on the master per
 iteration, then :class:`_Run` logs the row, warns, keeps the best policy and checkpoints.
@@ -24,7 +25,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
-import math
 import os
 import shutil
 import signal
@@ -131,39 +131,78 @@ def _held_stderr():
                 sys.stderr.flush()
 
 
+def local_cpus() -> int:
+    """The CPUs a local Ray gets: those this process may run on (its affinity mask)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0)) or 1
+    return os.cpu_count() or 1
+
+
+def check_fit(cfg: Config, cpus: float, where: str = "the Ray cluster") -> None:
+    """ConnectError (one line) unless all of ``cfg``'s rollout workers can be placed on
+    ``cpus`` CPUs: ``num_workers × cpus_per_worker`` (``"auto"`` resolved) must not exceed
+    them, or the workers would wait for CPUs that never come."""
+    workers = cfg.worker_count(cpus)
+    if workers * cfg.cpus_per_worker > cpus + 1e-9:
+        fit = int(cpus // cfg.cpus_per_worker)
+        fewer = f'num_workers <= {fit} (or "auto") or ' if fit >= 1 else ""
+        raise ConnectError(
+            f"num_workers = {workers} with cpus_per_worker = {cfg.cpus_per_worker:g} needs "
+            f"{workers * cfg.cpus_per_worker:g} CPUs and {where} has {cpus:g}: set "
+            f"{fewer}a smaller cpus_per_worker"
+        )
+
+
 def connect(address: str | None, cfg: Config) -> bool:
     """Join a cluster or start a local Ray; returns True when this call started Ray.
 
-    Raises :class:`ConnectError` (one line) when the cluster cannot be reached or refuses
-    the connection (e.g. a missing authentication token).
+    A local Ray gets the CPUs this process may use (:func:`local_cpus`). Before a local
+    start, or once joined to a cluster, :func:`check_fit` checks that ``cfg``'s rollout
+    workers fit in its CPUs.
+
+    Raises :class:`ConnectError` (one line) when the cluster cannot be reached, refuses the
+    connection (e.g. a missing authentication token) or has too few CPUs for the workers
+    (then this call leaves Ray as it found it).
     """
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     if ray.is_initialized():
         if address:  # inside a session an unreachable cluster is still an error
             _probe(address)
+        check_fit(cfg, ray.cluster_resources().get("CPU", 0.0))
         return False
     address = address or os.environ.get("RAY_ADDRESS")
     if address:
-        _probe(address)
-        # Ray's core prints lines of its own (C-level stderr) for a refused connection: hold
-        # them back, and show them only if the connection succeeds
-        with _held_stderr() as held:
-            try:
-                ray.init(address=address, log_to_driver=False, configure_logging=False)
-            except Exception as err:  # noqa: BLE001 - Ray raises many kinds; one line is enough
-                text = str(err).strip()
-                first = text.splitlines()[0] if text else type(err).__name__
-                held.discard = True
-                raise ConnectError(f"cannot join the Ray cluster at {address}: {first}") from None
+        _join(address)
+        try:
+            check_fit(cfg, ray.cluster_resources().get("CPU", 0.0), f"the cluster at {address}")
+        except ConnectError:
+            ray.shutdown()  # disconnects this driver; the cluster runs on
+            raise
         return False
+    check_fit(cfg, local_cpus(), "this machine")
     ray.init(
-        num_cpus=max(1, math.ceil(cfg.worker_count() * cfg.cpus_per_worker)),
+        num_cpus=local_cpus(),
         include_dashboard=False,
         _node_ip_address=LOOPBACK_NODE_IP,
         log_to_driver=False,
         configure_logging=False,
     )
     return True
+
+
+def _join(address: str) -> None:
+    """``ray.init`` to the cluster at ``address``; ConnectError (one line) when it fails."""
+    _probe(address)
+    # Ray's core prints lines of its own (C-level stderr) for a refused connection: hold
+    # them back, and show them only if the connection succeeds
+    with _held_stderr() as held:
+        try:
+            ray.init(address=address, log_to_driver=False, configure_logging=False)
+        except Exception as err:  # noqa: BLE001 - Ray raises many kinds; one line is enough
+            text = str(err).strip()
+            first = text.splitlines()[0] if text else type(err).__name__
+            held.discard = True
+            raise ConnectError(f"cannot join the Ray cluster at {address}: {first}") from None
 
 
 def _wait_for_start(master, workers: int, cpus_per_worker: float) -> list[dict]:
