@@ -2,10 +2,13 @@
 
 ``SLOW_ENV_MARKERS``: a folder where every construction writes ``<pid>``, so a test can tell
 when the rollout workers (processes other than the driver) are being built;
-``SLOW_ENV_INIT_S`` / ``SLOW_ENV_STEP_S``: seconds to sleep in ``__init__`` / per step.
+``SLOW_ENV_INIT_S`` / ``SLOW_ENV_STEP_S``: seconds to sleep in ``__init__`` / per step;
+``SLOW_ENV_ACTOR_INIT_S``: seconds to sleep in ``__init__`` inside Ray actors only (the
+master, the rollout workers), not in the driver's check of the env.
 """
 
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -24,6 +27,8 @@ class SlowPoint(gym.Env):
         if markers:
             Path(markers, str(os.getpid())).touch()
         time.sleep(float(os.environ.get("SLOW_ENV_INIT_S", "0")))
+        if "ray" in sys.modules and sys.modules["ray"].is_initialized():
+            time.sleep(float(os.environ.get("SLOW_ENV_ACTOR_INIT_S", "0")))
         self.step_s = float(os.environ.get("SLOW_ENV_STEP_S", "0"))
 
     def reset(self, *, seed=None, options=None):

@@ -13,7 +13,9 @@ Failures leave nothing half-done:
 - nothing is written to a new run directory until the master is up; a run that fails or is
   interrupted before its first iteration completes removes the directory it created;
 - SIGINT / SIGTERM end the current iteration, checkpoint it and raise :class:`Interrupted`
-  (the CLI prints one line and exits 130 / 143); a second signal stops at once;
+  (the CLI prints one line and exits 130 / 143); a second signal stops at once; during the
+  start-up (Ray starting, the actors being placed), when nothing is written yet, the first
+  signal abandons the start at once;
 - if the master actor's process dies, a new master is started from the latest checkpoint
   (the lost iterations are run again, bit for bit) and the deaths are counted in
   ``summary.json``; after ``MAX_MASTER_DEATHS`` deaths without a completed iteration in
@@ -37,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 import ray
-from ray.exceptions import ActorDiedError, ActorUnavailableError, GetTimeoutError, RayActorError
+from ray.exceptions import ActorDiedError, ActorUnavailableError, RayActorError
 
 from bges.common.checkpoint import (
     CheckpointError,
@@ -180,13 +182,19 @@ def connect(address: str | None, cfg: Config) -> bool:
             raise
         return False
     check_fit(cfg, local_cpus(), "this machine")
-    ray.init(
-        num_cpus=local_cpus(),
-        include_dashboard=False,
-        _node_ip_address=LOOPBACK_NODE_IP,
-        log_to_driver=False,
-        configure_logging=False,
-    )
+    try:
+        ray.init(
+            num_cpus=local_cpus(),
+            include_dashboard=False,
+            _node_ip_address=LOOPBACK_NODE_IP,
+            log_to_driver=False,
+            configure_logging=False,
+        )
+    except BaseException:  # a signal during the start: what did start goes down again
+        # (the processes of a start cut short die with this one: Ray starts them fate-sharing)
+        if ray.is_initialized():
+            ray.shutdown()
+        raise
     return True
 
 
@@ -205,33 +213,59 @@ def _join(address: str) -> None:
             raise ConnectError(f"cannot join the Ray cluster at {address}: {first}") from None
 
 
-def _wait_for_start(master, workers: int, cpus_per_worker: float) -> list[dict]:
-    """The workers' locations once the master and its pool are up; ConnectError (one line)
-    when they cannot be placed within ``START_TIMEOUT_S`` (e.g. the cluster lacks CPUs)."""
-    try:
-        return ray.get(master.worker_locations.remote(), timeout=START_TIMEOUT_S)
-    except GetTimeoutError:
-        free = ray.available_resources().get("CPU", 0.0)
-        raise ConnectError(
-            f"the {workers} rollout workers did not start within {START_TIMEOUT_S:.0f} s: "
-            f"they need {workers * cpus_per_worker:g} CPUs and the cluster has {free:g} free "
-            "(set num_workers or cpus_per_worker)"
-        ) from None
+START_POLL_S = 0.1  # the wait for the workers wakes this often (a signal is seen at once)
+
+
+def _wait_for_start(
+    master, workers: int, cpus_per_worker: float, signals: _Signals
+) -> list[dict] | None:
+    """The workers' locations once the master and its pool are up, or None as soon as a
+    signal arrives (nothing is written yet, so there is nothing to wait for); ConnectError
+    (one line) when they cannot be placed within ``START_TIMEOUT_S`` (e.g. the cluster's
+    CPUs are taken by other jobs)."""
+    locations = master.worker_locations.remote()
+    deadline = time.monotonic() + START_TIMEOUT_S
+    while signals.received is None:
+        if ray.wait([locations], timeout=START_POLL_S)[0]:
+            return ray.get(locations)
+        if time.monotonic() > deadline:
+            free = ray.available_resources().get("CPU", 0.0)
+            raise ConnectError(
+                f"the {workers} rollout workers did not start within {START_TIMEOUT_S:.0f} s: "
+                f"they need {workers * cpus_per_worker:g} CPUs and the cluster has {free:g} "
+                "free (set num_workers or cpus_per_worker)"
+            )
+    return None
 
 
 # -- signals --------------------------------------------------------------------------------
 
 
+class _StartStopped(BaseException):
+    """A signal while Ray starts: the start is abandoned at once (nothing is written yet)."""
+
+
 class _Signals:
-    """SIGINT / SIGTERM set ``received``; a second one raises KeyboardInterrupt at once."""
+    """SIGINT / SIGTERM set ``received``; a second one raises KeyboardInterrupt at once.
+
+    While ``at_once`` (Ray starting, which takes seconds) the first one also raises
+    :class:`_StartStopped` at once. Everywhere else the driver looks at ``received`` between
+    its calls to Ray: an exception raised inside one of them can break it."""
 
     def __init__(self) -> None:
         self.received: int | None = None
+        self.at_once = False
+        self.stopped_start = False
 
     def _handle(self, signum, frame) -> None:
-        if self.received is not None:
+        first = self.received is None
+        if first:
+            self.received = signum
+        if self.at_once:
+            self.stopped_start = True
+            raise _StartStopped
+        if not first:
             raise KeyboardInterrupt
-        self.received = signum
 
     def install(self) -> None:
         """(Re)install the handlers; ``ray.init`` replaces the SIGTERM handler with its own."""
@@ -420,12 +454,14 @@ def train(
     locations = None
     try:
         with signals.installed():
+            signals.at_once = True
             started = connect(address, cfg)
+            signals.at_once = False
             signals.install()
             workers = cfg.worker_count(ray.cluster_resources().get("CPU"))
             actor_cfg = dataclasses.replace(cfg, num_workers=workers)  # "auto" resolved
             master = Master.remote(actor_cfg, state, expert, init)
-            locations = _wait_for_start(master, workers, cfg.cpus_per_worker)
+            locations = _wait_for_start(master, workers, cfg.cpus_per_worker, signals)
             if signals.received is None:
                 run = _Run(cfg, run_dir, start_iteration, resumed=state is not None)
                 log.info(
@@ -465,16 +501,18 @@ def train(
                     if run.done % cfg.checkpoint_every == 0 or run.done == cfg.iterations:
                         run.checkpoint(ray.get(master.state_dict.remote()))
                     bar.update(row)
-            if run is not None and signals.received is not None and run.done > start_iteration:
-                run.checkpoint(ray.get(master.state_dict.remote()))
-            locations = ray.get(master.worker_locations.remote())
+            if run is not None:
+                if signals.received is not None and run.done > start_iteration:
+                    run.checkpoint(ray.get(master.state_dict.remote()))
+                locations = ray.get(master.worker_locations.remote())
     except BaseException:
         if run is not None:
             run.close(None)
             run = None
         if created and not _has_iterations(run_dir):
             shutil.rmtree(run_dir, ignore_errors=True)
-        raise
+        if not signals.stopped_start:  # else what the signal raised while Ray started
+            raise  # (_StartStopped, or the error of a Ray call it cut short): Interrupted
     finally:
         if master is not None:
             ray.kill(master)

@@ -116,6 +116,7 @@ def train_main(argv: list[str] | None = None) -> int:
         plan = prepare(
             args.config, args.resume or args.out, overrides=args.set, resume=bool(args.resume)
         )
+        from workers.driver import ConnectError, Interrupted, MasterFailed, train  # Ray: ~1 s
     except (UsageError, ConfigError) as err:
         return _fail("bges-train", str(err))
     except KeyboardInterrupt:
@@ -123,7 +124,6 @@ def train_main(argv: list[str] | None = None) -> int:
             "bges-train: interrupted before the run started; nothing was written", file=sys.stderr
         )
         return 130
-    from workers.driver import ConnectError, Interrupted, MasterFailed, train
 
     try:
         summary = train(

@@ -1,0 +1,146 @@
+"""Ctrl-C at any moment of ``bges-train``: one line, exit 130, no traceback, within seconds;
+an iteration already done is checkpointed and the run resumes.
+
+Each test runs the ``bges-train`` console script as ``pyproject.toml`` declares it (the
+wrapper pip writes: import the entry point, call it) in its own session, on the toy env of
+``tests/slow_env.py``.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+
+from bges.config import load_toml
+
+TESTS = Path(__file__).resolve().parent
+TOY = [
+    "--set", "env=slow_env:slow_env/SlowPoint-v0", "--set", "horizon=20",
+    "--set", "num_perturbations=8", "--set", "noise_size=20000", "--set", "num_features=50",
+    "--set", "dual_steps=5", "--set", "embedding=final_state", "--no-progress",
+]  # fmt: skip
+EXIT_BOUND_S = 8.0  # from the signal to the exit; the start-up used to wait 10-20 s
+
+
+def _script(name: str) -> list[str]:
+    module, func = load_toml(TESTS.parent / "pyproject.toml")["project"]["scripts"][name].split(":")
+    return [sys.executable, "-c", f"import sys; from {module} import {func}; sys.exit({func}())"]
+
+
+def _env(**extra: str) -> dict:
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("RAY_", "SLOW_ENV_"))}
+    env.update(
+        PYTHONPATH=os.pathsep.join(p for p in (str(TESTS), os.environ.get("PYTHONPATH")) if p),
+        RAY_USAGE_STATS_ENABLED="0",
+        **extra,
+    )
+    return env
+
+
+def _start(args: list[str], **env: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [*_script("bges-train"), *TOY, *args],
+        env=_env(**env),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,  # a signal to it does not reach pytest
+    )
+
+
+def _interrupt(proc: subprocess.Popen) -> tuple[int, str, float]:
+    """SIGINT, then (exit status, stderr, seconds to the exit); kills it past the bound."""
+    sent = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    try:
+        _, err = proc.communicate(timeout=3 * EXIT_BOUND_S)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        _, err = proc.communicate()
+    return proc.returncode, err, time.monotonic() - sent
+
+
+def _rows(run: Path) -> int:
+    try:
+        return pq.read_table(run / "metrics.parquet").num_rows
+    except (OSError, ValueError):
+        return 0
+
+
+def _wait(cond, timeout: float, what: str) -> None:
+    end = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() > end:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.05)
+
+
+@pytest.mark.e2e
+@pytest.mark.parametrize("after_s", [0.3, 1.0, 2.0])  # imports, Ray's import, Ray's start
+def test_ctrl_c_in_the_first_seconds_is_one_line_at_once(tmp_path, after_s):
+    run = tmp_path / "run"
+    proc = _start(["--set", "iterations=5", "--out", str(run)])
+    time.sleep(after_s)
+    rc, err, took = _interrupt(proc)
+    assert rc == 130 and "Traceback" not in err, err
+    assert err.count("\n") == 1 and err.startswith("bges-train: interrupted before the"), err
+    assert err.endswith("; nothing was written\n"), err
+    assert took < EXIT_BOUND_S, f"exited {took:.1f} s after the signal"
+    assert not run.exists()
+
+
+@pytest.mark.e2e
+def test_ctrl_c_while_the_workers_start_does_not_wait_for_them(tmp_path):
+    """Nothing is written until the workers are up: the start is abandoned at once."""
+    run, markers = tmp_path / "run", tmp_path / "markers"
+    markers.mkdir()
+    proc = _start(
+        ["--set", "iterations=5", "--out", str(run)],
+        SLOW_ENV_MARKERS=str(markers),
+        SLOW_ENV_ACTOR_INIT_S="60",  # each actor takes a minute to build its env
+    )
+    # a rollout worker (a process other than the driver) is being built: Ray is up
+    _wait(lambda: any(int(p.name) != proc.pid for p in markers.iterdir()), 90, "a worker")
+    rc, err, took = _interrupt(proc)
+    assert rc == 130 and "Traceback" not in err, err
+    assert err.strip().splitlines()[-1] == (
+        "bges-train: interrupted before the first iteration; nothing was written"
+    )
+    assert took < EXIT_BOUND_S, f"exited {took:.1f} s after the signal"
+    assert not run.exists()
+
+
+@pytest.mark.e2e
+def test_ctrl_c_mid_run_checkpoints_and_exits_within_seconds(tmp_path):
+    run = tmp_path / "run"
+    proc = _start(
+        ["--set", "iterations=500", "--set", "checkpoint_every=1000", "--out", str(run)],
+        SLOW_ENV_STEP_S="0.002",
+    )
+    _wait(lambda: _rows(run) >= 3, 90, "three iterations")
+    rc, err, took = _interrupt(proc)
+    done = _rows(run)
+    assert rc == 130 and "Traceback" not in err, err
+    assert err.strip().splitlines()[-1] == (
+        f"bges-train: interrupted at iteration {done}; continue with bges-train --resume {run}"
+    )
+    assert took < EXIT_BOUND_S, f"exited {took:.1f} s after the signal"
+    assert (run / "checkpoints" / f"ckpt-{done:06d}" / "meta.json").is_file()
+    again = subprocess.run(
+        [*_script("bges-train"), "--resume", str(run), "--set", f"iterations={done + 1}"],
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert pq.read_table(run / "metrics.parquet").column("iteration").to_pylist() == list(
+        range(1, done + 2)
+    )
