@@ -230,3 +230,25 @@ def test_joining_without_the_auth_token_is_one_line_and_leaves_nothing(cluster, 
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "cannot join the Ray cluster" in lines[0], proc.stderr[-3000:]
     assert not run_dir.exists()
+
+
+def test_more_workers_than_the_cluster_has_cpus_are_refused_at_once(cluster, tmp_path):
+    """The cluster has 2 CPUs (none on the head): 3 workers are refused in one line once
+    joined, before any actor or run directory exists (2, "auto", fit: the job test)."""
+    env = {**cluster.env, "PYTHONPATH": str(ROOT)}  # this checkout's driver
+    run_dir = tmp_path / "run"
+    address = f"127.0.0.2:{cluster.head_port}"
+    start = time.monotonic()
+    proc = subprocess.run(
+        [str(BIN / "bges-train"), "--address", address, "--set", "num_workers=3",
+         "--set", "iterations=1", "--out", str(run_dir)],
+        env=env, capture_output=True, text=True, timeout=CLI_TIMEOUT_S * 3,
+    )  # fmt: skip
+    assert time.monotonic() - start < CLI_TIMEOUT_S
+    assert proc.returncode == 2 and proc.stdout == "", proc.stderr[-3000:]
+    assert proc.stderr == (
+        "bges-train: error: num_workers = 3 with cpus_per_worker = 1 needs 3 CPUs and the "
+        f'cluster at {address} has 2: set num_workers <= 2 (or "auto") or a smaller '
+        "cpus_per_worker\n"
+    )
+    assert not run_dir.exists()
