@@ -21,6 +21,7 @@ import pytest
 from bges.config import load_toml
 
 TESTS = Path(__file__).resolve().parent
+ROOT = TESTS.parent
 TOY = [
     "--set", "env=slow_env:slow_env/SlowPoint-v0", "--set", "horizon=20",
     "--set", "num_perturbations=8", "--set", "noise_size=20000", "--set", "num_features=50",
@@ -30,7 +31,9 @@ EXIT_BOUND_S = 8.0  # from the signal to the exit; the start-up used to wait 10-
 
 
 def _script(name: str) -> list[str]:
-    module, func = load_toml(TESTS.parent / "pyproject.toml")["project"]["scripts"][name].split(":")
+    """The console script ``name`` as pip writes it (run from the checkout's root, which
+    ``python -c`` puts on sys.path, so it works before the package is reinstalled)."""
+    module, func = load_toml(ROOT / "pyproject.toml")["project"]["scripts"][name].split(":")
     return [sys.executable, "-c", f"import sys; from {module} import {func}; sys.exit({func}())"]
 
 
@@ -51,6 +54,7 @@ def _start(args: list[str], **env: str) -> subprocess.Popen:
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        cwd=ROOT,
         start_new_session=True,  # a signal to it does not reach pytest
     )
 
@@ -139,6 +143,7 @@ def test_ctrl_c_mid_run_checkpoints_and_exits_within_seconds(tmp_path):
         capture_output=True,
         text=True,
         timeout=120,
+        cwd=ROOT,
     )
     assert again.returncode == 0, again.stderr[-3000:]
     assert pq.read_table(run / "metrics.parquet").column("iteration").to_pylist() == list(
