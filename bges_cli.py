@@ -8,6 +8,7 @@ traceback. The commands themselves are in :mod:`bges.app.cli`.
 
 from __future__ import annotations
 
+import os
 import sys
 
 NOTHING_DONE = "interrupted before the run started; nothing was written"
@@ -24,6 +25,10 @@ def _main(prog: str, command: str) -> int:
     except KeyboardInterrupt:  # bges-train handles its own; the others end here
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader left (`bges-train --list-keys | head`): stop quietly
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # no second error when Python flushes stdout
+        return 141
 
 
 def train_main() -> int:

@@ -149,3 +149,19 @@ def test_ctrl_c_mid_run_checkpoints_and_exits_within_seconds(tmp_path):
     assert pq.read_table(run / "metrics.parquet").column("iteration").to_pylist() == list(
         range(1, done + 2)
     )
+
+
+@pytest.mark.e2e
+def test_a_reader_that_leaves_early_is_no_traceback():
+    """``bges-train --list-keys | head -1``: the pipe closes under the command."""
+    cmd = subprocess.Popen(
+        _script("bges-train") + ["--list-keys"],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=_env(),
+    )
+    cmd.stdout.close()  # as head does after its lines; here before the first one is written
+    _, err = cmd.communicate(timeout=60)
+    assert b"Traceback" not in err and b"BrokenPipe" not in err, err.decode()
+    assert cmd.returncode == 141
