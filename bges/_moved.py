@@ -41,7 +41,7 @@ MOVED: dict[str, tuple[str, ...]] = {
     "bges.ppo": ("bges.pg.ppo",),
     "bges.bgpg": ("bges.pg.bgpg",),
     "bges.repulsion": ("bges.pg.repulsion",),
-    "bges.jax_threads": ("bges.pg.jax_threads",),
+    "bges.jax_threads": ("bges.pg.jax_runtime",),
     "bges.trust_regions": ("bges.pg.trust_regions",),
     "bges.cli": ("bges.app.cli",),
     "bges.training": ("bges.app.training",),

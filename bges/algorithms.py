@@ -32,9 +32,9 @@ def make_algorithm(
     ``init`` (θ and packed observation statistics of another run) warm-starts ES runs.
     """
     if cfg.algo in PG_ALGOS:
-        from bges.pg.jax_threads import limit_cpu_threads
+        from bges.pg.jax_runtime import setup_jax
 
-        limit_cpu_threads(cfg.learner_threads)
+        setup_jax(cfg)  # CPU threads and the compilation cache, before the first compile
         obs_dim, act_dim, _, _ = env_spaces(cfg.env, cfg.env_kwargs)
         return _pg_learner(cfg.algo)(cfg, obs_dim, act_dim), None
     policy = build_policy(cfg)

@@ -1,18 +1,60 @@
-"""A real local Ray for the service tests (Ray's old local_mode is gone).
+"""Test tiers, a real local Ray for the service tests, and a private JAX compilation cache.
+
+Tiers (``python -m pytest -m unit -q`` while coding; ``python -m pytest -q`` runs all):
+
+- ``unit``: no Ray, nothing that runs for more than a few seconds;
+- ``service``: work on the session's local Ray (the ``ray_session`` fixture);
+- ``e2e``: the README's commands, training runs through ``bges-train`` subprocesses, real
+  signals, the local 3-node cluster (``cluster`` tests are ``e2e``).
+
+A test's tier is its ``unit`` / ``service`` / ``e2e`` mark (on the test, or ``pytestmark`` of
+its module), else ``service`` when it uses ``ray_session`` and ``unit`` otherwise; two tiers,
+or ``unit`` with ``ray_session``, fail the collection.
 
 One single-node Ray per test session with 2 CPUs on loopback (see LOOPBACK_NODE_IP);
 the tests folder goes on the workers' PYTHONPATH so test-only environments (``nan_env``)
-import there too.
+import there too. The learners' compiled programs go to a temporary cache folder of the
+session (``XDG_CACHE_HOME``, which the subprocesses inherit), never the user's ``~/.cache``.
 """
 
 from __future__ import annotations
 
 import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
 
 TESTS = Path(__file__).resolve().parent
+TIERS = ("unit", "service", "e2e")
+
+
+def pytest_configure(config):
+    cache = tempfile.mkdtemp(prefix="bges-test-cache-")
+    os.environ["XDG_CACHE_HOME"] = cache
+    config.add_cleanup(lambda: shutil.rmtree(cache, ignore_errors=True))
+
+
+@pytest.hookimpl(tryfirst=True)  # before ``-m`` selects by the marks
+def pytest_collection_modifyitems(config, items):
+    errors = []
+    for item in items:
+        tiers = {m.name for m in item.iter_markers() if m.name in TIERS}
+        if item.get_closest_marker("cluster") is not None:
+            tiers.add("e2e")
+        uses_ray = "ray_session" in item.fixturenames
+        if not tiers:
+            tiers.add("service" if uses_ray else "unit")
+        if len(tiers) > 1:
+            errors.append(f"{item.nodeid}: more than one tier: {sorted(tiers)}")
+        elif tiers == {"unit"} and uses_ray:
+            errors.append(f"{item.nodeid}: a unit test may not use ray_session")
+        for tier in tiers:
+            if item.get_closest_marker(tier) is None:
+                item.add_marker(tier)
+    if errors:
+        raise pytest.UsageError("test tiers:\n" + "\n".join(errors))
 
 
 @pytest.fixture(scope="session")

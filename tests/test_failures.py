@@ -17,6 +17,8 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
+pytestmark = pytest.mark.e2e
+
 TESTS = Path(__file__).resolve().parent
 BGES_TRAIN = str(Path(sys.executable).parent / "bges-train")
 TOY = [

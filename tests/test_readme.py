@@ -71,6 +71,7 @@ def user_dir(tmp_path_factory):
     return tmp_path_factory.mktemp("user")
 
 
+@pytest.mark.e2e
 def test_the_bash_commands_run_as_written(user_dir):
     outputs = []
     for block in _blocks("bash"):
@@ -86,6 +87,7 @@ def test_the_bash_commands_run_as_written(user_dir):
     assert len(returns) == 3
 
 
+@pytest.mark.e2e
 def test_the_python_examples_run_as_written(user_dir):
     blocks = _blocks("python")
     assert len(blocks) == 2
@@ -97,6 +99,7 @@ def test_the_python_examples_run_as_written(user_dir):
     assert out[-1].startswith("5 ")  # the ask/tell loop printed its five iterations
 
 
+@pytest.mark.e2e
 def test_the_default_job_starts(user_dir):
     """The prose's `bges-train --out runs/swimmer` (≈ 6 min) for one iteration: the defaults
     build, start and complete an iteration of the Swimmer recipe."""

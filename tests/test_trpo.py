@@ -172,7 +172,7 @@ def test_the_learner_starts_jax_with_the_thread_pool_it_is_given():
     if len(os.sched_getaffinity(0)) < 2:
         pytest.skip("needs two cores")
     probe = (
-        "import os, sys, jax; from bges.pg.jax_threads import limit_cpu_threads as f; "
+        "import os, sys, jax; from bges.pg.jax_runtime import limit_cpu_threads as f; "
         "cores = os.sched_getaffinity(0); applied = f(int(sys.argv[1])); jax.devices(); "
         "print(applied, f(1), os.sched_getaffinity(0) == cores, len(os.listdir('/proc/self/task')))"
     )

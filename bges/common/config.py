@@ -204,6 +204,11 @@ class Config:
         "CPU threads of the policy-gradient learner's XLA runtime (0: one per core); its "
         "small operations lose more to hand-offs between threads than they gain",
     )
+    jax_cache: bool = _key(
+        True,
+        "keep the policy-gradient learner's compiled JAX programs in "
+        "`$XDG_CACHE_HOME/bges/jax` (default `~/.cache/bges/jax`): a later run skips compiling",
+    )
     chunk_streams: int = _key(
         0, "policy-gradient streams per worker task; 0 = automatic (two tasks per worker)"
     )

@@ -208,8 +208,8 @@ class BGPG(PGLearner):
 
             return alternate(params, opt_state, duals, batch, beta, wd_of)
 
-        self._off_policy_update = jax.jit(off_policy_update)
-        self._on_policy_update = jax.jit(on_policy_update)
+        self._off_policy_update = self._jit("off_policy_update", off_policy_update)
+        self._on_policy_update = self._jit("on_policy_update", on_policy_update)
         self.off_policy_wd, self.piece_weights = off_policy_wd, piece_weights
 
     def update_policy(self, old: dict, batch: dict) -> tuple[dict, dict]:

@@ -12,7 +12,10 @@ arrays on the workers) with a state-independent log-std, and a separate value ne
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from collections import OrderedDict
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -24,7 +27,16 @@ from bges.common.running_stat import RunningStat
 from bges.pg.gaussian import init_params
 from bges.pg.streams import PGAsk, PGResults, StreamState
 
-__all__ = ["PGLearner", "gae", "gaussian_kl", "log_prob", "mlp", "value"]
+__all__ = [
+    "PGLearner",
+    "compile_key",
+    "gae",
+    "gaussian_kl",
+    "log_prob",
+    "mlp",
+    "shared_jit",
+    "value",
+]
 
 LOG_2PI = math.log(2.0 * math.pi)
 
@@ -101,6 +113,50 @@ def restore_tree(template, leaves: list) -> object:
     return jax.tree_util.tree_unflatten(treedef, arrays)
 
 
+# -- compiled functions shared by the learners of one setting -------------------------------
+
+#: config keys that no learner's compiled function reads: the service's, the Python side of
+#: the batch (GAE, observation normalisation, the WD line search), and the input shapes
+#: (``jax.jit`` keys on shapes itself). Every other key is part of :func:`compile_key`.
+NOT_COMPILED = frozenset(
+    {
+        "num_workers", "cpus_per_worker", "chunk_pairs", "chunk_streams", "learner_threads",
+        "jax_cache", "checkpoint_every", "save_embeddings", "eval_episodes", "eval_every",
+        "noise_size", "horizon", "discount", "gae_lambda", "obs_norm", "obs_clip", "max_wd",
+        "reward_scaling", "steps_per_iteration", "num_streams", "wd_states",
+        "wd_action_samples", "vf_batch_size", "vf_epochs",
+    }
+)  # fmt: skip
+
+_SHARED: OrderedDict = OrderedDict()  # (compile key, name) -> jitted function, newest last
+_SHARED_MAX = 256
+
+
+def compile_key(owner: type, cfg, obs_dim: int, act_dim: int) -> tuple:
+    """What a learner's compiled functions depend on: its class, the env's sizes and every
+    config key but :data:`NOT_COMPILED` (their floats exactly, by ``repr``)."""
+    settings = tuple(
+        (f.name, repr(getattr(cfg, f.name)))
+        for f in dataclasses.fields(cfg)
+        if f.name not in NOT_COMPILED
+    )
+    return owner, obs_dim, act_dim, settings
+
+
+def shared_jit(key: tuple, name: str, fn: Callable) -> Callable:
+    """``jax.jit(fn)``, made once per ``(key, name)``: a later learner with the same
+    :func:`compile_key` gets the first one's jitted function (traced and compiled once per
+    input shape), not a fresh compilation. ``fn`` must depend on nothing but the key."""
+    shared = _SHARED.get((key, name))
+    if shared is None:
+        shared = _SHARED[key, name] = jax.jit(fn)
+        if len(_SHARED) > _SHARED_MAX:
+            _SHARED.popitem(last=False)
+    else:
+        _SHARED.move_to_end((key, name))
+    return shared
+
+
 # -- the learner skeleton -------------------------------------------------------------------
 
 
@@ -131,6 +187,7 @@ class PGLearner:
         self.rng = np.random.default_rng(cfg.seed)
         self.iteration = 0
         self.timesteps_total = 0
+        self._jit_key = compile_key(type(self), cfg, obs_dim, act_dim)
         self._compile_common()
 
     # -- ask ---------------------------------------------------------------------------------
@@ -263,11 +320,15 @@ class PGLearner:
         )
 
     # -- compiled pieces shared by the learners ----------------------------------------------
+    def _jit(self, name: str, fn: Callable) -> Callable:
+        """The jitted ``fn`` of this learner's setting (:func:`shared_jit`)."""
+        return shared_jit(self._jit_key, name, fn)
+
     def _compile_common(self) -> None:
-        self._value = jax.jit(value)
-        self._logp = jax.jit(log_prob)
+        self._value = self._jit("value", value)
+        self._logp = self._jit("logp", log_prob)
         # log π_old(a|s) and the old policy's mean action, at once
-        self._old_policy = jax.jit(lambda p, o, a: (log_prob(p, o, a), mlp(p, o)))
+        self._old_policy = self._jit("old_policy", lambda p, o, a: (log_prob(p, o, a), mlp(p, o)))
 
         def surrogate(params, batch):
             ratio = jnp.exp(log_prob(params, batch["obs"], batch["act"]) - batch["logp_old"])
@@ -281,8 +342,8 @@ class PGLearner:
             )
 
         self.surrogate_fn, self.mean_kl_fn = surrogate, mean_kl
-        self._surrogate = jax.jit(surrogate)
-        self._mean_kl = jax.jit(mean_kl)
+        self._surrogate = self._jit("surrogate", surrogate)
+        self._mean_kl = self._jit("mean_kl", mean_kl)
 
         def vf_fit(vparams, opt_state, obs, targets, batches):
             """Minibatch Adam on the squared error; ``batches`` (k, size) row indices."""
@@ -298,8 +359,8 @@ class PGLearner:
             (vparams, opt_state), _ = jax.lax.scan(step, (vparams, opt_state), batches)
             return vparams, opt_state
 
-        self._vf_fit = jax.jit(vf_fit)
-        self._vf_loss = jax.jit(lambda v, o, t: jnp.mean((value(v, o) - t) ** 2))
+        self._vf_fit = self._jit("vf_fit", vf_fit)
+        self._vf_loss = self._jit("vf_loss", lambda v, o, t: jnp.mean((value(v, o) - t) ** 2))
 
     # -- checkpoint state --------------------------------------------------------------------
     def extra_state(self) -> dict:

@@ -89,7 +89,7 @@ class PPO(PGLearner):
             (params, opt_state), _ = jax.lax.scan(step, (params, opt_state), minibatches)
             return params, opt_state
 
-        self._ppo_update = jax.jit(update)
+        self._ppo_update = self._jit("ppo_update", update)
 
     def update_policy(self, old: dict, batch: dict) -> tuple[dict, dict]:
         cfg = self.cfg

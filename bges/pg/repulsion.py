@@ -48,7 +48,7 @@ from bges.common.records import IterationResult
 from bges.common.running_stat import RunningStat
 from bges.common.schedules import make_beta_schedule
 from bges.pg.gaussian import init_params
-from bges.pg.learner import log_prob, restore_tree, to_numpy
+from bges.pg.learner import compile_key, log_prob, restore_tree, shared_jit, to_numpy
 from bges.pg.streams import PairAsk, PairResults, PGAsk, PGResults
 
 __all__ = ["MEMBERS", "PairLearner", "episodes", "pair_scores"]
@@ -143,7 +143,7 @@ class PairLearner:
             updates, opt_state = self._opt.update(grads, opt_state, trainable)
             return optax.apply_updates(trainable, updates), opt_state, value
 
-        self._step = jax.jit(step)
+        self._step = shared_jit(compile_key(type(self), cfg, obs_dim, act_dim), "step", step)
 
     @staticmethod
     def _trainable(policy: dict) -> dict:

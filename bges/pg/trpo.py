@@ -126,8 +126,8 @@ class TRPO(PGLearner):
             found = jnp.any(passes)
             return jnp.where(found, candidates[k], flat0), jnp.where(found, k, -1)
 
-        self._flat_surrogate = jax.jit(flat_surrogate)
-        self._natural_step = jax.jit(natural_step)
+        self._flat_surrogate = self._jit("flat_surrogate", flat_surrogate)
+        self._natural_step = self._jit("natural_step", natural_step)
 
         w, b = jnp.asarray(self.wd_w, jnp.float32), jnp.asarray(self.wd_b, jnp.float32)
         gamma, beta, steps = cfg.gamma, cfg.beta, cfg.dual_steps
@@ -214,11 +214,11 @@ class TRPO(PGLearner):
             (params, opt_state), _ = jax.lax.scan(step, (params, opt_state), None, length=steps)
             return params, opt_state
 
-        self._wd_update = jax.jit(wd_update)
-        self._adam_update = jax.jit(adam_update)
-        self._particle_update = jax.jit(particle_update)
-        self._ao_wd = jax.jit(ao_wd)
-        self._particle_wd = jax.jit(particle_wd)
+        self._wd_update = self._jit("wd_update", wd_update)
+        self._adam_update = self._jit("adam_update", adam_update)
+        self._particle_update = self._jit("particle_update", particle_update)
+        self._ao_wd = self._jit("ao_wd", ao_wd)
+        self._particle_wd = self._jit("particle_wd", particle_wd)
 
     def update_policy(self, old: dict, batch: dict) -> tuple[dict, dict]:
         cfg = self.cfg
