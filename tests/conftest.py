@@ -2,8 +2,9 @@
 
 Tiers (``python -m pytest -m unit -q`` while coding; ``python -m pytest -q`` runs all):
 
-- ``unit``: no Ray, nothing that runs for more than a few seconds;
-- ``service``: work on the session's local Ray (the ``ray_session`` fixture);
+- ``unit``: no Ray, nothing that runs (or compiles) for more than a few seconds;
+- ``service``: work on the session's local Ray (the ``ray_session`` fixture), or a
+  policy-gradient learner's update in one process (its JAX functions compile for seconds);
 - ``e2e``: the README's commands, training runs through ``bges-train`` subprocesses, real
   signals, the local 3-node cluster (``cluster`` tests are ``e2e``).
 
@@ -14,7 +15,8 @@ or ``unit`` with ``ray_session``, fail the collection.
 One single-node Ray per test session with 2 CPUs on loopback (see LOOPBACK_NODE_IP);
 the tests folder goes on the workers' PYTHONPATH so test-only environments (``nan_env``)
 import there too. The learners' compiled programs go to a temporary cache folder of the
-session (``XDG_CACHE_HOME``, which the subprocesses inherit), never the user's ``~/.cache``.
+session (``XDG_CACHE_HOME``, which the subprocesses inherit), never the user's ``~/.cache``;
+this process uses it from the start, so a program compiles once per session.
 """
 
 from __future__ import annotations
@@ -34,6 +36,9 @@ def pytest_configure(config):
     cache = tempfile.mkdtemp(prefix="bges-test-cache-")
     os.environ["XDG_CACHE_HOME"] = cache
     config.add_cleanup(lambda: shutil.rmtree(cache, ignore_errors=True))
+    from bges.pg.jax_runtime import use_compilation_cache
+
+    use_compilation_cache(True)
 
 
 @pytest.hookimpl(tryfirst=True)  # before ``-m`` selects by the marks

@@ -42,7 +42,8 @@ def _pendulum_learner(*sets: str):
 
 def _directional_check(f, params, rng, h=1e-3):
     """d/dt f(params + t v) at 0 by JAX against a central difference, for 3 directions v."""
-    grad = jax.grad(f)(params)
+    grad = jax.jit(jax.grad(f))(params)
+    f = jax.jit(f)  # compiled once: seven calls eager would dispatch op by op
     for _ in range(3):
         v = {k: jnp.asarray(rng.standard_normal(p.shape), jnp.float32) for k, p in params.items()}
         exact = sum(float(jnp.sum(grad[k] * v[k])) for k in params)
@@ -121,10 +122,11 @@ def test_the_reparameterised_gradient_has_lower_variance_than_the_score_function
         return np.concatenate([np.ravel(g[k]) for k in sorted(g)])
 
     draws = {"reparam": [], "score": []}
+    grad_reparam, grad_score = jax.jit(jax.grad(reparam)), jax.jit(jax.grad(score))
     for _ in range(200):
         eps = jnp.asarray(rng.standard_normal((64, 2)), jnp.float32)
-        draws["reparam"].append(flat(jax.grad(reparam)(policy, eps)))
-        draws["score"].append(flat(jax.grad(score)(policy, eps)))
+        draws["reparam"].append(flat(grad_reparam(policy, eps)))
+        draws["score"].append(flat(grad_score(policy, eps)))
     mean = {k: np.mean(v, 0) for k, v in draws.items()}
     var = {k: float(np.sum(np.var(v, 0))) for k, v in draws.items()}
     # both estimate the same gradient ...
@@ -134,6 +136,7 @@ def test_the_reparameterised_gradient_has_lower_variance_than_the_score_function
     assert var["reparam"] < 0.6 * var["score"], var  # measured: 0.16 against 0.35
 
 
+@pytest.mark.service
 @pytest.mark.parametrize("embedding", ["off_policy", "on_policy"])
 def test_beta_below_zero_keeps_the_policy_close_and_above_zero_pushes_it_away(embedding):
     """One update of the same batch with β = −1, 0, 1: the WD between the old and the new

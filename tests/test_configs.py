@@ -31,6 +31,7 @@ def test_the_paper_experiments_are_shipped():
     assert {"swimmer", "point", "quadruped", "imitation"} <= set(shipped_configs())
 
 
+@pytest.mark.service
 @pytest.mark.parametrize("name", PG_CONFIGS)
 def test_shipped_policy_gradient_config_runs_two_iterations(name):
     algo = build_config(name).algo

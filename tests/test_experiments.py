@@ -263,6 +263,7 @@ def test_pg_stats_quotes_the_last_returns_and_median_kl_and_times(tmp_path):
         script.row(tmp_path / "missing")
 
 
+@pytest.mark.service
 def test_bgpg_probe_weights_are_even_only_at_the_old_policy():
     """experiments/bgpg_one_update.py's weight spread on a real Hopper batch: at π_old (δ = 0)
     every piece weighs the same (ESS = number of pieces, padding weighs nothing), any log-std

@@ -19,6 +19,7 @@ def _ppo(*sets: str):
     return learner, gym.make(cfg.env)
 
 
+@pytest.mark.service
 def test_the_clip_range_bounds_how_far_an_update_moves_the_policy():
     kls = {}
     for clip in (0.01, 0.2):
@@ -45,6 +46,7 @@ def test_rewards_are_scaled_by_the_running_std_of_the_discounted_return():
     )
 
 
+@pytest.mark.service
 def test_ppo_state_round_trips_bit_for_bit():
     a, env = _ppo()
     for _ in range(2):

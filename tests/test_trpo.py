@@ -89,6 +89,7 @@ def test_gae_bootstraps_at_truncation_and_chunk_end_and_not_after_termination():
     np.testing.assert_allclose(adv, expected)
 
 
+@pytest.mark.service
 def test_the_kl_step_stays_in_its_trust_region_and_improves_the_surrogate():
     learner, env = _learner("trust_region=kl", "max_kl=0.01")
     for _ in range(3):
@@ -99,6 +100,7 @@ def test_the_kl_step_stays_in_its_trust_region_and_improves_the_surrogate():
         assert result.wd is None and np.isfinite(result.value_loss)
 
 
+@pytest.mark.service
 def test_a_larger_beta_makes_the_wasserstein_trust_region_tighter():
     """Same batch, same seed: β 0.1 / 1 / 10 move the policy less and less."""
     kls = []
@@ -188,6 +190,7 @@ def test_the_learner_starts_jax_with_the_thread_pool_it_is_given():
     assert int(one[3]) < int(default[3]), (one, default)
 
 
+@pytest.mark.service
 def test_the_learner_state_round_trips_bit_for_bit():
     a, env = _learner("trust_region=wd", "wd_states=64")
     for _ in range(2):
@@ -232,6 +235,7 @@ def test_the_particle_gradient_points_where_the_exact_one_does():
     assert float(jnp.sum(rkhs_smooth(y, force) * exact)) > 0
 
 
+@pytest.mark.service
 @pytest.mark.parametrize("trust_region", ["wd", "wd_particles"])
 def test_the_wd_line_search_keeps_the_step_inside_max_wd(trust_region):
     """With max_wd > 0 the accepted step's WD excess over WD_γ(π_old, π_old) is at most
@@ -248,6 +252,7 @@ def test_the_wd_line_search_keeps_the_step_inside_max_wd(trust_region):
     assert steps[0.002] == -1 or steps[0.002] > steps[0.05] >= 0, steps
 
 
+@pytest.mark.service
 def test_more_test_function_steps_per_policy_step_tighten_the_estimate():
     """AO with T = 5 test-function steps per policy step ends with a larger (tighter) WD
     lower bound than T = 1 on the same batch, and the particle method's Sinkhorn value is
@@ -262,6 +267,7 @@ def test_more_test_function_steps_per_policy_step_tighten_the_estimate():
     assert 0.2 < wds[("wd", 5)] / wds[("wd_particles", 1)] < 5, wds
 
 
+@pytest.mark.service
 def test_the_wd_trust_benchmark_reports_both_methods_at_each_size():
     from bges.app.bench_wd import bench_wd_trust
 

@@ -21,6 +21,8 @@ from pathlib import Path
 
 __all__ = ["cache_dir", "limit_cpu_threads", "setup_jax", "use_compilation_cache"]
 
+CACHE_MAX_BYTES = 2**30  # the compilation cache's bound (a TRPO learner's programs: ~1 MB)
+
 
 def setup_jax(cfg) -> None:
     """Start JAX for the learner of ``cfg``: ``learner_threads`` CPU threads, and the
@@ -64,8 +66,9 @@ def use_compilation_cache(on: bool) -> None:
     neither (``off``: the process compiles everything itself).
 
     Every program is kept, however fast it compiled (a learner has a dozen small ones besides
-    its few large ones). JAX opens the cache at the process's first compilation after this;
-    a directory set before (``JAX_COMPILATION_CACHE_DIR``, an earlier call) stays.
+    its few large ones), up to :data:`CACHE_MAX_BYTES` in all. JAX opens the cache at the
+    process's first compilation after this and decides there whether it is on; a directory
+    set before (``JAX_COMPILATION_CACHE_DIR``, an earlier call) stays.
     """
     import jax
 
@@ -76,3 +79,6 @@ def use_compilation_cache(on: bool) -> None:
     if jax.config.jax_compilation_cache_dir is None:
         jax.config.update("jax_compilation_cache_dir", str(cache_dir()))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    # a size bound turns on JAX's eviction of the least recently used programs and its
+    # file lock, so runs in parallel do not read each other's half-written entries
+    jax.config.update("jax_compilation_cache_max_size", CACHE_MAX_BYTES)
