@@ -21,7 +21,7 @@ from pathlib import Path
 
 __all__ = ["cache_dir", "limit_cpu_threads", "setup_jax", "use_compilation_cache"]
 
-CACHE_MAX_BYTES = 2**30  # the compilation cache's bound (a TRPO learner's programs: ~1 MB)
+CACHE_MAX_BYTES = 2**30  # the compilation cache's bound (a TRPO learner's programs: < 1 MB)
 
 
 def setup_jax(cfg) -> None:
