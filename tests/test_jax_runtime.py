@@ -1,5 +1,6 @@
-"""The learner's JAX runtime (bges.pg.jax_runtime): the persistent compilation cache, in fresh
-processes whose ``XDG_CACHE_HOME`` is a temporary folder; the thread pool is tested in
+"""How the learners compile: jitted functions shared by learners of one setting
+(bges.pg.learner.shared_jit), and the persistent compilation cache (bges.pg.jax_runtime) in
+fresh processes whose ``XDG_CACHE_HOME`` is a temporary folder; the thread pool is tested in
 tests/test_trpo.py."""
 
 from __future__ import annotations
@@ -9,6 +10,10 @@ import subprocess
 import sys
 
 import pytest
+
+from bges.config import FIELDS, build_config
+from bges.pg.learner import NOT_COMPILED
+from bges.pg.trpo import TRPO
 
 # one learner made as the master makes it, one update on a tiny Pendulum batch; prints the
 # persistent-cache hits and the update's KL
@@ -58,3 +63,19 @@ def test_a_second_process_reads_the_compiled_learner_from_the_cache_and_off_writ
     hits, kl_second = _probe(tmp_path, "true")
     assert hits > 0 and _entries(tmp_path) == written  # read, nothing new compiled
     assert kl_off == kl_first == kl_second  # the same programs: the same update, bit for bit
+
+
+def test_learners_of_one_setting_share_their_compiled_functions():
+    """A second learner of the same compiled settings reuses the first one's jitted functions
+    (no second compilation); a service-side key does not matter, a compiled one does."""
+
+    def learner(*sets: str) -> TRPO:
+        return TRPO(build_config("hopper-trpo", ["trust_region=wd", *sets]), 11, 3)
+
+    first = learner()
+    assert learner()._wd_update is first._wd_update
+    assert learner("num_workers=7", "max_wd=0.5", "wd_states=8")._wd_update is first._wd_update
+    assert learner("beta=2")._wd_update is not first._wd_update  # β is compiled in
+    assert learner("policy_lr=1e-3")._natural_step is not first._natural_step
+    assert TRPO(first.cfg, 11, 2)._value is not first._value  # another env's sizes
+    assert NOT_COMPILED <= set(FIELDS)

@@ -67,19 +67,28 @@ def test_a_resumed_trpo_run_is_the_uninterrupted_run_bit_for_bit(ray_session, tm
         np.testing.assert_array_equal(sa["policy"][key], sb["policy"][key])
 
 
-def test_the_worker_count_does_not_change_a_run(ray_session, tmp_path):
+@pytest.fixture(scope="module")
+def two_workers(ray_session, tmp_path_factory):
+    """(run directory, summary) of a 2-iteration KL run on two workers, two stream groups
+    per worker: the run the next tests compare with and read back."""
+    run = tmp_path_factory.mktemp("two-workers") / "run"
+    summary, _ = _train(run, 2, "num_workers=2")
+    return run, summary
+
+
+def test_the_worker_count_does_not_change_a_run(two_workers, tmp_path):
     one, _ = _train(tmp_path / "one", 2, "num_workers=1")
-    two, _ = _train(tmp_path / "two", 2, "num_workers=2")
-    assert _metrics(tmp_path / "one")["kl"] == _metrics(tmp_path / "two")["kl"]
+    run, two = two_workers
+    assert _metrics(tmp_path / "one")["kl"] == _metrics(run)["kl"]
     assert one["eval_return"] == two["eval_return"]
 
 
-def test_stream_groups_do_not_change_a_run(ray_session, tmp_path):
+def test_stream_groups_do_not_change_a_run(two_workers, tmp_path):
     """A task runs a group of streams (by default two tasks per worker); one stream per
     task gives the same run."""
-    grouped, _ = _train(tmp_path / "grouped", 2, "num_workers=2")
+    run, grouped = two_workers
     single, _ = _train(tmp_path / "single", 2, "num_workers=2", "chunk_streams=1")
-    assert _metrics(tmp_path / "grouped")["kl"] == _metrics(tmp_path / "single")["kl"]
+    assert _metrics(run)["kl"] == _metrics(tmp_path / "single")["kl"]
     assert grouped["eval_return"] == single["eval_return"]
 
 
@@ -143,9 +152,8 @@ def test_bad_trpo_settings_are_one_line(capsys, tmp_path):
         assert not out.exists()
 
 
-def test_eval_plot_and_load_policy_work_on_trpo_runs(ray_session, tmp_path, capsys):
-    run = tmp_path / "run"
-    _train(run, 2)
+def test_eval_plot_and_load_policy_work_on_trpo_runs(two_workers, tmp_path, capsys):
+    run, _ = two_workers
     assert eval_main([str(run), "--episodes", "1"]) == 0
     assert eval_main([str(run), "--best", "--episodes", "1"]) == 0
     assert plot_main([str(run), "-o", str(tmp_path / "p.png")]) == 0
