@@ -21,10 +21,12 @@ PG_CONFIGS = [n for n in shipped_configs() if n not in ES_CONFIGS]
 # one or two tiny iterations of each policy-gradient config (whole episodes for repulsion)
 PG_TINY = {
     "repulsion": ["steps_per_iteration=120", "num_streams=2", "dual_steps=5"],
-    "trpo": ["steps_per_iteration=256", "num_streams=4", "horizon=64", "wd_states=32"],
-    "bgpg": ["steps_per_iteration=256", "num_streams=4", "horizon=64", "wd_states=32"],
+    "trpo": ["steps_per_iteration=256", "num_streams=4", "horizon=64", "wd_states=32",
+             "dual_steps=5"],
+    "bgpg": ["steps_per_iteration=256", "num_streams=4", "horizon=64", "wd_states=32",
+             "dual_steps=5"],
     "ppo": ["steps_per_iteration=256", "num_streams=4", "horizon=64", "ppo_minibatches=4"],
-}
+}  # fmt: skip
 
 
 def test_the_paper_experiments_are_shipped():
@@ -35,7 +37,7 @@ def test_the_paper_experiments_are_shipped():
 @pytest.mark.parametrize("name", PG_CONFIGS)
 def test_shipped_policy_gradient_config_runs_two_iterations(name):
     algo = build_config(name).algo
-    cfg = build_config(name, [*PG_TINY[algo], "eval_every=1", "dual_steps=5"])
+    cfg = build_config(name, [*PG_TINY[algo], "eval_every=1"])
     learner, _ = make_algorithm(cfg)
     env = run_env(cfg)
     theta0 = learner.theta.copy()
@@ -108,7 +110,7 @@ def test_shipped_expert_reproduces_its_returns_above_360():
         runs = [rollout(env, policy, theta, mean, std, cfg.horizon, s, emb) for s in seeds]
     finally:
         env.close()
-    np.testing.assert_allclose([r.reward for r in runs], returns[[0, 7]], rtol=1e-6)
+    np.testing.assert_allclose([r.episode_return for r in runs], returns[[0, 7]], rtol=1e-6)
     np.testing.assert_allclose(runs[1].embedding, embeddings[7], rtol=1e-5)
     assert returns.shape == (20,) and returns.mean() > 360.0
 

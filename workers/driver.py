@@ -2,8 +2,9 @@
 
 ``bges-train`` (and :func:`bges.train`) call :func:`train` once the config is validated and
 the run directory checked. Without an address (and no ``RAY_ADDRESS``) a local Ray is
-started on loopback with one CPU per worker; with one, the driver joins that cluster (this
-is how ``ray job submit`` runs it).
+started on loopback with the CPUs this process may use; with one, the driver joins that
+cluster (this is how ``ray job submit`` runs it). Rollout workers that need more CPUs than
+the cluster has are refused before any actor is created.
 
 The loop in :func:`train` reads top to bottom: one ``run_iteration`` call on the master per
 iteration, then :class:`_Run` logs the row, warns, keeps the best policy and checkpoints.
@@ -12,7 +13,9 @@ Failures leave nothing half-done:
 - nothing is written to a new run directory until the master is up; a run that fails or is
   interrupted before its first iteration completes removes the directory it created;
 - SIGINT / SIGTERM end the current iteration, checkpoint it and raise :class:`Interrupted`
-  (the CLI prints one line and exits 130 / 143); a second signal stops at once;
+  (the CLI prints one line and exits 130 / 143); a second signal stops at once; during the
+  start-up (Ray starting, the actors being placed), when nothing is written yet, the first
+  signal abandons the start at once;
 - if the master actor's process dies, a new master is started from the latest checkpoint
   (the lost iterations are run again, bit for bit) and the deaths are counted in
   ``summary.json``; after ``MAX_MASTER_DEATHS`` deaths without a completed iteration in
@@ -24,7 +27,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
-import math
 import os
 import shutil
 import signal
@@ -37,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 import ray
-from ray.exceptions import ActorDiedError, ActorUnavailableError, GetTimeoutError, RayActorError
+from ray.exceptions import ActorDiedError, ActorUnavailableError, RayActorError
 
 from bges.common.checkpoint import (
     CheckpointError,
@@ -48,7 +50,7 @@ from bges.common.checkpoint import (
 )
 from bges.common.metrics import RunLog, metrics_row
 from bges.common.records import ServiceStats
-from bges.config import Config, to_toml
+from bges.config import Config, stored_dict, to_toml
 from workers.master import IterationOutput, Master
 from workers.progress import Progress
 
@@ -131,68 +133,139 @@ def _held_stderr():
                 sys.stderr.flush()
 
 
+def local_cpus() -> int:
+    """The CPUs a local Ray gets: those this process may run on (its affinity mask)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0)) or 1
+    return os.cpu_count() or 1
+
+
+def check_fit(cfg: Config, cpus: float, where: str = "the Ray cluster") -> None:
+    """ConnectError (one line) unless all of ``cfg``'s rollout workers can be placed on
+    ``cpus`` CPUs: ``num_workers × cpus_per_worker`` (``"auto"`` resolved) must not exceed
+    them, or the workers would wait for CPUs that never come."""
+    workers = cfg.worker_count(cpus)
+    if workers * cfg.cpus_per_worker > cpus + 1e-9:
+        fit = int(cpus // cfg.cpus_per_worker)
+        fewer = f'num_workers <= {fit} (or "auto") or ' if fit >= 1 else ""
+        raise ConnectError(
+            f"num_workers = {workers} with cpus_per_worker = {cfg.cpus_per_worker:g} needs "
+            f"{workers * cfg.cpus_per_worker:g} CPUs and {where} has {cpus:g}: set "
+            f"{fewer}a smaller cpus_per_worker"
+        )
+
+
 def connect(address: str | None, cfg: Config) -> bool:
     """Join a cluster or start a local Ray; returns True when this call started Ray.
 
-    Raises :class:`ConnectError` (one line) when the cluster cannot be reached or refuses
-    the connection (e.g. a missing authentication token).
+    A local Ray gets the CPUs this process may use (:func:`local_cpus`). Before a local
+    start, or once joined to a cluster, :func:`check_fit` checks that ``cfg``'s rollout
+    workers fit in its CPUs.
+
+    Raises :class:`ConnectError` (one line) when the cluster cannot be reached, refuses the
+    connection (e.g. a missing authentication token) or has too few CPUs for the workers
+    (then this call leaves Ray as it found it).
     """
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     if ray.is_initialized():
         if address:  # inside a session an unreachable cluster is still an error
             _probe(address)
+        check_fit(cfg, ray.cluster_resources().get("CPU", 0.0))
         return False
     address = address or os.environ.get("RAY_ADDRESS")
     if address:
-        _probe(address)
-        # Ray's core prints lines of its own (C-level stderr) for a refused connection: hold
-        # them back, and show them only if the connection succeeds
-        with _held_stderr() as held:
-            try:
-                ray.init(address=address, log_to_driver=False, configure_logging=False)
-            except Exception as err:  # noqa: BLE001 - Ray raises many kinds; one line is enough
-                text = str(err).strip()
-                first = text.splitlines()[0] if text else type(err).__name__
-                held.discard = True
-                raise ConnectError(f"cannot join the Ray cluster at {address}: {first}") from None
+        _join(address)
+        try:
+            check_fit(cfg, ray.cluster_resources().get("CPU", 0.0), f"the cluster at {address}")
+        except ConnectError:
+            ray.shutdown()  # disconnects this driver; the cluster runs on
+            raise
         return False
-    ray.init(
-        num_cpus=max(1, math.ceil(cfg.worker_count() * cfg.cpus_per_worker)),
-        include_dashboard=False,
-        _node_ip_address=LOOPBACK_NODE_IP,
-        log_to_driver=False,
-        configure_logging=False,
-    )
+    check_fit(cfg, local_cpus(), "this machine")
+    try:
+        ray.init(
+            num_cpus=local_cpus(),
+            include_dashboard=False,
+            _node_ip_address=LOOPBACK_NODE_IP,
+            log_to_driver=False,
+            configure_logging=False,
+        )
+    except BaseException:  # a signal during the start: what did start goes down again
+        # (the processes of a start cut short die with this one: Ray starts them fate-sharing)
+        if ray.is_initialized():
+            ray.shutdown()
+        raise
     return True
 
 
-def _wait_for_start(master, workers: int, cpus_per_worker: float) -> list[dict]:
-    """The workers' locations once the master and its pool are up; ConnectError (one line)
-    when they cannot be placed within ``START_TIMEOUT_S`` (e.g. the cluster lacks CPUs)."""
-    try:
-        return ray.get(master.worker_locations.remote(), timeout=START_TIMEOUT_S)
-    except GetTimeoutError:
-        free = ray.available_resources().get("CPU", 0.0)
-        raise ConnectError(
-            f"the {workers} rollout workers did not start within {START_TIMEOUT_S:.0f} s: "
-            f"they need {workers * cpus_per_worker:g} CPUs and the cluster has {free:g} free "
-            "(set num_workers or cpus_per_worker)"
-        ) from None
+def _join(address: str) -> None:
+    """``ray.init`` to the cluster at ``address``; ConnectError (one line) when it fails."""
+    _probe(address)
+    # Ray's core prints lines of its own (C-level stderr) for a refused connection: hold
+    # them back, and show them only if the connection succeeds
+    with _held_stderr() as held:
+        try:
+            ray.init(address=address, log_to_driver=False, configure_logging=False)
+        except Exception as err:  # noqa: BLE001 - Ray raises many kinds; one line is enough
+            text = str(err).strip()
+            first = text.splitlines()[0] if text else type(err).__name__
+            held.discard = True
+            raise ConnectError(f"cannot join the Ray cluster at {address}: {first}") from None
+
+
+START_POLL_S = 0.1  # the wait for the workers wakes this often (a signal is seen at once)
+
+
+def _wait_for_start(
+    master, workers: int, cpus_per_worker: float, signals: _Signals
+) -> list[dict] | None:
+    """The workers' locations once the master and its pool are up, or None as soon as a
+    signal arrives (nothing is written yet, so there is nothing to wait for); ConnectError
+    (one line) when they cannot be placed within ``START_TIMEOUT_S`` (e.g. the cluster's
+    CPUs are taken by other jobs)."""
+    locations = master.worker_locations.remote()
+    deadline = time.monotonic() + START_TIMEOUT_S
+    while signals.received is None:
+        if ray.wait([locations], timeout=START_POLL_S)[0]:
+            return ray.get(locations)
+        if time.monotonic() > deadline:
+            free = ray.available_resources().get("CPU", 0.0)
+            raise ConnectError(
+                f"the {workers} rollout workers did not start within {START_TIMEOUT_S:.0f} s: "
+                f"they need {workers * cpus_per_worker:g} CPUs and the cluster has {free:g} "
+                "free (set num_workers or cpus_per_worker)"
+            )
+    return None
 
 
 # -- signals --------------------------------------------------------------------------------
 
 
+class _StartStopped(BaseException):
+    """A signal while Ray starts: the start is abandoned at once (nothing is written yet)."""
+
+
 class _Signals:
-    """SIGINT / SIGTERM set ``received``; a second one raises KeyboardInterrupt at once."""
+    """SIGINT / SIGTERM set ``received``; a second one raises KeyboardInterrupt at once.
+
+    While ``at_once`` (Ray starting, which takes seconds) the first one also raises
+    :class:`_StartStopped` at once. Everywhere else the driver looks at ``received`` between
+    its calls to Ray: an exception raised inside one of them can break it."""
 
     def __init__(self) -> None:
         self.received: int | None = None
+        self.at_once = False
+        self.stopped_start = False
 
     def _handle(self, signum, frame) -> None:
-        if self.received is not None:
+        first = self.received is None
+        if first:
+            self.received = signum
+        if self.at_once:
+            self.stopped_start = True
+            raise _StartStopped
+        if not first:
             raise KeyboardInterrupt
-        self.received = signum
 
     def install(self) -> None:
         """(Re)install the handlers; ``ray.init`` replaces the SIGTERM handler with its own."""
@@ -230,7 +303,7 @@ def _write_json(path: Path, doc: dict) -> None:
 
 
 def checkpoint_meta(cfg: Config) -> dict:
-    return {"config": cfg.to_dict(), "written_at": time.time()}
+    return {"config": stored_dict(cfg), "written_at": time.time()}
 
 
 class _Run:
@@ -266,7 +339,7 @@ class _Run:
             "master_restarts": 0,
             "dropped_pairs": 0,
             "wd_flat_iterations": 0,
-            "rollouts_per_node": {},
+            "episodes_per_node": {},
         }
 
     def record(self, out: IterationOutput) -> dict:
@@ -284,7 +357,7 @@ class _Run:
         self.runlog.log(row, out.embeddings)
         if out.worker_failures:
             log.warning(
-                "iteration %d: %d worker failure(s), chunks re-dispatched",
+                "iteration %d: %d worker failure(s), tasks re-dispatched",
                 r.iteration,
                 out.worker_failures,
             )
@@ -301,8 +374,8 @@ class _Run:
                 r.dropped_pairs,
             )
         s = self.summary
-        for node, n in out.rollouts_per_node.items():
-            s["rollouts_per_node"][node] = s["rollouts_per_node"].get(node, 0) + n
+        for node, n in out.episodes_per_node.items():
+            s["episodes_per_node"][node] = s["episodes_per_node"].get(node, 0) + n
         s["worker_failures"] += out.worker_failures
         s["dropped_pairs"] += r.dropped_pairs or 0
         s["wd_flat_iterations"] += r.wd_flat or 0
@@ -381,12 +454,14 @@ def train(
     locations = None
     try:
         with signals.installed():
+            signals.at_once = True
             started = connect(address, cfg)
+            signals.at_once = False
             signals.install()
             workers = cfg.worker_count(ray.cluster_resources().get("CPU"))
             actor_cfg = dataclasses.replace(cfg, num_workers=workers)  # "auto" resolved
             master = Master.remote(actor_cfg, state, expert, init)
-            locations = _wait_for_start(master, workers, cfg.cpus_per_worker)
+            locations = _wait_for_start(master, workers, cfg.cpus_per_worker, signals)
             if signals.received is None:
                 run = _Run(cfg, run_dir, start_iteration, resumed=state is not None)
                 log.info(
@@ -426,16 +501,18 @@ def train(
                     if run.done % cfg.checkpoint_every == 0 or run.done == cfg.iterations:
                         run.checkpoint(ray.get(master.state_dict.remote()))
                     bar.update(row)
-            if run is not None and signals.received is not None and run.done > start_iteration:
-                run.checkpoint(ray.get(master.state_dict.remote()))
-            locations = ray.get(master.worker_locations.remote())
+            if run is not None:
+                if signals.received is not None and run.done > start_iteration:
+                    run.checkpoint(ray.get(master.state_dict.remote()))
+                locations = ray.get(master.worker_locations.remote())
     except BaseException:
         if run is not None:
             run.close(None)
             run = None
         if created and not _has_iterations(run_dir):
             shutil.rmtree(run_dir, ignore_errors=True)
-        raise
+        if not signals.stopped_start:  # else what the signal raised while Ray started
+            raise  # (_StartStopped, or the error of a Ray call it cut short): Interrupted
     finally:
         if master is not None:
             ray.kill(master)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import re
+from collections import Counter
 from pathlib import Path
 
 import matplotlib
@@ -20,16 +21,18 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pyarrow.parquet as pq  # noqa: E402
+from matplotlib.backend_bases import FigureCanvasBase  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
 from bges.common.checkpoint import latest_checkpoint, load_checkpoint  # noqa: E402
 from bges.config import (  # noqa: E402
     PACKAGE_DIR,
-    Config,
     ConfigError,
     from_mapping,
     load_toml,
     resolve_expert_path,
+    settings_of,
+    stored_config,
 )
 from bges.envs import POINT_ID, QUADRUPED_ID, wall_boxes  # noqa: E402
 
@@ -38,24 +41,45 @@ NOT_GROUPED = {
     "num_workers",
     "cpus_per_worker",
     "chunk_pairs",
+    "chunk_streams",
+    "learner_threads",
     "checkpoint_every",
     "save_embeddings",
 }
 # settings only the WD regulariser reads: runs with a KDE divergence (Fig. 6) ignore them
 WD_ONLY = {"gamma", "relative_gamma", "cost", "num_features", "dual_steps", "dual_warm_start"}
-# settings vanilla ES (algo = "es", β = 0) does not read: ES runs group together whatever they say
-ES_IGNORES = WD_ONLY | {
-    "beta",
-    "beta_schedule",
-    "beta_decay_iters",
-    "beta_patience",
-    "beta_step",
-    "embedding",
-    "regularizer",
-    "num_prev",
-    "expert",
-    "embedding_norm",
-}
+
+
+def ignored_keys(cfg: dict) -> set[str]:
+    """Keys that do not change the results of a run with config ``cfg``: those of
+    :data:`NOT_GROUPED`, those its algorithm does not read (vanilla ES's tolerated
+    behaviour keys among them), and the WD's for a KDE divergence."""
+    reads = set(settings_of(cfg.get("algo", "bges")).reads)
+    ignored = NOT_GROUPED | (set(cfg) - reads)
+    if cfg.get("regularizer", "wd") != "wd":
+        ignored |= WD_ONLY
+    return ignored
+
+
+def check_output(path: Path, option: str, figure: bool) -> None:
+    """Raise ConfigError (one line) unless ``path`` can be written: no folder there, no file
+    among its parents, and for a figure (``figure``) a suffix matplotlib writes (without
+    one, matplotlib writes ``path.png``). Called before any run is read."""
+    if figure and path.suffix:
+        formats = FigureCanvasBase.get_supported_filetypes()
+        if path.suffix[1:].lower() not in formats:
+            raise ConfigError(
+                f"{option} {path}: cannot write a {path.suffix} figure; "
+                f"give one of {', '.join('.' + f for f in sorted(formats))}"
+            )
+    target = path.with_name(path.name + ".png") if figure and not path.suffix else path
+    if target.is_dir():
+        raise ConfigError(f"{option} {target} is a folder; give a file name")
+    for parent in target.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ConfigError(f"{option} {path}: {parent} is a file, not a folder")
+            break
 
 
 @functools.cache  # one read of each file per process, however many runs name it
@@ -82,7 +106,7 @@ def load_run(run_dir: Path) -> tuple[dict, dict[str, np.ndarray]]:
     cfg_path, metrics_path = run_dir / "config.toml", run_dir / "metrics.parquet"
     if not cfg_path.is_file() or not metrics_path.is_file():
         raise ConfigError(f"{run_dir} is not a run directory (no config.toml/metrics.parquet)")
-    cfg = {**Config().to_dict(), **load_toml(cfg_path)}  # keys added later: their defaults
+    cfg = stored_config(load_toml(cfg_path)).to_dict()  # keys it does not store: defaults
     cfg["expert"] = shipped_expert_name(cfg["expert"])
     table = pq.read_table(metrics_path)
     return cfg, {name: table.column(name).to_numpy() for name in table.column_names}
@@ -95,9 +119,7 @@ def group_runs(runs: list[tuple[Path, dict, dict]]) -> dict[str, list[tuple[Path
     """Group runs by config minus seed; labels name only the keys that differ."""
 
     def key(cfg: dict) -> tuple:
-        ignored = NOT_GROUPED | (ES_IGNORES if cfg.get("algo") == "es" else set())
-        if cfg.get("regularizer", "wd") != "wd":
-            ignored = ignored | WD_ONLY
+        ignored = ignored_keys(cfg)
         return tuple(sorted((k, "-" if k in ignored else str(v)) for k, v in cfg.items()))
 
     keys = [key(cfg) for _, cfg, _ in runs]
@@ -181,8 +203,8 @@ def plot_trajectories(ax, runs: list[tuple[Path, dict, dict]], episodes: int = 3
         for e in range(episodes):
             r = rollout(env, policy, theta, mean, std, cfg.horizon, 10_000 + e, _path)
             xy = r.embedding.reshape(-1, 2)
-            ax.plot(xy[:, 0], xy[:, 1], color=f"C{i % 10}", alpha=0.7,
-                    label=f"{run_dir.name} ({r.reward:.0f})" if e == 0 else None)  # fmt: skip
+            label = f"{run_dir.name} ({r.episode_return:.0f})" if e == 0 else None
+            ax.plot(xy[:, 0], xy[:, 1], color=f"C{i % 10}", alpha=0.7, label=label)
     if env is not None:
         _draw_walls(ax, env)
         goal = getattr(env.unwrapped, "goal", None)
@@ -196,11 +218,35 @@ def plot_trajectories(ax, runs: list[tuple[Path, dict, dict]], episodes: int = 3
     ax.legend(fontsize=7, loc="best", framealpha=0.8)
 
 
+def seed_list(seeds: list[int]) -> str:
+    """The number of runs and their seeds, three or more consecutive seeds as a range:
+    ``[0, 1, 2, 3, 4]`` → ``"5 (0–4)"``, ``[7]`` → ``"1 (7)"``, ``[2, 0, 0]`` → ``"3 (0 ×2, 2)"``.
+    """
+    counts = Counter(seeds)
+    parts: list[str] = []
+    block: list[int] = []  # consecutive seeds of one run each
+
+    def flush() -> None:
+        parts.extend([f"{block[0]}–{block[-1]}"] if len(block) >= 3 else map(str, block))
+        block.clear()
+
+    for seed in sorted(counts):
+        if block and (seed != block[-1] + 1 or counts[seed] > 1):
+            flush()
+        if counts[seed] > 1:
+            parts.append(f"{seed} ×{counts[seed]}")
+        else:
+            block.append(seed)
+    flush()
+    return f"{len(seeds)} ({', '.join(parts)})"
+
+
 def results_table(run_dirs: list[Path]) -> str:
     """A markdown table, one row per config group: final eval return over seeds and cost.
 
-    Final eval return = the eval return of each run's last evaluated iteration; timesteps
-    and wall time are the medians over the group's runs.
+    "seeds" is the number of runs in the group and their seeds (:func:`seed_list`). Final
+    eval return = the eval return of each run's last evaluated iteration; timesteps and wall
+    time are the medians over the group's runs.
     """
     runs = [(d, *load_run(d)) for d in run_dirs]
     lines = [
@@ -210,12 +256,12 @@ def results_table(run_dirs: list[Path]) -> str:
     ]
     for label, members in sorted(group_runs(runs).items()):
         finals = np.array([metric_curve(d, m, "eval_return")[1][-1] for d, _, m in members])
-        seeds = sorted(int(cfg.get("seed", 0)) for _, cfg, _ in members)
+        seeds = [int(cfg.get("seed", 0)) for _, cfg, _ in members]
         its = int(np.median([len(m["iteration"]) for _, _, m in members]))
         steps = float(np.median([m["timesteps_total"][-1] for _, _, m in members]))
         wall = float(np.median([m["wall_s"][-1] for _, _, m in members]))
         lines.append(
-            f"| {label} | {', '.join(map(str, seeds))} | {np.median(finals):.1f} "
+            f"| {label} | {seed_list(seeds)} | {np.median(finals):.1f} "
             f"| {finals.min():.1f} – {finals.max():.1f} | {its} | {steps:.3g} | {wall:.0f} s |"
         )
     return "\n".join(lines) + "\n"

@@ -31,6 +31,8 @@ _REWARD_CLIP = 10.0
 class PPO(PGLearner):
     """The learner of ``algo = "ppo"``; ``cfg`` is a validated Config."""
 
+    fits_value = False  # the value network learns in the joint loss
+
     def __init__(self, cfg, obs_dim: int, act_dim: int):
         super().__init__(cfg, obs_dim, act_dim)
         self.return_discount = cfg.discount if cfg.reward_scaling else None
@@ -53,12 +55,10 @@ class PPO(PGLearner):
             return super().scaled_rewards(res)
         for c in res.chunks:  # the statistics include this batch, as NormalizeReward's do
             self.return_stat = self.return_stat.merge(
-                RunningStat.from_batch(c["disc_returns"][:, None])
+                RunningStat.from_batch(c.disc_returns[:, None])
             )
         std = float(np.sqrt(self.return_stat.var[0]))
-        return [
-            np.clip(c["rewards"] / (std + 1e-8), -_REWARD_CLIP, _REWARD_CLIP) for c in res.chunks
-        ]
+        return [np.clip(c.rewards / (std + 1e-8), -_REWARD_CLIP, _REWARD_CLIP) for c in res.chunks]
 
     def _compile_ppo(self) -> None:
         cfg = self.cfg
