@@ -128,7 +128,7 @@ NOT_COMPILED = frozenset(
     }
 )  # fmt: skip
 
-_SHARED: OrderedDict = OrderedDict()  # (compile key, name) -> jitted function, newest last
+_SHARED: OrderedDict = OrderedDict()  # (compile key, name, jit) -> jitted function, newest last
 _SHARED_MAX = 256
 
 
@@ -146,14 +146,16 @@ def compile_key(owner: type, cfg, obs_dim: int, act_dim: int) -> tuple:
 def shared_jit(key: tuple, name: str, fn: Callable) -> Callable:
     """``jax.jit(fn)``, made once per ``(key, name)``: a later learner with the same
     :func:`compile_key` gets the first one's jitted function (traced and compiled once per
-    input shape), not a fresh compilation. ``fn`` must depend on nothing but the key."""
-    shared = _SHARED.get((key, name))
+    input shape), not a fresh compilation. ``fn`` must depend on nothing but the key. A
+    stand-in for ``jax.jit`` (a test that traces without compiling) gets entries of its own."""
+    entry = (key, name, jax.jit)
+    shared = _SHARED.get(entry)
     if shared is None:
-        shared = _SHARED[key, name] = jax.jit(fn)
+        shared = _SHARED[entry] = jax.jit(fn)
         if len(_SHARED) > _SHARED_MAX:
             _SHARED.popitem(last=False)
     else:
-        _SHARED.move_to_end((key, name))
+        _SHARED.move_to_end(entry)
     return shared
 
 
