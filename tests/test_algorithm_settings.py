@@ -24,6 +24,8 @@ from bges.config import (
 
 TESTS = Path(__file__).resolve().parent
 REFERENCE = json.loads((TESTS / "reference_configs.json").read_text())
+#: keys added since 0.2: its stored configs lack them, and they load at their defaults
+SINCE_02 = frozenset({"jax_cache"})
 
 # -- the declaration against the code ------------------------------------------------------
 
@@ -156,7 +158,8 @@ def test_every_shipped_config_resolves_as_before_for_every_key_it_reads(name):
     assert sorted(REFERENCE) == shipped_configs()
     cfg = build_config(name)
     got, want = cfg.to_dict(), REFERENCE[name]
-    diff = {k: (got[k], want[k]) for k in ALGORITHMS[cfg.algo].accepts if got[k] != want[k]}
+    keys = ALGORITHMS[cfg.algo].accepts - SINCE_02
+    diff = {k: (got[k], want[k]) for k in keys if got[k] != want[k]}
     assert diff == {}
 
 
@@ -230,7 +233,7 @@ def _config_02(name: str, **changes) -> dict:
 @pytest.mark.parametrize("name", ["hopper-trpo", "hopper-ppo", "multigoal", "swimmer"])
 def test_a_full_02_config_loads_with_the_keys_its_algorithm_does_not_read_dropped(name):
     old = _config_02(name)
-    assert set(old) == set(FIELDS)
+    assert set(old) == set(FIELDS) - SINCE_02
     cfg = stored_config(old)
     assert cfg == build_config(name)
     unread = {"trust_region": "wd", "num_streams": 3} if cfg.algo == "bges" else {"sigma": 0.5}

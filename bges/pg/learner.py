@@ -17,7 +17,6 @@ the workers) with a state-independent log-std, and a separate value network.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections import OrderedDict
 from collections.abc import Callable
@@ -146,13 +145,11 @@ _SHARED_MAX = 256
 
 def compile_key(owner: type, cfg, obs_dim: int, act_dim: int) -> tuple:
     """What a learner's compiled functions depend on: its class, the env's sizes and every
-    config key but :data:`NOT_COMPILED` (their floats exactly, by ``repr``)."""
-    settings = tuple(
-        (f.name, repr(getattr(cfg, f.name)))
-        for f in dataclasses.fields(cfg)
-        if f.name not in NOT_COMPILED
-    )
-    return owner, obs_dim, act_dim, settings
+    key its algorithm reads but :data:`NOT_COMPILED` (their floats exactly, by ``repr``)."""
+    from bges.config import ALGORITHMS
+
+    keys = sorted(ALGORITHMS[cfg.algo].accepts - NOT_COMPILED)
+    return owner, obs_dim, act_dim, tuple((k, repr(getattr(cfg, k))) for k in keys)
 
 
 def shared_jit(key: tuple, name: str, fn: Callable) -> Callable:
