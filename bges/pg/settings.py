@@ -29,10 +29,10 @@ BGPG_EMBEDDINGS = ("off_policy", "on_policy")
 POLICY_INITS = ("glorot", "orthogonal")
 
 #: what every policy-gradient algorithm reads: the Gaussian MLP's step, the batch in
-#: streams, the eval cadence, the learner's threads and the workers' tasks
+#: streams, the eval cadence, the learner's threads and compilation cache, the workers' tasks
 PG_KEYS = (
     "policy", "policy_lr", "steps_per_iteration", "num_streams", "obs_clip", "learner_threads",
-    "chunk_streams", "eval_every",
+    "jax_cache", "chunk_streams", "eval_every",
 )  # fmt: skip
 #: what the learner skeleton (TRPO, PPO, BGPG) adds: returns, GAE, the initial weights
 LEARNER_KEYS = ("discount", "gae_lambda", "policy_init")
