@@ -26,6 +26,7 @@ TOY = [
     "--set", "num_perturbations=8", "--set", "noise_size=20000", "--set", "num_features=50",
     "--set", "dual_steps=5", "--set", "embedding=final_state", "--no-progress",
 ]  # fmt: skip
+EXIT_BOUND_S = 8.0  # from the signal to the exit: the iteration under way, its checkpoint
 
 
 def _env(**extra: str) -> dict:
@@ -84,10 +85,13 @@ def test_a_signal_mid_run_checkpoints_the_last_iteration_and_resume_goes_on(tmp_
         SLOW_ENV_STEP_S="0.002",
     )
     _wait(lambda: _rows(run) >= 3, 90, "three iterations")
+    sent = time.monotonic()
     proc.send_signal(sig)
     rc, _, err = _finish(proc)
+    took = time.monotonic() - sent
     done = _rows(run)
     assert rc == code and "Traceback" not in err, err
+    assert took < EXIT_BOUND_S, f"exited {took:.1f} s after the signal"
     assert err.strip().splitlines()[-1] == (
         f"bges-train: interrupted at iteration {done}; continue with bges-train --resume {run}"
     )
@@ -102,33 +106,6 @@ def test_a_signal_mid_run_checkpoints_the_last_iteration_and_resume_goes_on(tmp_
     assert again.returncode == 0, again.stderr[-3000:]
     table = pq.read_table(run / "metrics.parquet")
     assert table.column("iteration").to_pylist() == list(range(1, done + 3))
-
-
-def test_a_signal_during_start_up_leaves_no_run_directory(tmp_path):
-    run, markers = tmp_path / "run", tmp_path / "markers"
-    markers.mkdir()
-    proc = _start(
-        ["--set", "iterations=5", "--out", str(run)],
-        SLOW_ENV_MARKERS=str(markers),
-        SLOW_ENV_INIT_S="3",
-    )
-    # a rollout worker (a process other than the driver) is being built: Ray is up
-    _wait(lambda: any(int(p.name) != proc.pid for p in markers.iterdir()), 90, "a worker")
-    proc.send_signal(signal.SIGINT)
-    rc, _, err = _finish(proc)
-    assert rc == 130 and "Traceback" not in err, err
-    assert err.strip().splitlines()[-1] == (
-        "bges-train: interrupted before the first iteration; nothing was written"
-    )
-    assert not run.exists()
-    rerun = subprocess.run(
-        [BGES_TRAIN, *TOY, "--set", "iterations=1", "--out", str(run)],
-        env=_env(),
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert rerun.returncode == 0, rerun.stderr[-3000:]
 
 
 def _master_pids(driver: int) -> list[int]:

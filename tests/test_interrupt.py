@@ -1,5 +1,5 @@
-"""Ctrl-C at any moment of ``bges-train``: one line, exit 130, no traceback, within seconds;
-an iteration already done is checkpointed and the run resumes.
+"""Ctrl-C at any moment of ``bges-train``: one line, exit 130, no traceback, within seconds
+(a signal mid-run, which checkpoints the iteration and resumes, is tests/test_failures.py).
 
 Each test runs the ``bges-train`` console script as ``pyproject.toml`` declares it (the
 wrapper pip writes: import the entry point, call it) in its own session, on the toy env of
@@ -119,36 +119,6 @@ def test_ctrl_c_while_the_workers_start_does_not_wait_for_them(tmp_path):
     )
     assert took < EXIT_BOUND_S, f"exited {took:.1f} s after the signal"
     assert not run.exists()
-
-
-@pytest.mark.e2e
-def test_ctrl_c_mid_run_checkpoints_and_exits_within_seconds(tmp_path):
-    run = tmp_path / "run"
-    proc = _start(
-        ["--set", "iterations=500", "--set", "checkpoint_every=1000", "--out", str(run)],
-        SLOW_ENV_STEP_S="0.002",
-    )
-    _wait(lambda: _rows(run) >= 3, 90, "three iterations")
-    rc, err, took = _interrupt(proc)
-    done = _rows(run)
-    assert rc == 130 and "Traceback" not in err, err
-    assert err.strip().splitlines()[-1] == (
-        f"bges-train: interrupted at iteration {done}; continue with bges-train --resume {run}"
-    )
-    assert took < EXIT_BOUND_S, f"exited {took:.1f} s after the signal"
-    assert (run / "checkpoints" / f"ckpt-{done:06d}" / "meta.json").is_file()
-    again = subprocess.run(
-        [*_script("bges-train"), "--resume", str(run), "--set", f"iterations={done + 1}"],
-        env=_env(),
-        capture_output=True,
-        text=True,
-        timeout=120,
-        cwd=ROOT,
-    )
-    assert again.returncode == 0, again.stderr[-3000:]
-    assert pq.read_table(run / "metrics.parquet").column("iteration").to_pylist() == list(
-        range(1, done + 2)
-    )
 
 
 @pytest.mark.e2e
