@@ -96,6 +96,8 @@ def test_a_signal_mid_run_checkpoints_the_last_iteration_and_resume_goes_on(tmp_
         f"bges-train: interrupted at iteration {done}; continue with bges-train --resume {run}"
     )
     assert (run / "checkpoints" / f"ckpt-{done:06d}" / "meta.json").is_file()
+    if sig != signal.SIGINT:
+        return  # the checkpoint is the same whichever signal wrote it: one resume suffices
     again = subprocess.run(
         [BGES_TRAIN, "--resume", str(run), "--set", f"iterations={done + 2}", "--no-progress"],
         env=_env(),

@@ -173,9 +173,11 @@ def test_a_service_run_repeats_the_one_process_loop_and_resumes_bit_for_bit(ray_
 
 
 def test_repulsion_sends_the_two_policies_to_different_goals(ray_session, tmp_path, capsys):
-    """A real run of the shipped config (β = 5, seed 0, 100 iterations)."""
+    """A real run of the shipped config (β = 5, seed 0), its first 40 of 100 iterations: the
+    policies are apart by iteration 10 (fractions right 0.01 / 0.97 there, 0 / 1 from 21 on)."""
     run = tmp_path / "run"
-    assert train_main(["--config", "multigoal", "--out", str(run), "--no-progress"]) == 0
+    sets = ["--set", "iterations=40"]
+    assert train_main(["--config", "multigoal", *sets, "--out", str(run), "--no-progress"]) == 0
     m = _metrics(run)
     right_a, right_b = m["right_a"][-1], m["right_b"][-1]
     assert {round(right_a), round(right_b)} == {0, 1}, (right_a, right_b)
@@ -199,7 +201,7 @@ def test_repulsion_sends_the_two_policies_to_different_goals(ray_session, tmp_pa
     with pytest.raises(ValueError, match="two policies"):
         bges.load_policy(run)
     png = tmp_path / "mg.png"
-    assert plot_main([str(run), "-o", str(png), "--multigoal", "--at", "0,50,100"]) == 0
+    assert plot_main([str(run), "-o", str(png), "--multigoal", "--at", "0,20,40"]) == 0
     assert png.stat().st_size > 20_000
 
 

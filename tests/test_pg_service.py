@@ -50,17 +50,18 @@ def test_a_trpo_run_writes_its_metrics_and_checkpoints(ray_session, tmp_path, tr
 
 
 def test_a_resumed_trpo_run_is_the_uninterrupted_run_bit_for_bit(ray_session, tmp_path):
+    """Iterations 3-4 resumed from the uninterrupted run's ckpt-2 repeat its own 3-4."""
     from workers.driver import train
 
     full, part = tmp_path / "full", tmp_path / "part"
     _train(full, 4, "trust_region=wd")
-    _train(part, 2, "trust_region=wd")
-    iteration, state, _ = load_checkpoint(latest_checkpoint(part))
+    iteration, state, _ = load_checkpoint(full / "checkpoints" / "ckpt-000002")
     cfg = build_config("hopper-trpo", [*TINY, "iterations=4", "trust_region=wd"])
     train(cfg, part, state=state, start_iteration=iteration, progress=False)
     a, b = _metrics(full), _metrics(part)
+    assert iteration == 2 and b["iteration"] == [3, 4]
     for key in ("eval_return", "reward_mean", "kl", "wd", "value_loss", "timesteps_total"):
-        assert a[key] == b[key], key
+        assert a[key][2:] == b[key], key
     _, sa, _ = load_checkpoint(latest_checkpoint(full))
     _, sb, _ = load_checkpoint(latest_checkpoint(part))
     for key in sa["policy"]:

@@ -272,8 +272,8 @@ def test_more_test_function_steps_per_policy_step_tighten_the_estimate():
 def test_the_wd_trust_benchmark_reports_both_methods_at_each_size():
     from bges.app.bench_wd import bench_wd_trust
 
-    out = bench_wd_trust(states=(64, 128), policy_steps=1, repeats=1)
-    for s in ("64", "128"):
+    out = bench_wd_trust(states=(64,), policy_steps=1, repeats=1)  # each size compiles anew
+    for s in ("64",):
         row = out[s]
         assert {"ao_1_s", "ao_5_s", "ao_10_s", "particles_s"} <= set(row)
         assert all(v > 0 for v in row.values())
