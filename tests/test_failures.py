@@ -16,53 +16,22 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
+from toy_runs import EXIT_BOUND_S, TOY, rows, toy_env, wait_for
 
 pytestmark = pytest.mark.e2e
 
-TESTS = Path(__file__).resolve().parent
 BGES_TRAIN = str(Path(sys.executable).parent / "bges-train")
-TOY = [
-    "--set", "env=slow_env:slow_env/SlowPoint-v0", "--set", "horizon=20",
-    "--set", "num_perturbations=8", "--set", "noise_size=20000", "--set", "num_features=50",
-    "--set", "dual_steps=5", "--set", "embedding=final_state", "--no-progress",
-]  # fmt: skip
-EXIT_BOUND_S = 8.0  # from the signal to the exit: the iteration under way, its checkpoint
-
-
-def _env(**extra: str) -> dict:
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("RAY_", "SLOW_ENV_"))}
-    env.update(
-        PYTHONPATH=os.pathsep.join(p for p in (str(TESTS), os.environ.get("PYTHONPATH")) if p),
-        RAY_USAGE_STATS_ENABLED="0",
-        **extra,
-    )
-    return env
 
 
 def _start(args: list[str], **env: str) -> subprocess.Popen:
     return subprocess.Popen(
         [BGES_TRAIN, *TOY, *args],
-        env=_env(**env),
+        env=toy_env(**env),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
         start_new_session=True,  # a signal to it does not reach pytest
     )
-
-
-def _rows(run: Path) -> int:
-    try:
-        return pq.read_table(run / "metrics.parquet").num_rows
-    except (OSError, ValueError):
-        return 0
-
-
-def _wait(cond, timeout: float, what: str) -> None:
-    end = time.monotonic() + timeout
-    while not cond():
-        if time.monotonic() > end:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.1)
 
 
 def _finish(proc: subprocess.Popen, timeout: float = 60) -> tuple[int, str, str]:
@@ -84,12 +53,12 @@ def test_a_signal_mid_run_checkpoints_the_last_iteration_and_resume_goes_on(tmp_
         ["--set", "iterations=500", "--set", "checkpoint_every=1000", "--out", str(run)],
         SLOW_ENV_STEP_S="0.002",
     )
-    _wait(lambda: _rows(run) >= 3, 90, "three iterations")
+    wait_for(lambda: rows(run) >= 3, 90, "three iterations")
     sent = time.monotonic()
     proc.send_signal(sig)
     rc, _, err = _finish(proc)
     took = time.monotonic() - sent
-    done = _rows(run)
+    done = rows(run)
     assert rc == code and "Traceback" not in err, err
     assert took < EXIT_BOUND_S, f"exited {took:.1f} s after the signal"
     assert err.strip().splitlines()[-1] == (
@@ -100,7 +69,7 @@ def test_a_signal_mid_run_checkpoints_the_last_iteration_and_resume_goes_on(tmp_
         return  # the checkpoint is the same whichever signal wrote it: one resume suffices
     again = subprocess.run(
         [BGES_TRAIN, "--resume", str(run), "--set", f"iterations={done + 2}", "--no-progress"],
-        env=_env(),
+        env=toy_env(),
         capture_output=True,
         text=True,
         timeout=120,
@@ -133,7 +102,7 @@ def test_a_killed_master_is_restarted_from_its_checkpoint_and_the_run_is_unchang
     args = ["--set", "iterations=12", "--set", "checkpoint_every=4"]
     reference = subprocess.run(
         [BGES_TRAIN, *TOY, *args, "--out", str(tmp_path / "reference")],
-        env=_env(),
+        env=toy_env(),
         capture_output=True,
         text=True,
         timeout=180,
@@ -141,7 +110,7 @@ def test_a_killed_master_is_restarted_from_its_checkpoint_and_the_run_is_unchang
     assert reference.returncode == 0, reference.stderr[-3000:]
     run = tmp_path / "run"
     proc = _start([*args, "--out", str(run)], SLOW_ENV_STEP_S="0.002")
-    _wait(lambda: _rows(run) >= 6, 90, "six iterations")
+    wait_for(lambda: rows(run) >= 6, 90, "six iterations")
     masters = _master_pids(proc.pid)
     assert len(masters) == 1, masters
     os.kill(masters[0], signal.SIGKILL)

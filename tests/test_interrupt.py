@@ -15,19 +15,13 @@ import sys
 import time
 from pathlib import Path
 
-import pyarrow.parquet as pq
 import pytest
+from toy_runs import EXIT_BOUND_S, TOY, toy_env, wait_for
 
 from bges.config import load_toml
 
 TESTS = Path(__file__).resolve().parent
 ROOT = TESTS.parent
-TOY = [
-    "--set", "env=slow_env:slow_env/SlowPoint-v0", "--set", "horizon=20",
-    "--set", "num_perturbations=8", "--set", "noise_size=20000", "--set", "num_features=50",
-    "--set", "dual_steps=5", "--set", "embedding=final_state", "--no-progress",
-]  # fmt: skip
-EXIT_BOUND_S = 8.0  # from the signal to the exit; the start-up used to wait 10-20 s
 
 
 def _script(name: str) -> list[str]:
@@ -37,20 +31,10 @@ def _script(name: str) -> list[str]:
     return [sys.executable, "-c", f"import sys; from {module} import {func}; sys.exit({func}())"]
 
 
-def _env(**extra: str) -> dict:
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("RAY_", "SLOW_ENV_"))}
-    env.update(
-        PYTHONPATH=os.pathsep.join(p for p in (str(TESTS), os.environ.get("PYTHONPATH")) if p),
-        RAY_USAGE_STATS_ENABLED="0",
-        **extra,
-    )
-    return env
-
-
 def _start(args: list[str], **env: str) -> subprocess.Popen:
     return subprocess.Popen(
         [*_script("bges-train"), *TOY, *args],
-        env=_env(**env),
+        env=toy_env(**env),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -69,21 +53,6 @@ def _interrupt(proc: subprocess.Popen) -> tuple[int, str, float]:
         os.killpg(proc.pid, signal.SIGKILL)
         _, err = proc.communicate()
     return proc.returncode, err, time.monotonic() - sent
-
-
-def _rows(run: Path) -> int:
-    try:
-        return pq.read_table(run / "metrics.parquet").num_rows
-    except (OSError, ValueError):
-        return 0
-
-
-def _wait(cond, timeout: float, what: str) -> None:
-    end = time.monotonic() + timeout
-    while not cond():
-        if time.monotonic() > end:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.05)
 
 
 @pytest.mark.e2e
@@ -111,7 +80,7 @@ def test_ctrl_c_while_the_workers_start_does_not_wait_for_them(tmp_path):
         SLOW_ENV_ACTOR_INIT_S="60",  # each actor takes a minute to build its env
     )
     # a rollout worker (a process other than the driver) is being built: Ray is up
-    _wait(lambda: any(int(p.name) != proc.pid for p in markers.iterdir()), 90, "a worker")
+    wait_for(lambda: any(int(p.name) != proc.pid for p in markers.iterdir()), 90, "a worker")
     rc, err, took = _interrupt(proc)
     assert rc == 130 and "Traceback" not in err, err
     assert err.strip().splitlines()[-1] == (
@@ -129,7 +98,7 @@ def test_a_reader_that_leaves_early_is_no_traceback():
         cwd=ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
-        env=_env(),
+        env=toy_env(),
     )
     cmd.stdout.close()  # as head does after its lines; here before the first one is written
     _, err = cmd.communicate(timeout=60)
