@@ -4,20 +4,22 @@ An ES iteration's tasks (:class:`PairsTask`: the antithetic pairs θ_t ± σε_k
 pairs; :class:`CenterTask`: θ_t itself, the eval episodes) run these functions, on a Ray
 worker or in this process (:func:`rollout_ask`). A rollout returns only what the master
 needs — return, length, the embedded trajectory Φ(τ) and the partial observation statistics
-— never the raw trajectory.
+— never the raw trajectory. An iteration's :class:`Ask` (made by
+:meth:`bges.es.strategy.BGES.ask`) splits into those tasks and assembles their outputs into
+its :class:`Results`.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import gymnasium as gym
 import numpy as np
 
 from bges.behavior.embeddings import EmbeddingFn, Trajectory, embed, fields_used
-from bges.common.tasks import EVAL, WorkerKit, run_in_process
+from bges.common.tasks import EVAL, TaskResult, WorkerKit, run_in_process
 from bges.envs.make import (  # noqa: F401  (documented here too)
     env_spaces,
     headless,
@@ -27,9 +29,6 @@ from bges.envs.make import (  # noqa: F401  (documented here too)
 )
 from bges.es.noise import NoiseTable
 from bges.es.policies import LinearPolicy, MLPPolicy, RunningStat, make_policy
-
-if TYPE_CHECKING:  # the ask and results live with the strategy, which imports this module
-    from bges.es.strategy import Ask, Results
 
 Policy = LinearPolicy | MLPPolicy
 
@@ -203,6 +202,99 @@ class CenterTask:
 
     def run(self, ask: Ask, kit: WorkerKit) -> EvalRollouts:
         return rollout_center(kit.env, kit.policy, ask, kit.horizon, kit.embedding)
+
+
+TASKS_PER_WORKER = 16  # pair tasks per worker by default: small, so none waits for the slowest
+
+
+@dataclass(frozen=True)
+class Ask:
+    """What the rollout workers need for one iteration; no noise vectors, only indices.
+
+    Its tasks (:mod:`bges.common.tasks`): the eval episodes of θ_t (:class:`CenterTask`, id
+    −1) and the pairs in consecutive ranges of ``chunk_pairs`` (:class:`PairsTask`, id = the
+    first pair).
+    """
+
+    iteration: int
+    theta: np.ndarray  # (P,) float64, θ_t
+    sigma: float
+    indices: np.ndarray  # (pairs,) int64 noise-table start indices of ε_k
+    env_seeds: np.ndarray  # (pairs,) int64, one env seed per ± pair (common random numbers)
+    eval_seeds: np.ndarray  # (eval_episodes,) int64 env seeds for rolling out θ_t itself
+    obs_mean: np.ndarray  # (obs_dim,) normalisation frozen for this iteration
+    obs_std: np.ndarray  # (obs_dim,)
+    chunk_pairs: int = 0  # pairs per task; 0: enough for 16 tasks per worker
+
+    @property
+    def num_pairs(self) -> int:
+        return int(self.indices.shape[0])
+
+    def tasks(self, num_workers: int) -> list[CenterTask | PairsTask]:
+        """The eval task first, then the pair tasks in pair order."""
+        n = self.num_pairs
+        size = self.chunk_pairs or math.ceil(n / (num_workers * TASKS_PER_WORKER))
+        pairs = [PairsTask(s, s, min(s + size, n)) for s in range(0, n, size)]
+        return [CenterTask(), *pairs]
+
+    def assemble(self, done: Mapping[int, TaskResult]) -> Results:
+        """The :class:`Results` of every task's output, in pair order."""
+        center: EvalRollouts = done[EVAL].output
+        parts: list[PairRollouts] = []
+        start = 0
+        while start < self.num_pairs:  # a pair task's id is its first pair
+            parts.append(done[start].output)
+            start += parts[-1].returns.shape[0]
+        return Results(
+            returns=np.concatenate([p.returns for p in parts]),
+            lengths=np.concatenate([p.lengths for p in parts]),
+            embeddings=np.concatenate([p.embeddings for p in parts]),
+            obs_stats=np.concatenate([p.obs_stats for p in parts]),
+            eval_returns=center.returns,
+            eval_lengths=center.lengths,
+            eval_embeddings=center.embeddings,
+        )
+
+    def policy_snapshot(self) -> dict:
+        """What a checkpoint of the policy rolled out keeps: ``theta`` (P,)."""
+        return {"theta": np.asarray(self.theta)}
+
+
+@dataclass
+class Results:
+    """What the rollouts return for one :class:`Ask`, in pair order.
+
+    ``obs_stats`` holds one packed :class:`RunningStat` per rollout (``(pairs, 2, 2d+1)``);
+    they are merged in pair order so the result does not depend on arrival order.
+    """
+
+    returns: np.ndarray  # (pairs, 2) returns of θ + σε_k (col 0) and θ − σε_k (col 1)
+    lengths: np.ndarray  # (pairs, 2) episode lengths
+    embeddings: np.ndarray  # (pairs, 2, k) float32 Φ(τ)
+    obs_stats: np.ndarray  # (pairs, 2, 2·obs_dim + 1)
+    eval_returns: np.ndarray  # (eval_episodes,) returns of θ_t
+    eval_lengths: np.ndarray  # (eval_episodes,)
+    eval_embeddings: np.ndarray  # (eval_episodes, k)
+
+    @property
+    def rewards(self) -> np.ndarray:
+        """``returns`` under its 0.2 name."""
+        return self.returns
+
+    @property
+    def eval_rewards(self) -> np.ndarray:
+        """``eval_returns`` under its 0.2 name."""
+        return self.eval_returns
+
+    def embeddings_to_save(self) -> dict[str, np.ndarray]:
+        """Φ(τ) of every rollout and its return, for ``embeddings.parquet``
+        (:meth:`bges.common.metrics.RunLog.log`)."""
+        return {
+            "embeddings": self.embeddings,
+            "returns": self.returns,
+            "eval_embeddings": self.eval_embeddings,
+            "eval_returns": self.eval_returns,
+        }
 
 
 def rollout_ask(

@@ -29,6 +29,7 @@ import optax
 from bges.common.records import IterationResult
 from bges.common.running_stat import RunningStat
 from bges.pg.gaussian import init_params
+from bges.pg.settings import PG_SETTINGS
 from bges.pg.streams import PGAsk, PGResults, StreamState, load_streams, streams_state
 
 __all__ = [
@@ -146,9 +147,7 @@ _SHARED_MAX = 256
 def compile_key(owner: type, cfg, obs_dim: int, act_dim: int) -> tuple:
     """What a learner's compiled functions depend on: its class, the env's sizes and every
     key its algorithm reads but :data:`NOT_COMPILED` (their floats exactly, by ``repr``)."""
-    from bges.config import ALGORITHMS
-
-    keys = sorted(ALGORITHMS[cfg.algo].accepts - NOT_COMPILED)
+    keys = sorted(PG_SETTINGS[cfg.algo].accepts - NOT_COMPILED)
     return owner, obs_dim, act_dim, tuple((k, repr(getattr(cfg, k))) for k in keys)
 
 

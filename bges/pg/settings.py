@@ -327,3 +327,9 @@ REPULSION_SETTINGS = AlgorithmSettings(
     },
     check=check_repulsion,
 )
+
+#: the policy-gradient algorithms by their ``algo`` name (:data:`bges.config.ALGORITHMS` holds
+#: every family's)
+PG_SETTINGS: dict[str, AlgorithmSettings] = {
+    s.name: s for s in (TRPO_SETTINGS, PPO_SETTINGS, BGPG_SETTINGS, REPULSION_SETTINGS)
+}
