@@ -1,8 +1,12 @@
 """Short ES, TRPO, BGPG and repulsion runs give, bit for bit, the metrics the code gave
 before the layout and protocol changes of issue 29 (reference rows in ``reference_runs.json``).
 
-Every column of the algorithm's record (:class:`bges.common.records.IterationResult`) is compared
-exactly; the service's timings are not. ``python tests/test_reference_runs.py`` rewrites the
+Every column of the algorithm's record (:class:`bges.common.records.IterationResult`) is compared;
+the service's timings are not. Integers and strings must be equal; floats equal to a relative
+1e-5: on the machine that made the rows they are equal bit for bit, but another CPU's BLAS and
+XLA kernels (AVX-512 or not) round float32 sums differently in the last bits (≈ 1e-7 relative
+after two iterations, measured between an Intel and an AMD machine), which is not a change of
+the code. ``python tests/test_reference_runs.py`` rewrites the
 reference file — only for a change that is meant to change results.
 """
 
@@ -70,12 +74,14 @@ def run_rows(name: str, out: Path) -> list[dict]:
 def _same(a, b) -> bool:
     if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
         return True
+    if isinstance(a, float) and isinstance(b, float):
+        return math.isclose(a, b, rel_tol=1e-5, abs_tol=1e-12)
     return a == b and type(a) is type(b)
 
 
 @pytest.mark.service
 @pytest.mark.parametrize("name", sorted(RUNS))
-def test_a_short_run_has_the_reference_metrics_bit_for_bit(ray_session, tmp_path, name):
+def test_a_short_run_has_the_reference_metrics(ray_session, tmp_path, name):
     expected = json.loads(REFERENCE.read_text())[name]
     rows = run_rows(name, tmp_path)
     assert len(rows) == len(expected)
