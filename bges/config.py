@@ -177,6 +177,17 @@ def reject_unread(algo: str, keys: Iterable[str]) -> None:
             )
 
 
+#: keys added after a run directory may have been written, with the value that reproduces
+#: what such a run did (issue 30's estimators; their defaults now differ)
+ADDED_SINCE = {
+    "wd_dual": "exp",
+    "wd_debias": False,
+    "wd_whiten": False,
+    "beta_target": 0.0,
+    "beta_target_on": "kl",
+}
+
+
 def resolve(values: Mapping[str, Any], *, stored: bool = False) -> Config:
     """The validated config of the explicitly given ``values`` over their algorithm's
     defaults.
@@ -184,7 +195,8 @@ def resolve(values: Mapping[str, Any], *, stored: bool = False) -> Config:
     A key that no config has, or (unless ``stored``) one that the algorithm does not
     accept, is a ConfigError naming it. ``stored``: ``values`` come from a run directory,
     where a config written by 0.2 holds every key; those the algorithm does not read are
-    dropped (they had no effect on the run).
+    dropped (they had no effect on the run), and a key added since (:data:`ADDED_SINCE`)
+    that it lacks takes the value that reproduces the run.
     """
     unknown = [k for k in values if k not in FIELDS]
     if unknown:
@@ -194,6 +206,8 @@ def resolve(values: Mapping[str, Any], *, stored: bool = False) -> Config:
     if not stored:
         reject_unread(algo, values)
     kept = {k: v for k, v in values.items() if k in accepts}
+    if stored:
+        kept = {**{k: v for k, v in ADDED_SINCE.items() if k in accepts}, **kept}
     return validate(from_mapping(kept, algorithm_defaults(algo)))
 
 

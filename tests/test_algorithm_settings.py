@@ -12,6 +12,7 @@ import pytest
 
 from bges.common.config import FIELDS, Config
 from bges.config import (
+    ADDED_SINCE,
     ALGORITHMS,
     ConfigError,
     algorithm_defaults,
@@ -25,7 +26,11 @@ from bges.config import (
 TESTS = Path(__file__).resolve().parent
 REFERENCE = json.loads((TESTS / "reference_configs.json").read_text())
 #: keys added since 0.2: its stored configs lack them, and they load at their defaults
-SINCE_02 = frozenset({"jax_cache"})
+SINCE_02 = frozenset(
+    {"jax_cache", "wd_dual", "wd_debias", "wd_whiten", "beta_target", "beta_target_on"}
+)
+# defaults changed on purpose since (issue 30: the WD trust region's line search is on)
+CHANGED = {"trpo": {"max_wd": 0.03}}
 
 # -- the declaration against the code ------------------------------------------------------
 
@@ -159,6 +164,7 @@ def test_every_shipped_config_resolves_as_before_for_every_key_it_reads(name):
     cfg = build_config(name)
     got, want = cfg.to_dict(), REFERENCE[name]
     keys = ALGORITHMS[cfg.algo].accepts - SINCE_02
+    want = {**want, **CHANGED.get(cfg.algo, {})}
     diff = {k: (got[k], want[k]) for k in keys if got[k] != want[k]}
     assert diff == {}
 
@@ -229,13 +235,25 @@ def _config_02(name: str, **changes) -> dict:
     return {**REFERENCE[name], **changes}
 
 
+def _toml(v) -> str:
+    return str(v).lower() if isinstance(v, bool) else repr(v) if isinstance(v, str) else str(v)
+
+
 @pytest.mark.unit
 @pytest.mark.parametrize("name", ["hopper-trpo", "hopper-ppo", "multigoal", "swimmer"])
 def test_a_full_02_config_loads_with_the_keys_its_algorithm_does_not_read_dropped(name):
     old = _config_02(name)
     assert set(old) == set(FIELDS) - SINCE_02
     cfg = stored_config(old)
-    assert cfg == build_config(name)
+    added = {k: v for k, v in ADDED_SINCE.items() if k in ALGORITHMS[cfg.algo].accepts}
+    # a key added since takes the value that reproduces the run; the rest are the shipped
+    assert cfg == build_config(
+        name,
+        [
+            f"{k}={_toml(v)}"
+            for k, v in {**added, **{k: old[k] for k in CHANGED.get(cfg.algo, {})}}.items()
+        ],
+    )
     unread = {"trust_region": "wd", "num_streams": 3} if cfg.algo == "bges" else {"sigma": 0.5}
     assert not set(unread) & ALGORITHMS[cfg.algo].accepts
     assert stored_config(_config_02(name, **unread)) == cfg  # what the run did not read

@@ -1,5 +1,9 @@
 """Short ES, TRPO, BGPG and repulsion runs give, bit for bit, the metrics the code gave
 before the layout and protocol changes of issue 29 (reference rows in ``reference_runs.json``).
+Issue 30 rewrote the rows once: ``wd`` is now the estimate at the policy an update ended at
+(before: at the policy of its last step), and the runs of the new default estimators
+(``*-exact``, ``trpo-w2``) were added; every other column of the 0.2 estimators' runs stayed
+as it was.
 
 Every column of the algorithm's record (:class:`bges.common.records.IterationResult`) is compared;
 the service's timings are not. Integers and strings must be equal; floats equal to a relative
@@ -24,6 +28,9 @@ import pytest
 
 REFERENCE = Path(__file__).resolve().parent / "reference_runs.json"
 
+# B.1's estimator as 0.2 shipped it (the defaults since issue 30 are the exact dual)
+EXP_DUAL = ["wd_dual=exp", "wd_debias=false", "wd_whiten=false"]
+
 # name: (shipped config, --set overrides); each a few seconds on 2 workers
 RUNS = {
     "bges": (
@@ -37,14 +44,36 @@ RUNS = {
         "hopper-trpo",
         [
             "iterations=2", "trust_region=wd", "steps_per_iteration=256", "num_streams=4",
+            "eval_every=1", "wd_states=32", "dual_steps=10", "num_workers=2", *EXP_DUAL,
+            "beta_target=0", "max_wd=0",
+        ],
+    ),
+    "trpo-wd-exact": (
+        "hopper-trpo",
+        [
+            "iterations=2", "trust_region=wd", "steps_per_iteration=256", "num_streams=4",
             "eval_every=1", "wd_states=32", "dual_steps=10", "num_workers=2",
+        ],
+    ),
+    "trpo-w2": (
+        "hopper-trpo",
+        [
+            "iterations=2", "trust_region=w2_gaussian", "steps_per_iteration=256",
+            "num_streams=4", "eval_every=1", "dual_steps=10", "num_workers=2",
+        ],
+    ),
+    "bgpg-exact": (
+        "hopper-bgpg",
+        [
+            "iterations=2", "steps_per_iteration=256", "num_streams=4", "eval_every=1",
+            "wd_states=32", "dual_steps=10", "num_workers=2",
         ],
     ),
     "bgpg": (
         "hopper-bgpg",
         [
             "iterations=2", "steps_per_iteration=256", "num_streams=4", "eval_every=1",
-            "wd_states=32", "dual_steps=10", "num_workers=2",
+            "wd_states=32", "dual_steps=10", "num_workers=2", *EXP_DUAL,
         ],
     ),
     "repulsion": (

@@ -35,11 +35,15 @@ import jax.numpy as jnp
 import numpy as np
 
 __all__ = [
+    "c_transform",
     "dual_from_features",
     "dual_per_state",
     "fast_cos",
+    "gaussian_w2",
     "phi",
+    "semi_dual",
     "sinkhorn",
+    "sinkhorn_potential",
     "sqeuclidean_cost",
     "wd_features",
     "weighted_dual",
@@ -175,3 +179,54 @@ def sinkhorn(x: jnp.ndarray, y: jnp.ndarray, gamma: float, iters: int):
     value = jnp.sum(plan * cost, axis=(1, 2)) + gamma * jnp.sum(plan * (log_plan - 2 * log_w),
                                                                 axis=(1, 2))  # fmt: skip
     return plan, value
+
+
+# -- the log-partition dual on the support, solved by Sinkhorn ------------------------------
+
+
+def c_transform(f: jnp.ndarray, cost: jnp.ndarray, log_wx: jnp.ndarray, gamma) -> jnp.ndarray:
+    """λ2's exact maximiser given λ1 (the soft c-transform), at every y:
+
+    λ2ᶜ(y_j) = γ log Σ_i wx_i exp((λ1(x_i) − C(x_i, y_j))/γ),
+
+    ``f`` (..., n) the values λ1(x_i), ``cost`` (..., n, m), ``log_wx`` (..., n) → (..., m).
+    With it the log-partition term of the dual is 0 (every column of the plan sums to 1)."""
+    z = (f[..., :, None] - cost) / gamma + log_wx[..., :, None]
+    return gamma * jax.nn.logsumexp(z, axis=-2)
+
+
+def semi_dual(f, cost, log_wx, wx, wy, gamma) -> jnp.ndarray:
+    """The log-partition dual at λ2 = λ1's soft c-transform:
+
+    V(λ1) = Σ_i wx_i λ1(x_i) − Σ_j wy_j λ2ᶜ(y_j)   (..., ),
+
+    a lower bound on WD_γ(μ, ν) for every λ1 (weak duality), equal to it at the optimum
+    (:func:`sinkhorn_potential`'s fixed point). Differentiated in y at fixed λ1 it is the
+    envelope gradient ∂WD_γ/∂y_j = Σ_i π_ij ∂C(x_i, y_j)/∂y_j, exact at the optimum."""
+    return jnp.sum(wx * f, -1) - jnp.sum(wy * c_transform(f, cost, log_wx, gamma), -1)
+
+
+def sinkhorn_potential(f, cost, log_wx, log_wy, gamma, iters: int) -> jnp.ndarray:
+    """λ1 on μ's support after ``iters`` Sinkhorn iterations from ``f`` (a warm start):
+    each is an exact block-coordinate ascent step of the log-partition dual, first in λ2
+    (:func:`c_transform`), then in λ1 (its transform back,
+    λ1(x_i) = −γ log Σ_j wy_j exp((−λ2(y_j) − C_ij)/γ)). ``f`` (..., n), ``cost``
+    (..., n, m), log-weights (..., n), (..., m). :func:`semi_dual` never decreases along them."""
+
+    def body(_, f):
+        g = c_transform(f, cost, log_wx, gamma)
+        z = (-g[..., None, :] - cost) / gamma + log_wy[..., None, :]
+        return -gamma * jax.nn.logsumexp(z, axis=-1)
+
+    return jax.lax.fori_loop(0, iters, body, f)
+
+
+def gaussian_w2(mean_a, log_std_a, mean_b, log_std_b, scale=None) -> jnp.ndarray:
+    """W2² between diagonal Gaussians N(mean_a, diag σ_a²) and N(mean_b, diag σ_b²) in closed
+    form, ‖m_a − m_b‖² + ‖σ_a − σ_b‖², with each coordinate divided by ``scale`` (a whitened
+    cost) when given: means (..., a), log-stds (a,) or (..., a) → (...)."""
+    dm = mean_a - mean_b
+    ds = jnp.exp(log_std_a) - jnp.exp(log_std_b)
+    if scale is not None:
+        dm, ds = dm / scale, ds / scale
+    return jnp.sum(dm**2, -1) + jnp.sum(jnp.broadcast_to(ds, dm.shape) ** 2, -1)

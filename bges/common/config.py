@@ -125,6 +125,7 @@ class Config:
         "`trpo`: `kl` (natural gradient, KL ≤ `max_kl`), `wd` (surrogate − β·WD_γ by "
         "`dual_steps` alternating steps, `ao_steps` test-function steps each), `wd_particles` "
         "(the same with WD_γ by Sinkhorn on `wd_action_samples` particles per state, Fig. 9), "
+        "`w2_gaussian` (surrogate − β·W2² between the diagonal Gaussians, closed form), "
         "`none` (surrogate ascent)",
     )
     steps_per_iteration: int = _key(1024, "policy gradients: timesteps per iteration (all streams)")
@@ -156,14 +157,44 @@ class Config:
         "state)",
     )
     ao_steps: int = _key(
-        1, "`trpo` `wd`: test-function ascent steps per policy step (Fig. 9's T ∈ {1, 5, 10})"
+        1,
+        "`trpo` `wd`, `bgpg`: test-function steps per policy step (Fig. 9's T ∈ {1, 5, 10}): "
+        "Adam steps (`exp`) or Sinkhorn iterations (`log_partition`)",
     )
-    sinkhorn_iters: int = _key(50, "`trpo` `wd_particles`: Sinkhorn iterations per policy step")
+    sinkhorn_iters: int = _key(
+        50,
+        "`trpo` `wd_particles`: Sinkhorn iterations per policy step; `wd_dual = log_partition`: "
+        "at each iteration's start and in the line search",
+    )
     max_wd: float = _key(
         0.0,
         "`trpo` `wd`, `wd_particles`: if > 0, a backtracking line search halves the update "
         "until WD_γ(π_old, π_new) − WD_γ(π_old, π_old) ≤ `max_wd` and the surrogate improves",
     )
+    wd_dual: str = _key(
+        "exp",
+        "`trpo` `wd`, `bgpg`: the WD_γ estimator: `log_partition` (λ1 on μ's samples by "
+        "warm-started Sinkhorn, `sinkhorn_iters` at each iteration's start and `ao_steps` per "
+        "policy step, λ2 its soft c-transform: the exact WD_γ of the samples) or `exp` (B.1's "
+        "random-feature test functions on the exp form, `ao_steps` Adam steps per policy step, "
+        "from 0 every iteration)",
+    )
+    wd_debias: bool = _key(
+        False,
+        "`trpo` `wd`, `bgpg` (`wd_dual = log_partition`): the Sinkhorn divergence "
+        "S_γ = WD_γ(μ, ν) − ½ WD_γ(μ, μ) − ½ WD_γ(ν, ν) instead of WD_γ (0 at π_new = π_old)",
+    )
+    wd_whiten: bool = _key(
+        False,
+        "`trpo` `wd`, `w2_gaussian`, `bgpg` `off_policy`: measure actions in π_old's standard "
+        "deviations (one β means the same at every policy width)",
+    )
+    beta_target: float = _key(
+        0.0,
+        "`trpo` `wd`, `w2_gaussian`: if > 0, β adapts as PPO's KL penalty: ×2 after an update "
+        "whose `beta_target_on` exceeds 1.5 · target, ÷2 below target / 1.5",
+    )
+    beta_target_on: str = _key("kl", "what `beta_target` bounds: `kl` or `wd` of π_new from π_old")
     wd_kernel_width: float = _key(
         0.1, "`trpo` `wd`, `bgpg`: σ of the RBF kernel exp(−‖x − y‖²/σ²) of the test functions"
     )

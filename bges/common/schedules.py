@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["BetaSchedule", "make_beta_schedule"]
+__all__ = ["BetaSchedule", "TargetBeta", "make_beta_schedule"]
 
 
 @dataclass
@@ -67,6 +67,29 @@ class BetaSchedule:
         self.beta = float(state.get("beta", self.beta))
         self.best_return = float(state.get("best_return", -np.inf))
         self.stagnation = int(state.get("stagnation", 0))
+
+
+@dataclass
+class TargetBeta:
+    """β of a penalised trust region that follows a target (PPO's adaptive KL penalty,
+    Schulman et al. 2017, Sec. 4): after an update whose measured distance ``d`` (KL or WD
+    of π_new from π_old) exceeds 1.5 · ``target``, β doubles; below ``target`` / 1.5 it
+    halves; within [β₀ · 1e-4, β₀ · 1e4]. ``target = 0``: β stays β₀."""
+
+    beta: float
+    target: float = 0.0
+
+    def __post_init__(self) -> None:
+        self.low, self.high = self.beta * 1e-4, self.beta * 1e4
+
+    def update(self, measured: float) -> float:
+        """β for the next update, after one whose distance was ``measured``."""
+        if self.target > 0 and np.isfinite(measured):
+            if measured > 1.5 * self.target:
+                self.beta = min(self.high, self.beta * 2.0)
+            elif measured < self.target / 1.5:
+                self.beta = max(self.low, self.beta / 2.0)
+        return self.beta
 
 
 def make_beta_schedule(cfg) -> BetaSchedule:

@@ -51,7 +51,14 @@ import numpy as np
 import optax
 
 from bges.behavior.embeddings import Trajectory, embed, get_embedding
-from bges.behavior.jax_dual import phi, wd_features, weighted_dual
+from bges.behavior.jax_dual import (
+    phi,
+    semi_dual,
+    sinkhorn_potential,
+    sqeuclidean_cost,
+    wd_features,
+    weighted_dual,
+)
 from bges.common.schedules import make_beta_schedule
 from bges.pg.learner import PGLearner, log_prob, mlp
 from bges.pg.settings import BGPG_EMBEDDINGS
@@ -135,36 +142,96 @@ class BGPG(PGLearner):
         gamma, steps = cfg.gamma, cfg.dual_steps
         surrogate = self.surrogate_fn
 
-        def alternate(params, opt_state, duals, batch, beta, wd_of):
-            """L alternating steps: the test functions up on the dual, then θ on −F."""
+        exp_form = cfg.wd_dual == "exp"
+
+        def alternate(params, opt_state, duals, batch, beta, problem):
+            """L alternating steps: the test functions up on the dual, then θ on −F.
+
+            ``problem(θ) → (x, y, wx, wy)`` is the two weighted point sets at θ. With the exp
+            form the duals are B.1's feature coefficients (p1, p2), ``ao_steps`` Adam steps
+            each; with the log-partition form λ1 on x (and on y for the debiased self term),
+            ``ao_steps`` Sinkhorn iterations each, warm-started from ``sinkhorn_iters`` at θ."""
+
+            def wd_of(theta, d):
+                x, y, wx, wy = problem(theta)
+                if exp_form:
+                    return weighted_dual(d[0], d[1], phi(x, w, b), phi(y, w, b), x, y, wx, wy,
+                                         gamma)  # fmt: skip
+                return divergence(d, x, y, wx, wy)
+
+            def improve(theta, d, dual_state, iters):
+                if exp_form:
+                    for _ in range(iters):
+                        grads = jax.grad(lambda d_: -wd_of(theta, d_))(d)
+                        updates, dual_state = self._dual_opt.update(grads, dual_state, d)
+                        d = optax.apply_updates(d, updates)
+                    return d, dual_state
+                return refine(d, *problem(theta), iters), dual_state
 
             def step(carry, _):
                 params, opt_state, duals, dual_state = carry
-                grads = jax.grad(lambda d: -wd_of(params, d))(duals)
-                updates, dual_state = self._dual_opt.update(grads, dual_state, duals)
-                duals = optax.apply_updates(duals, updates)
+                duals, dual_state = improve(params, duals, dual_state, cfg.ao_steps)
 
                 def loss(theta):
-                    wd = wd_of(theta, duals)
-                    return -(surrogate(theta, batch) + beta * wd), wd
+                    return -(surrogate(theta, batch) + beta * wd_of(theta, duals))
 
-                (_, wd), grads = jax.value_and_grad(loss, has_aux=True)(params)
+                grads = jax.grad(loss)(params)
                 updates, opt_state = self._pi_opt.update(grads, opt_state, params)
-                return (optax.apply_updates(params, updates), opt_state, duals, dual_state), wd
+                return (optax.apply_updates(params, updates), opt_state, duals, dual_state), None
 
+            if not exp_form:  # λ1 of each term solved at θ_old first
+                x, y, _, _ = problem(params)
+                duals = (jnp.zeros(x.shape[0]), jnp.zeros(x.shape[0]), jnp.zeros(y.shape[0]))
+                duals, _ = improve(params, duals, None, cfg.sinkhorn_iters)
             init = (params, opt_state, duals, self._dual_opt.init(duals))
-            (params, opt_state, duals, _), wds = jax.lax.scan(step, init, None, length=steps)
-            return params, opt_state, duals, wds[-1]
+            (params, opt_state, duals, _), _ = jax.lax.scan(step, init, None, length=steps)
+            # the estimate at the policy the update ended at
+            final, _ = improve(params, duals, None, 0 if exp_form else cfg.sinkhorn_iters)
+            return params, opt_state, duals, wd_of(params, final)
+
+        def solve(f, a, c, wa, wc, iters):
+            return sinkhorn_potential(f, sqeuclidean_cost(a, c), jnp.log(wa), jnp.log(wc),
+                                      gamma, iters)  # fmt: skip
+
+        def value(f, a, c, wa, wc):
+            return semi_dual(f, sqeuclidean_cost(a, c), jnp.log(wa), wa, wc, gamma)
+
+        def refine(d, x, y, wx, wy, iters):
+            """λ1 of WD_γ(ν, μ_θ), and of the self terms when debiased (on x and y)."""
+            f_xy, f_xx, f_yy = d
+            f_xy = solve(f_xy, x, y, wx, wy, iters)
+            if cfg.wd_debias:
+                f_xx, f_yy = solve(f_xx, x, x, wx, wx, iters), solve(f_yy, y, y, wy, wy, iters)
+            return f_xy, f_xx, f_yy
+
+        def divergence(d, x, y, wx, wy):
+            """WD_γ(ν, μ_θ), or S_γ when debiased (the log-partition dual at λ1's)."""
+            f_xy, f_xx, f_yy = d
+            out = value(f_xy, x, y, wx, wy)
+            if cfg.wd_debias:
+                out = out - 0.5 * value(f_xx, x, x, wx, wx) - 0.5 * value(f_yy, y, y, wy, wy)
+            return out
+
+        def pairs(theta, obs_k, eps, scale):
+            """(s, a) with a = μ_θ(s) + σ_θ·ε, the action in cost units: (K, obs + act)."""
+            act = mlp(theta, obs_k) + jnp.exp(theta["log_std"]) * eps
+            return jnp.concatenate([obs_k, act / scale], 1)
+
+        def off_policy_problem(theta, obs_k, eps, refs):
+            """ν = {(s, a_k(s))} of the reference policies, μ_θ, uniform weights."""
+            scale = jnp.exp(refs[0]["log_std"]) if cfg.wd_whiten else 1.0
+            x = jnp.concatenate([pairs(r, obs_k, eps, scale) for r in refs])
+            y = pairs(theta, obs_k, eps, scale)
+            return (
+                x,
+                y,
+                jnp.full(x.shape[0], 1.0 / x.shape[0]),
+                jnp.full(y.shape[0], 1.0 / y.shape[0]),
+            )
 
         def off_policy_wd(theta, duals, obs_k, eps, refs):
-            """WD_γ between ν = {(s, a_k(s))} of the reference policies and μ_θ."""
-            x = jnp.concatenate(
-                [jnp.concatenate([obs_k, mlp(r, obs_k) + jnp.exp(r["log_std"]) * eps], 1)
-                 for r in refs]
-            )  # fmt: skip
-            y = jnp.concatenate([obs_k, mlp(theta, obs_k) + jnp.exp(theta["log_std"]) * eps], 1)
-            wx = jnp.full(x.shape[0], 1.0 / x.shape[0])
-            wy = jnp.full(y.shape[0], 1.0 / y.shape[0])
+            """WD_γ between ν and μ_θ at given duals (B.1's exp form, feature coefficients)."""
+            x, y, wx, wy = off_policy_problem(theta, obs_k, eps, refs)
             return weighted_dual(duals[0], duals[1], phi(x, w, b), phi(y, w, b), x, y, wx, wy,
                                  gamma)  # fmt: skip
 
@@ -172,7 +239,7 @@ class BGPG(PGLearner):
             obs_k = batch["obs"][states]
             return alternate(
                 params, opt_state, duals, batch, beta,
-                lambda t, d: off_policy_wd(t, d, obs_k, eps, refs),
+                lambda t: off_policy_problem(t, obs_k, eps, refs),
             )  # fmt: skip
 
         def piece_weights(theta, batch, y_mask):
@@ -183,14 +250,14 @@ class BGPG(PGLearner):
             return jax.nn.softmax(jnp.where(y_mask, per_piece, -jnp.inf))
 
         def on_policy_update(params, opt_state, duals, batch, beta, x, y, x_mask, y_mask):
-            phi_x, phi_y = phi(x, w, b), phi(y, w, b)
             wx = x_mask / jnp.sum(x_mask)
+            tiny = 1e-30  # padding rows: weight ≈ 0 but a finite log for the Sinkhorn steps
 
-            def wd_of(theta, d):
+            def problem(theta):
                 wy = piece_weights(theta, batch, y_mask)
-                return weighted_dual(d[0], d[1], phi_x, phi_y, x, y, wx, wy, gamma)
+                return x, y, jnp.maximum(wx, tiny), jnp.maximum(wy, tiny)
 
-            return alternate(params, opt_state, duals, batch, beta, wd_of)
+            return alternate(params, opt_state, duals, batch, beta, problem)
 
         self._off_policy_update = self._jit("off_policy_update", off_policy_update)
         self._on_policy_update = self._jit("on_policy_update", on_policy_update)
@@ -198,12 +265,13 @@ class BGPG(PGLearner):
 
     def update_policy(self, old: dict, batch: dict) -> tuple[dict, dict]:
         cfg = self.cfg
-        duals = jnp.zeros((2, cfg.num_features), jnp.float32)  # (p1, p2) from 0
+        # (p1, p2) from 0 (exp form); the log-partition form solves its own at θ_old
+        duals = jnp.zeros((2, cfg.num_features), jnp.float32)
         beta_t = self.schedule.step(self.iteration, None)
         beta = jnp.float32(beta_t)
         if self.on_policy:
             refs = [self._pieces, *self.previous]
-            pooled = np.concatenate([*refs, self._pieces])
+            pooled = np.concatenate(refs)  # μ ∪ ν: this batch's pieces once
             center = pooled.mean(0)
             scale = np.sqrt(np.mean(np.sum((pooled - center) ** 2, axis=1))) or 1.0
             x, x_mask = _padded((np.concatenate(refs) - center) / scale)

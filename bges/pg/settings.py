@@ -24,7 +24,8 @@ __all__ = [
     "TRPO_SETTINGS", "TRUST_REGIONS", "check_pg",
 ]  # fmt: skip
 
-TRUST_REGIONS = ("kl", "wd", "wd_particles", "none")
+TRUST_REGIONS = ("kl", "wd", "wd_particles", "w2_gaussian", "none")
+WD_DUALS = ("log_partition", "exp")
 BGPG_EMBEDDINGS = ("off_policy", "on_policy")
 POLICY_INITS = ("glorot", "orthogonal")
 
@@ -98,6 +99,12 @@ def _check_value_fit(cfg: Config) -> None:
 def _check_wd(cfg: Config) -> None:
     _positive(cfg, "dual_lr", "wd_kernel_width")
     _check(cfg.wd_states >= 0, f"wd_states must be >= 0, got {cfg.wd_states}")
+    _check(cfg.wd_dual in WD_DUALS, f"wd_dual must be one of {WD_DUALS}, got {cfg.wd_dual!r}")
+    _check(
+        not cfg.wd_debias or cfg.wd_dual == "log_partition",
+        "wd_debias = true needs wd_dual = 'log_partition' (the self terms by the same estimator)",
+    )
+    _at_least_one(cfg, "ao_steps", "sinkhorn_iters")
 
 
 def _not_adaptive(cfg: Config) -> None:
@@ -117,8 +124,13 @@ def check_trpo(cfg: Config) -> None:
         f"trust_region must be one of {TRUST_REGIONS}, got {cfg.trust_region!r}",
     )
     _check(
-        not cfg.trust_region.startswith("wd") or cfg.beta > 0,
+        cfg.trust_region in ("kl", "none") or cfg.beta > 0,
         f"trust_region = {cfg.trust_region!r} needs beta > 0 (B.1: 0.1, 1 or 10), got {cfg.beta}",
+    )
+    _check(cfg.beta_target >= 0, f"beta_target must be >= 0, got {cfg.beta_target}")
+    _check(
+        cfg.beta_target_on in ("kl", "wd"),
+        f"beta_target_on must be 'kl' or 'wd', got {cfg.beta_target_on!r}",
     )
     _positive(cfg, "max_kl", "cg_damping")
     _at_least_one(cfg, "cg_iters", "line_search_steps", "wd_action_samples", "ao_steps")
@@ -220,10 +232,30 @@ TRPO_SETTINGS = AlgorithmSettings(
         "ao_steps",
         "sinkhorn_iters",
         "max_wd",
+        "wd_dual",
+        "wd_debias",
+        "wd_whiten",
+        "beta_target",
+        "beta_target_on",
     ),
     # wd_states = 64: the WD term compares the policies on 64 of the 1024 states (an
     # unbiased estimate of the all-state average, ≈ 10 × faster; results/performance.md)
-    defaults={**_TRPO_BATCH, "beta": 1.0, "wd_states": 64},
+    # the WD trust region (issue 30): the exact WD_γ of the samples (log-partition dual by
+    # warm-started Sinkhorn), debiased (S_γ), in π_old's standard deviations, β adapted to
+    # S_γ ≈ 0.02 per iteration (≈ KL 0.01 for a mean move) and the appendix's line search
+    # at 0.03; wd_dual = "exp", wd_debias = wd_whiten = false, beta_target = max_wd = 0:
+    # B.1's estimator as in 0.2 (results/trpo)
+    defaults={
+        **_TRPO_BATCH,
+        "beta": 1.0,
+        "wd_states": 64,
+        "wd_dual": "log_partition",
+        "wd_debias": True,
+        "wd_whiten": True,
+        "beta_target": 0.02,
+        "beta_target_on": "wd",
+        "max_wd": 0.03,
+    },  # fmt: skip
     check=check_trpo,
 )
 
@@ -275,6 +307,11 @@ BGPG_SETTINGS = AlgorithmSettings(
         "embedding",
         "num_prev",
         "bgpg_embedding",
+        "wd_dual",
+        "wd_debias",
+        "wd_whiten",
+        "ao_steps",
+        "sinkhorn_iters",
     ),
     # B.1's behaviour term on the TRPO batch: β = −1 (a trust region), the previous policy
     # alone as the reference set, off-policy embeddings at 128 states, RBF width 1 for
@@ -286,6 +323,11 @@ BGPG_SETTINGS = AlgorithmSettings(
         "num_prev": 1,
         "wd_states": 128,
         "wd_kernel_width": 1.0,
+        # the exact, debiased WD_γ in π_old's standard deviations (issue 30); wd_dual =
+        # "exp", wd_debias = wd_whiten = false: B.1's estimator as in 0.2 (results/bgpg)
+        "wd_dual": "log_partition",
+        "wd_debias": True,
+        "wd_whiten": True,
     },
     check=check_bgpg,
 )

@@ -53,7 +53,18 @@ import numpy as np
 import optax
 from jax.flatten_util import ravel_pytree
 
-from bges.behavior.jax_dual import dual_from_features, dual_per_state, phi, sinkhorn, wd_features
+from bges.behavior.jax_dual import (
+    dual_from_features,
+    dual_per_state,
+    gaussian_w2,
+    phi,
+    semi_dual,
+    sinkhorn,
+    sinkhorn_potential,
+    sqeuclidean_cost,
+    wd_features,
+)
+from bges.common.schedules import TargetBeta
 from bges.pg.learner import PGLearner, mlp, to_jax
 from bges.pg.settings import TRUST_REGIONS
 
@@ -80,6 +91,7 @@ class TRPO(PGLearner):
             cfg.wd_kernel_width,
         )
         self._dual_opt = optax.adam(cfg.dual_lr)
+        self.penalty = TargetBeta(cfg.beta, cfg.beta_target)  # β, adapted if beta_target > 0
         self._compile()
 
     def _compile(self) -> None:
@@ -129,9 +141,9 @@ class TRPO(PGLearner):
         self._natural_step = self._jit("natural_step", natural_step)
 
         w, b = jnp.asarray(self.wd_w, jnp.float32), jnp.asarray(self.wd_b, jnp.float32)
-        gamma, beta, steps = cfg.gamma, cfg.beta, cfg.dual_steps
+        gamma, steps = cfg.gamma, cfg.dual_steps
 
-        def wd_update(params, opt_state, batch, eps, states):
+        def wd_update(params, opt_state, batch, eps, states, beta):
             """T alternating steps (Alg. 1 / B.1): the test functions up by Adam on the
             per-state duals (their gradient is Lemma C.2's), then θ by its own Adam step.
             ``states`` (K,) are the rows whose behaviour the WD term compares."""
@@ -161,8 +173,8 @@ class TRPO(PGLearner):
             zeros = jnp.zeros((x.shape[0], w.shape[1]), x.dtype)
             duals = (zeros, zeros)  # (p1, p2) per state, from 0 every iteration
             init = (params, opt_state, duals, self._dual_opt.init(duals))
-            (params, opt_state, duals, _), wds = jax.lax.scan(step, init, None, length=steps)
-            return params, opt_state, wds[-1], duals
+            (params, opt_state, duals, _), _ = jax.lax.scan(step, init, None, length=steps)
+            return params, opt_state, duals
 
         def ao_wd(theta, duals, batch, eps, states):
             """The aggregated dual at given test functions (the AO line search's WD)."""
@@ -170,6 +182,97 @@ class TRPO(PGLearner):
             x = batch["mean_old"][states][:, None, :] + jnp.exp(batch["log_std_old"]) * eps
             y = mlp(theta, obs_k)[:, None, :] + jnp.exp(theta["log_std"]) * eps
             return jnp.mean(dual_per_state(duals[0], duals[1], x, y, w, b, gamma))
+
+        # -- the log-partition dual on the samples (wd_dual = "log_partition") -------------
+        m = cfg.wd_action_samples
+        log_w = jnp.full((m,), -jnp.log(m))
+        uniform = jnp.exp(log_w)
+
+        def scale_of(batch):
+            """Action units of the cost: π_old's standard deviations (whitened) or raw."""
+            std = jnp.exp(batch["log_std_old"])
+            return std if cfg.wd_whiten else jnp.ones_like(std)
+
+        def samples(theta, batch, eps, states):
+            """π_old's and π_θ's actions at the K states, in cost units: (K, M, a) each."""
+            scale = scale_of(batch)
+            x = batch["mean_old"][states][:, None, :] + jnp.exp(batch["log_std_old"]) * eps
+            y = mlp(theta, batch["obs"][states])[:, None, :] + jnp.exp(theta["log_std"]) * eps
+            return x / scale, y / scale
+
+        def solve(f, a, c, iters):
+            return sinkhorn_potential(f, sqeuclidean_cost(a, c), log_w, log_w, gamma, iters)
+
+        def value(f, a, c):
+            return semi_dual(f, sqeuclidean_cost(a, c), log_w, uniform, uniform, gamma)
+
+        def refine(duals, x, y, iters):
+            """The potentials (λ1 of WD_γ(π_old, π_θ), and of WD_γ(π_θ, π_θ) when debiased)
+            after ``iters`` more Sinkhorn iterations at the current samples."""
+            f_xy, f_yy = duals
+            return solve(f_xy, x, y, iters), (solve(f_yy, y, y, iters) if cfg.wd_debias else f_yy)
+
+        def divergence(duals, f_xx, x, y):
+            """Mean over states of WD_γ(π_old, π_θ), or of S_γ when debiased (K,) → ()."""
+            f_xy, f_yy = duals
+            d = value(f_xy, x, y)
+            if cfg.wd_debias:
+                d = d - 0.5 * value(f_xx, x, x) - 0.5 * value(f_yy, y, y)
+            return jnp.mean(d)
+
+        def start_duals(theta, batch, eps, states):
+            """λ1 of each term solved from 0 at θ (``sinkhorn_iters`` iterations)."""
+            x, y = samples(theta, batch, eps, states)
+            zeros = jnp.zeros(x.shape[:2], x.dtype)
+            f_xx = solve(zeros, x, x, cfg.sinkhorn_iters)
+            return refine((zeros, zeros), x, y, cfg.sinkhorn_iters), f_xx
+
+        def exact_wd(theta, batch, eps, states, duals, f_xx):
+            """The estimate at θ after ``sinkhorn_iters`` iterations warm-started from
+            ``duals``: the reported WD and the line search's."""
+            x, y = samples(theta, batch, eps, states)
+            duals = refine(duals, x, y, cfg.sinkhorn_iters)
+            return divergence(duals, f_xx, x, y), duals
+
+        def w2_of(theta, batch, states):
+            """Mean over the K states of W2²(π_old(·|s), π_θ(·|s)), closed form."""
+            obs = batch["obs"][states]
+            return jnp.mean(gaussian_w2(batch["mean_old"][states], batch["log_std_old"],
+                                        mlp(theta, obs), theta["log_std"],
+                                        scale_of(batch)))  # fmt: skip
+
+        def penalised_update(params, opt_state, batch, eps, states, beta):
+            """``dual_steps`` Adam steps of θ on −(L − β·D), D the log-partition WD_γ (or
+            S_γ) with its potentials refined by ``ao_steps`` Sinkhorn iterations before each
+            step, or the closed-form W2² (``w2_gaussian``). Returns θ, the optimiser state,
+            the potentials (warm start of the final estimate) and λ1 of WD_γ(π_old, π_old)."""
+            gaussian = cfg.trust_region == "w2_gaussian"
+            if gaussian:
+                duals, f_xx = (jnp.zeros(()), jnp.zeros(())), jnp.zeros(())
+            else:
+                duals, f_xx = start_duals(params, batch, eps, states)
+
+            def step(carry, _):
+                params, opt_state, duals = carry
+                if not gaussian:
+                    x, y = samples(params, batch, eps, states)
+                    duals = refine(duals, x, y, cfg.ao_steps)
+
+                def loss(theta):
+                    if gaussian:
+                        d = w2_of(theta, batch, states)
+                    else:
+                        x, y = samples(theta, batch, eps, states)
+                        d = divergence(duals, f_xx, x, y)
+                    return -(surrogate(theta, batch) - beta * d)
+
+                grads = jax.grad(loss)(params)
+                updates, opt_state = self._pi_opt.update(grads, opt_state, params)
+                return (optax.apply_updates(params, updates), opt_state, duals), None
+
+            init = (params, opt_state, duals)
+            (params, opt_state, duals), _ = jax.lax.scan(step, init, None, length=steps)
+            return params, opt_state, duals, f_xx
 
         def particles_of(theta, batch, eps, states):
             return mlp(theta, batch["obs"][states])[:, None, :] + jnp.exp(theta["log_std"]) * eps
@@ -180,7 +283,7 @@ class TRPO(PGLearner):
             return jnp.mean(sinkhorn(x, particles_of(theta, batch, eps, states), gamma,
                                      cfg.sinkhorn_iters)[1])  # fmt: skip
 
-        def particle_update(params, opt_state, batch, eps, states):
+        def particle_update(params, opt_state, batch, eps, states, beta):
             """``dual_steps`` policy steps on L − β·WD_γ, the WD's gradient by the particle
             approximation (Zhang et al. 2018): M particles per state, the transport plan of
             each state's entropic OT by Sinkhorn, the envelope gradient ∂WD/∂y_j =
@@ -199,8 +302,8 @@ class TRPO(PGLearner):
                 updates, opt_state = self._pi_opt.update(grads, opt_state, params)
                 return (optax.apply_updates(params, updates), opt_state), jnp.mean(wd)
 
-            (params, opt_state), wds = jax.lax.scan(step, (params, opt_state), None, length=steps)
-            return params, opt_state, wds[-1]
+            (params, opt_state), _ = jax.lax.scan(step, (params, opt_state), None, length=steps)
+            return params, opt_state
 
         def adam_update(params, opt_state, batch):
             def step(carry, _):
@@ -213,6 +316,9 @@ class TRPO(PGLearner):
             return params, opt_state
 
         self._wd_update = self._jit("wd_update", wd_update)
+        self._penalised_update = self._jit("penalised_update", penalised_update)
+        self._exact_wd = self._jit("exact_wd", exact_wd)
+        self._w2 = self._jit("w2", w2_of)
         self._adam_update = self._jit("adam_update", adam_update)
         self._particle_update = self._jit("particle_update", particle_update)
         self._ao_wd = self._jit("ao_wd", ao_wd)
@@ -234,30 +340,52 @@ class TRPO(PGLearner):
         shape = (k, cfg.wd_action_samples, batch["act"].shape[1])
         eps = jnp.asarray(self.rng.standard_normal(shape), jnp.float32)
         states = jnp.asarray(states)
+        beta = self.penalty.beta
+        args = (old, self.pi_state, batch, eps, states, jnp.float32(beta))
         if cfg.trust_region == "wd_particles":
-            params, self.pi_state, wd = self._particle_update(
-                old, self.pi_state, batch, eps, states
-            )
+            params, self.pi_state = self._particle_update(*args)
 
             def wd_at(theta):
                 return float(self._particle_wd(theta, batch, eps, states))
+        elif cfg.trust_region == "w2_gaussian":
+            params, self.pi_state, _, _ = self._penalised_update(*args)
+
+            def wd_at(theta):
+                return float(self._w2(theta, batch, states))
+        elif cfg.wd_dual == "log_partition":
+            params, self.pi_state, duals, f_xx = self._penalised_update(*args)
+
+            def wd_at(theta):
+                return float(self._exact_wd(theta, batch, eps, states, duals, f_xx)[0])
         else:
-            params, self.pi_state, wd, duals = self._wd_update(
-                old, self.pi_state, batch, eps, states
-            )
+            params, self.pi_state, duals = self._wd_update(*args)
 
             def wd_at(theta):
                 return float(self._ao_wd(theta, duals, batch, eps, states))
 
-        info = {"wd": float(wd), "beta": cfg.beta}
+        info = {"beta": beta}
         if cfg.max_wd > 0:
             params, info["line_search_step"] = self._wd_line_search(old, params, batch, wd_at)
+        info["wd"] = wd_at(params)  # the estimate at the policy the update ended at
+        if cfg.beta_target > 0:
+            measured = info["wd"]
+            if cfg.beta_target_on == "kl":
+                measured = float(self._mean_kl(params, old["log_std"], batch))
+            self.penalty.update(measured)
         return params, info
+
+    # -- checkpoint state: the adaptive β --------------------------------------------------
+    def extra_state(self) -> dict:
+        return {"beta": float(self.penalty.beta)}
+
+    def load_extra_state(self, state: dict) -> None:
+        self.penalty.beta = float(state.get("beta", self.cfg.beta))
 
     def _wd_line_search(self, old: dict, new: dict, batch: dict, wd_at) -> tuple[dict, int]:
         """Halve θ_new − θ_old until the surrogate improves on θ_old and WD_γ(π_old, π_θ) −
         WD_γ(π_old, π_old) ≤ ``max_wd`` (WD by the update's own estimator); θ_old if no
-        halving passes (step −1)."""
+        halving passes (step −1). With ``wd_debias`` the floor is S_γ(π_old, π_old) = 0 up to
+        the estimator's rounding."""
         cfg = self.cfg
         flat0, _ = ravel_pytree(old)
         delta = ravel_pytree(new)[0] - flat0
