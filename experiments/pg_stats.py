@@ -17,6 +17,10 @@ import numpy as np
 
 from bges.common.metrics import read_metrics
 
+#: the columns of :func:`row` (``{rewards}``: the N of the reward column)
+HEAD = ["run", "iterations", "reward_mean, last {rewards}", "eval, last 10", "median KL",
+        "final entropy", "rollout s", "update s"]  # fmt: skip
+
 
 def _values(m: dict, key: str) -> np.ndarray:
     return np.array([v for v in m.get(key, []) if v is not None and np.isfinite(v)], float)
@@ -43,8 +47,7 @@ def main() -> None:
     parser.add_argument("run_dirs", nargs="+")
     parser.add_argument("--rewards", type=int, default=50, metavar="N")
     args = parser.parse_args()
-    head = ["run", "iterations", f"reward_mean, last {args.rewards}", "eval, last 10",
-            "median KL", "final entropy", "rollout s", "update s"]  # fmt: skip
+    head = [h.format(rewards=args.rewards) for h in HEAD]
     try:
         rows = [row(Path(d), args.rewards) for d in args.run_dirs]
     except (OSError, ValueError) as err:

@@ -231,3 +231,36 @@ def test_the_adaptive_beta_is_in_the_metrics_and_the_learner_state():
     other = _learner("wd_debias=true", "wd_whiten=true", "beta_target=1e-6")
     other.load_state_dict(state)
     assert other.penalty.beta == 2.0
+
+
+def test_the_on_policy_term_is_smallest_at_the_old_policy_under_a_log_std_shift():
+    """BGPG on-policy (Alg. 5): ν = π_old's pieces, μ_θ = the same pieces weighted by their
+    self-normalised importance weights under π_θ; the debiased S_γ between them (each term's
+    λ1 by Sinkhorn from 0, BGPG's shipped iterations) is smallest, ≈ 0, at θ = θ_old, for a
+    narrower or a wider π_θ."""
+    rng = np.random.default_rng(3)
+    pieces, steps, a, std = 64, 16, 3, 0.5
+    acts = std * rng.standard_normal((pieces, steps, a))
+    emb = np.concatenate([acts.mean(1), (acts**2).mean(1)], 1) / std  # (M, 6)
+    x = jnp.asarray(emb, jnp.float32)
+    uniform = jnp.full(pieces, 1.0 / pieces)
+    iters = 4 * _setting(BGPG_SETTINGS, "sinkhorn_iters")
+
+    def s_gamma(shift: float) -> float:
+        new_std = std * np.exp(shift)  # log N(a; 0, σ') − log N(a; 0, σ), summed per piece
+        log_ratio = (-np.log(new_std / std) * a * steps
+                     - 0.5 * (acts**2).sum((1, 2)) * (1 / new_std**2 - 1 / std**2))  # fmt: skip
+        w = jax.nn.softmax(jnp.asarray(log_ratio, jnp.float32))
+        w = jnp.maximum(w, 1e-30)
+
+        def wd(p, q, wp, wq):
+            cost = sqeuclidean_cost(p, q)
+            f = sinkhorn_potential(jnp.zeros(p.shape[0]), cost, jnp.log(wp), jnp.log(wq), GAMMA,
+                                   iters)  # fmt: skip
+            return float(semi_dual(f, cost, jnp.log(wp), wp, wq, GAMMA))
+
+        return wd(x, x, uniform, w) - 0.5 * wd(x, x, uniform, uniform) - 0.5 * wd(x, x, w, w)
+
+    values = [s_gamma(t) for t in (-0.3, -0.1, 0.0, 0.1, 0.3)]
+    assert abs(values[2]) < 1e-4, values
+    assert all(v > values[2] for i, v in enumerate(values) if i != 2), values

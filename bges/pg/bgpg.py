@@ -12,11 +12,15 @@ theirs (a trust region, Alg. 5's input); β > 0 pushes it away (exploration); β
 surrogate ascent (β moves with ``beta_schedule``: ``constant``, or ``linear`` to 0). Each
 alternating step is an Adam ascent step (``dual_lr``) of the test
 functions λ1, λ2 on the exp-form dual (Alg. 1; gradient Lemma C.2), then an Adam step
-(``policy_lr``) of θ on −F. λ1 = φᵀp1 (ν's side), λ2 = φᵀp2 (μ_θ's side) are linear in D =
-``num_features`` random Fourier features of the RBF kernel exp(−‖x − y‖²/σ²) (σ =
-``wd_kernel_width``); p1, p2 start at 0 every iteration, as in the WD trust region of
-:mod:`bges.pg.trpo` (the states and the embeddings' frame change from one iteration to the next,
-and a start at 0 keeps the dual's value ≥ 0).
+(``policy_lr``) of θ on −F. The estimator of WD_γ is the WD trust region's
+(:mod:`bges.pg.trpo`, ``wd_dual``): by default the log-partition dual with λ1 on ν's points
+solved by Sinkhorn (``sinkhorn_iters`` at θ_old, ``ao_steps`` iterations before each policy
+step) and λ2 its soft c-transform — the exact WD_γ of the two point sets — optionally
+debiased (``wd_debias``: S_γ, 0 at μ_θ = ν) and with the actions in π_old's standard
+deviations (``wd_whiten``, off-policy); with ``wd_dual = "exp"``, B.1's test functions
+λ1 = φᵀp1, λ2 = φᵀp2 on D = ``num_features`` random Fourier features of the RBF kernel
+exp(−‖x − y‖²/σ²) (σ = ``wd_kernel_width``), p1, p2 from 0 every iteration, ``ao_steps``
+Adam steps each. ``wd`` is the estimate at the policy the update ended at.
 
 Embeddings (``bgpg_embedding``):
 
@@ -37,10 +41,13 @@ Embeddings (``bgpg_embedding``):
   score-function (REINFORCE) gradient, with a baseline. Alg. 5 as printed would roll out
   fresh trajectories of π_θ at every one of the L inner steps; the weights give the same
   expectation from the iteration's one batch. Embeddings are standardised per iteration by
-  the pooled mean and RMS radius of μ ∪ ν, so σ and γ are in those units.
+  the pooled mean and RMS radius of ν (which holds this batch's pieces once), so σ and γ
+  are in those units. Debiased (the default), the term is 0 at θ_old and grows under a
+  narrower or a wider π_θ (``tests/test_exact_dual.py``); the importance weights still see
+  π_θ only through π_old's trajectories (no fresh rollouts).
 
-Both estimators share the exp-form dual of :mod:`bges.behavior.jax_dual` between weighted
-point sets (:func:`~bges.behavior.jax_dual.weighted_dual`).
+Both embeddings share the duals of :mod:`bges.behavior.jax_dual` between weighted point sets
+(:func:`~bges.behavior.jax_dual.semi_dual`, :func:`~bges.behavior.jax_dual.weighted_dual`).
 """
 
 from __future__ import annotations

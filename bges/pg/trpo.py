@@ -18,27 +18,46 @@ L(θ) = E[A · π_θ(a|s) / π_old(a|s)] over the batch.
   Hessian of the mean KL(π_old ‖ π_θ), plus ``cg_damping``), scaled to KL = ``max_kl``, and a
   backtracking line search of ``line_search_steps`` halvings that rejects a step whose KL
   exceeds 1.5 · ``max_kl`` or that does not improve the surrogate (then θ stays).
-- ``trust_region = "wd"`` — the appendix's dual form: maximise L(θ) − β·WD_γ(π_old, π_θ) by
-  T = ``dual_steps`` alternating steps: an Adam ascent step (rate ``dual_lr``; the gradient
-  is Lemma C.2's) of the test functions, then an Adam step (``policy_lr``) of θ. The
-  behaviour of a policy at a state s is its action distribution there, embedded by
-  ``wd_action_samples`` actions
-  (the concatenation-of-actions embedding: a = μ_old(s) + σ_old·ε for the old policy and
-  a = μ_θ(s) + σ_θ·ε for π_θ, with the same ε drawn once per iteration — common random
-  numbers, so the two embeddings coincide at θ = θ_old — and the WD term differentiated
-  through these reparameterised actions). Each state
-  has its own test functions λ1, λ2 (coefficients p1[s], p2[s] ∈ R^D on D = ``num_features``
-  random features of the RBF kernel exp(−‖x − y‖²/σ²), σ = ``wd_kernel_width``: frequencies
-  N(0, 2/σ²)), and the per-state duals (Eq. 12, cost ‖x − y‖²) are **averaged over the
-  batch's states**: WD = (1/S) Σ_s WD_γ(π_old(·|s), π_θ(·|s)), all states at once as
-  batched matrix products. The test functions start at 0 every iteration (the states change).
-  With ``wd_states = K`` > 0 the WD term compares the policies on K states drawn from the
+- ``trust_region = "wd"`` — the appendix's dual form: maximise L(θ) − β·D(π_old, π_θ) by
+  T = ``dual_steps`` Adam steps of θ (``policy_lr``). The behaviour of a policy at a state s
+  is its action distribution there, embedded by ``wd_action_samples`` actions (a = μ_old(s)
+  + σ_old·ε for the old policy and a = μ_θ(s) + σ_θ·ε for π_θ, with the same ε drawn once per
+  iteration — common random numbers, so the two embeddings coincide at θ = θ_old — and the
+  term differentiated through these reparameterised actions), and D averages the per-state
+  distances over the batch's states: D = (1/K) Σ_s D_s. The estimator (``wd_dual``):
+
+  - ``"log_partition"`` (the default): each state's WD_γ (cost ‖x − y‖²) by the
+    log-partition dual with λ1 on π_old's samples and λ2 its soft c-transform
+    (:func:`~bges.behavior.jax_dual.semi_dual`), λ1 solved by Sinkhorn — an exact block
+    ascent of the same dual — from 0 at θ_old (``sinkhorn_iters``) and refined by
+    ``ao_steps`` iterations before every policy step (warm-started across steps). This is
+    the exact WD_γ of the samples and, at fixed λ1, the envelope gradient; within 2 % and
+    5 % of POT's at the shipped settings (``tests/test_exact_dual.py``).
+    ``wd_debias``: the Sinkhorn divergence S_γ = WD_γ(π_old, π_θ) − ½ WD_γ(π_old, π_old) −
+    ½ WD_γ(π_θ, π_θ), the self terms by the same estimator, which is 0 at θ_old and does not
+    pay a narrower policy (WD_γ does: results/trpo). ``wd_whiten``: actions in π_old's
+    standard deviations, so β means the same at every policy width;
+  - ``"exp"``: B.1 as 0.2 shipped it — test functions linear in D = ``num_features``
+    random features of the RBF kernel exp(−‖x − y‖²/σ²) (σ = ``wd_kernel_width``), one per
+    state, on the exp form (Eq. 12), ``ao_steps`` Adam steps (``dual_lr``) before each
+    policy step, from 0 every iteration.
+
+  With ``wd_states = K`` > 0 the term compares the policies on K states drawn from the
   batch each iteration (an unbiased estimate of the average; the surrogate keeps every
-  state), which divides its cost by S / K.
+  state). ``beta_target`` > 0 adapts β after every update as PPO's KL penalty does (×2 if
+  the update's ``beta_target_on`` — its KL or D — exceeds 1.5 · target, ÷2 below target /
+  1.5; :class:`~bges.common.schedules.TargetBeta`), and ``max_wd`` > 0 is the appendix's
+  line search: the update is halved until D(π_old, π_new) − D(π_old, π_old) ≤ ``max_wd``.
+- ``trust_region = "w2_gaussian"`` — the control with no estimator: the same steps on
+  L(θ) − β·W2²(π_old(·|s), π_θ(·|s)) averaged over the K states, W2² between the diagonal
+  Gaussians in closed form (whitened with ``wd_whiten``), with the same β adaptation and
+  line search.
+- ``trust_region = "wd_particles"`` — Fig. 9's particle method (below).
 - ``trust_region = "none"`` — the same T Adam steps on L(θ) alone.
 
 Metrics (:class:`bges.common.records.IterationResult`): ``kl`` (mean KL(π_old ‖ π_new) over the
-batch), ``wd`` (the aggregated WD estimate after the update; trust region ``wd`` only),
+batch), ``wd`` (D(π_old, π_new) at the policy the update ended at), ``beta`` (the β of the
+update),
 ``policy_loss`` (−L at the new θ), ``value_loss`` (mean squared error of the value network
 after its fit), ``entropy`` (of the new policy, per state), ``reward_mean`` (mean return of the
 episodes that ended in the batch), ``eval_return`` (the mean-action policy's return, every
