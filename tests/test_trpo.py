@@ -101,18 +101,28 @@ def test_the_kl_step_stays_in_its_trust_region_and_improves_the_surrogate():
         assert result.wd is None and np.isfinite(result.value_loss)
 
 
+# B.1's estimator as 0.2 shipped it, and the exact one without β adaptation or line search
+EXP_DUAL = ["wd_dual=exp", "wd_debias=false", "wd_whiten=false", "beta_target=0", "max_wd=0"]
+EXACT = ["wd_dual=log_partition", "beta_target=0", "max_wd=0"]
+
+
 @pytest.mark.service
-def test_a_larger_beta_makes_the_wasserstein_trust_region_tighter():
+@pytest.mark.parametrize("estimator", [EXP_DUAL, EXACT], ids=["exp", "exact"])
+def test_a_larger_beta_makes_the_wasserstein_trust_region_tighter(estimator):
     """Same batch, same seed: β 0.1 / 1 / 10 move the policy less and less."""
     kls = []
     for beta in (0.1, 1.0, 10.0):
-        learner, env = _learner("trust_region=wd", f"beta={beta}", "wd_states=128")
+        learner, env = _learner("trust_region=wd", f"beta={beta}", "wd_states=128", *estimator)
         ask = learner.ask()
         kls.append(learner.tell(ask, collect_ask(env, ask, 1000)).kl)
     assert kls[0] > 3 * kls[1] > 9 * kls[2] > 0, kls
     none, env = _learner("trust_region=none")
     ask = none.ask()
-    assert none.tell(ask, collect_ask(env, ask, 1000)).kl == pytest.approx(kls[0], rel=0.5)
+    free = none.tell(ask, collect_ask(env, ask, 1000)).kl
+    if estimator is EXP_DUAL:  # B.1's bound is loose: at β = 0.1 about no trust region
+        assert free == pytest.approx(kls[0], rel=0.5)
+    else:  # the exact (debiased) one still holds at β = 0.1
+        assert free > kls[0]
 
 
 def _exact_entropic_wd(x: np.ndarray, y: np.ndarray, gamma: float) -> float:
@@ -261,7 +271,7 @@ def test_more_test_function_steps_per_policy_step_tighten_the_estimate():
     wds = {}
     for tr, t in (("wd", 1), ("wd", 5), ("wd_particles", 1)):
         learner, env = _learner(f"trust_region={tr}", f"ao_steps={t}", "beta=1", "wd_states=64",
-                                "dual_steps=30", "wd_action_samples=16")  # fmt: skip
+                                "dual_steps=30", "wd_action_samples=16", *EXP_DUAL)  # fmt: skip
         ask = learner.ask()
         wds[(tr, t)] = learner.tell(ask, collect_ask(env, ask, 1000)).wd
     assert wds[("wd", 5)] > wds[("wd", 1)], wds
@@ -272,9 +282,11 @@ def test_more_test_function_steps_per_policy_step_tighten_the_estimate():
 def test_the_wd_trust_benchmark_reports_both_methods_at_each_size():
     from bges.app.bench_wd import bench_wd_trust
 
-    out = bench_wd_trust(states=(64,), policy_steps=1, repeats=1)  # each size compiles anew
+    # each size and setting compiles anew: one size, one T
+    out = bench_wd_trust(states=(64,), policy_steps=1, repeats=1, ao_steps=(5,))
     for s in ("64",):
         row = out[s]
-        assert {"ao_1_s", "ao_5_s", "ao_10_s", "particles_s"} <= set(row)
+        assert {"ao_5_s", "exact_5_s", "w2_s", "particles_s"} <= set(row)
         assert all(v > 0 for v in row.values())
         assert row["particles_over_ao_5"] == pytest.approx(row["particles_s"] / row["ao_5_s"])
+        assert row["exact_over_ao_5"] == pytest.approx(row["exact_5_s"] / row["ao_5_s"])

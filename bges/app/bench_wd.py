@@ -7,8 +7,12 @@ S normalised observations; every state compared, ``wd_states = S``), with M = 16
 per state (the particles, and the concatenation-of-actions embedding), γ = 0.1:
 
 - ``ao_T``: alternating optimisation with T ∈ {1, 5, 10} test-function steps (D = 100
-  random features per state) per policy step — all states at once as batched matrix
-  products;
+  random features per state, B.1's exp form: ``wd_dual = "exp"``) per policy step — all
+  states at once as batched matrix products;
+- ``exact_T``: the log-partition dual on the samples (``wd_dual = "log_partition"``,
+  debiased, whitened): T ∈ {1, 5, 10} warm-started Sinkhorn iterations per policy step,
+  plus the ``sinkhorn_iters`` solves at θ_old and at the end of the call (in the time);
+- ``w2``: the closed-form Gaussian W2² (``trust_region = "w2_gaussian"``), no estimator;
 - ``particles``: the particle approximation (Sinkhorn with ``sinkhorn_iters`` = 50
   iterations on each state's 16 × 16 plan, batched over states, and the RKHS-smoothed
   transport gradient).
@@ -65,10 +69,13 @@ def _update_seconds(cfg, states: int, policy_steps: int, repeats: int) -> float:
 
 
 def bench_wd_trust(
-    states: tuple[int, ...] = STATES, policy_steps: int = 5, repeats: int = 3
+    states: tuple[int, ...] = STATES,
+    policy_steps: int = 5,
+    repeats: int = 3,
+    ao_steps: tuple[int, ...] = (1, 5, 10),
 ) -> dict:
-    """Seconds per policy step of AO (T = 1, 5, 10) and the particle approximation at each
-    state count; ``ratio`` = particles / AO for each T."""
+    """Seconds per policy step of AO (T = 1, 5, 10; exp form and exact), the Gaussian W2 and
+    the particle approximation at each state count, and their ratios to AO's exp form."""
     from bges.config import build_config
 
     out: dict = {
@@ -82,16 +89,25 @@ def bench_wd_trust(
         "gamma=0.1",
         "num_features=100",
         "beta=1",
+        "beta_target=0",
+        "max_wd=0",
     ]
     for s in states:
         common = [*base, f"wd_states={s}", f"steps_per_iteration={s}"]
         row = {}
-        for t in (1, 5, 10):
-            cfg = build_config("hopper-trpo", [*common, "trust_region=wd", f"ao_steps={t}"])
-            row[f"ao_{t}_s"] = _update_seconds(cfg, s, policy_steps, repeats)
+        for t in ao_steps:
+            exp = [*common, "trust_region=wd", f"ao_steps={t}", "wd_dual=exp", "wd_debias=false"]
+            row[f"ao_{t}_s"] = _update_seconds(build_config("hopper-trpo", exp), s, policy_steps,
+                                               repeats)  # fmt: skip
+            exact = [*common, "trust_region=wd", f"ao_steps={t}", "wd_dual=log_partition"]
+            row[f"exact_{t}_s"] = _update_seconds(build_config("hopper-trpo", exact), s,
+                                                  policy_steps, repeats)  # fmt: skip
+        cfg = build_config("hopper-trpo", [*common, "trust_region=w2_gaussian"])
+        row["w2_s"] = _update_seconds(cfg, s, policy_steps, repeats)
         cfg = build_config("hopper-trpo", [*common, "trust_region=wd_particles"])
         row["particles_s"] = _update_seconds(cfg, s, policy_steps, repeats)
-        for t in (1, 5, 10):
+        for t in ao_steps:
             row[f"particles_over_ao_{t}"] = row["particles_s"] / row[f"ao_{t}_s"]
+            row[f"exact_over_ao_{t}"] = row[f"exact_{t}_s"] / row[f"ao_{t}_s"]
         out[str(s)] = row
     return out
