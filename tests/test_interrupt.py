@@ -55,12 +55,21 @@ def _interrupt(proc: subprocess.Popen) -> tuple[int, str, float]:
     return proc.returncode, err, time.monotonic() - sent
 
 
+def _interpreter_start_s() -> float:
+    """Seconds this machine takes now to start Python and import its site (before any code
+    of ours runs, a signal is Python's own business: "Fatal Python error: init_import_site")."""
+    t0 = time.monotonic()
+    subprocess.run([sys.executable, "-c", "pass"], check=True, cwd=ROOT)
+    return time.monotonic() - t0
+
+
 @pytest.mark.e2e
 @pytest.mark.parametrize("after_s", [0.3, 1.0, 2.0])  # imports, Ray's import, Ray's start
 def test_ctrl_c_in_the_first_seconds_is_one_line_at_once(tmp_path, after_s):
     run = tmp_path / "run"
+    start = _interpreter_start_s()
     proc = _start(["--set", "iterations=5", "--out", str(run)])
-    time.sleep(after_s)
+    time.sleep(start + after_s)  # after_s into our code, on a loaded machine too
     rc, err, took = _interrupt(proc)
     assert rc == 130 and "Traceback" not in err, err
     assert err.count("\n") == 1 and err.startswith("bges-train: interrupted before the"), err
@@ -80,7 +89,7 @@ def test_ctrl_c_while_the_workers_start_does_not_wait_for_them(tmp_path):
         SLOW_ENV_ACTOR_INIT_S="60",  # each actor takes a minute to build its env
     )
     # a rollout worker (a process other than the driver) is being built: Ray is up
-    wait_for(lambda: any(int(p.name) != proc.pid for p in markers.iterdir()), 90, "a worker")
+    wait_for(lambda: any(int(p.name) != proc.pid for p in markers.iterdir()), 240, "a worker")
     rc, err, took = _interrupt(proc)
     assert rc == 130 and "Traceback" not in err, err
     assert err.strip().splitlines()[-1] == (
