@@ -170,10 +170,29 @@ def test_bgpg_variants_map_to_their_settings(tmp_path, stub_path):
     assert calls == expected
 
 
+def test_trpo_exact_variants_map_to_their_settings(tmp_path, stub_path):
+    calls = _run_script(tmp_path, stub_path, "trpo_exact.sh", "kl wd-b1 wdnew w2 exact", "2")
+    exact = "--set trust_region=wd --set beta_target=0 --set max_wd=0"
+    sets = {
+        "kl": "--set trust_region=kl",
+        "wd-b1": "--set trust_region=wd --set wd_dual=exp --set wd_debias=false "
+        "--set wd_whiten=false --set beta_target=0 --set max_wd=0",
+        "wdnew": "--set trust_region=wd",
+        "w2": "--set trust_region=w2_gaussian",
+        "exact": f"{exact} --set wd_debias=false --set wd_whiten=false",
+    }
+    assert calls == [
+        f"--config {env}-trpo --set seed=2 {sets[v]} --out runs/trpo/{env}-{v}-s2 --no-progress"
+        for env in ("hopper", "halfcheetah", "walker2d")
+        for v in sets
+    ]
+
+
 @pytest.mark.parametrize(
     "script, known",
     [
         ("bgpg.sh", "off-b-10"),
+        ("trpo_exact.sh", "wdnew"),
         ("imitation.sh", "states"),
         ("multigoal.sh", "repel"),
         ("point.sh", "cold"),
