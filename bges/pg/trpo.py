@@ -195,13 +195,6 @@ class TRPO(PGLearner):
             (params, opt_state, duals, _), _ = jax.lax.scan(step, init, None, length=steps)
             return params, opt_state, duals
 
-        def ao_wd(theta, duals, batch, eps, states):
-            """The aggregated dual at given test functions (the AO line search's WD)."""
-            obs_k = batch["obs"][states]
-            x = batch["mean_old"][states][:, None, :] + jnp.exp(batch["log_std_old"]) * eps
-            y = mlp(theta, obs_k)[:, None, :] + jnp.exp(theta["log_std"]) * eps
-            return jnp.mean(dual_per_state(duals[0], duals[1], x, y, w, b, gamma))
-
         # -- the log-partition dual on the samples (wd_dual = "log_partition") -------------
         m = cfg.wd_action_samples
         log_w = jnp.full((m,), -jnp.log(m))
@@ -340,7 +333,6 @@ class TRPO(PGLearner):
         self._w2 = self._jit("w2", w2_of)
         self._adam_update = self._jit("adam_update", adam_update)
         self._particle_update = self._jit("particle_update", particle_update)
-        self._ao_wd = self._jit("ao_wd", ao_wd)
         self._particle_wd = self._jit("particle_wd", particle_wd)
 
     def update_policy(self, old: dict, batch: dict) -> tuple[dict, dict]:
@@ -376,11 +368,12 @@ class TRPO(PGLearner):
 
             def wd_at(theta):
                 return float(self._exact_wd(theta, batch, eps, states, duals, f_xx)[0])
-        else:
-            params, self.pi_state, duals = self._wd_update(*args)
+        else:  # B.1's estimator for the gradient; its values are the exact ones of the samples
+            params, self.pi_state, _ = self._wd_update(*args)
+            zeros = jnp.zeros((k, cfg.wd_action_samples), jnp.float32)
 
             def wd_at(theta):
-                return float(self._ao_wd(theta, duals, batch, eps, states))
+                return float(self._exact_wd(theta, batch, eps, states, (zeros, zeros), zeros)[0])
 
         info = {"beta": beta}
         if cfg.max_wd > 0:
@@ -401,9 +394,11 @@ class TRPO(PGLearner):
         self.penalty.beta = float(state.get("beta", self.cfg.beta))
 
     def _wd_line_search(self, old: dict, new: dict, batch: dict, wd_at) -> tuple[dict, int]:
-        """Halve θ_new − θ_old until the surrogate improves on θ_old and WD_γ(π_old, π_θ) −
-        WD_γ(π_old, π_old) ≤ ``max_wd`` (WD by the update's own estimator); θ_old if no
-        halving passes (step −1). With ``wd_debias`` the floor is S_γ(π_old, π_old) = 0 up to
+        """Halve θ_new − θ_old until the surrogate improves on θ_old and D(π_old, π_θ) −
+        D(π_old, π_old) ≤ ``max_wd``; θ_old if no halving passes (step −1). D is the exact
+        WD_γ of the samples (or S_γ, or W2²) whatever estimator the update's gradient used
+        (for ``wd_particles`` its Sinkhorn value), so one ``max_wd`` is one budget for AO
+        and the particles (Fig. 9). With ``wd_debias`` the floor is S_γ(π_old, π_old) = 0 up to
         the estimator's rounding."""
         cfg = self.cfg
         flat0, _ = ravel_pytree(old)
