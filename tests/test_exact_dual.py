@@ -19,7 +19,8 @@ from bges.pg.learner import to_jax
 from bges.pg.settings import BGPG_SETTINGS, TRPO_SETTINGS
 from bges.pg.trpo import TRPO
 
-pytestmark = pytest.mark.unit
+# POT's ε-scaling warns when an inner loop stops at its cap; _exact checks the marginals itself
+pytestmark = [pytest.mark.unit, pytest.mark.filterwarnings("ignore:Sinkhorn did not converge")]
 
 GAMMA = 0.1  # the shipped γ of the TRPO and BGPG configs
 
@@ -35,10 +36,13 @@ SINKHORN_ITERS = _setting(TRPO_SETTINGS, "sinkhorn_iters")
 
 def _exact(x: np.ndarray, y: np.ndarray, wx: np.ndarray, wy: np.ndarray, gamma: float):
     """WD_γ = ⟨π, C⟩ + γ KL(π ‖ μ⊗ν) and its gradient in y (envelope: Σ_i π_ij 2(y_j − x_i))
-    by POT's log-domain Sinkhorn run to convergence."""
+    by POT's entropic OT run to convergence."""
     cost = ((x[:, None] - y[None]) ** 2).sum(-1)
-    plan = ot.sinkhorn(wx, wy, cost, gamma, method="sinkhorn_log", numItermax=20000,
-                       stopThr=1e-8)  # fmt: skip
+    # ε-scaling: the log-domain iterations at decreasing regularisation down to γ, converged
+    # (marginals within 1e-6) in a fraction of a second where plain Sinkhorn needs 10⁵ steps
+    plan = ot.sinkhorn(wx, wy, cost, gamma, method="sinkhorn_epsilon_scaling", numItermax=2000,
+                       numInnerItermax=200, stopThr=1e-10)  # fmt: skip
+    assert np.abs(plan.sum(0) - wy).max() < 1e-6 and np.abs(plan.sum(1) - wx).max() < 1e-6
     kl = np.sum(plan * np.log(np.maximum(plan, 1e-300) / np.outer(wx, wy)))
     grad = 2.0 * (y * plan.sum(0)[:, None] - plan.T @ x)
     return float(np.sum(plan * cost) + gamma * kl), grad
@@ -73,7 +77,7 @@ def test_the_per_state_dual_is_the_exact_wd_and_its_policy_gradient(std):
     ``sinkhorn_iters`` from λ1 = 0: the value within 2 % of POT's, the gradient in the
     policy's (mean, log σ) within 5 %."""
     rng = np.random.default_rng(0)
-    states, m, a = 3, _setting(TRPO_SETTINGS, "wd_action_samples"), 3
+    states, m, a = 6, _setting(TRPO_SETTINGS, "wd_action_samples"), 3
     eps = rng.standard_normal((states, m, a))
     x = std * eps
     y = 1.1 * std * eps + np.array([0.3 * std, 0.0, 0.0])
