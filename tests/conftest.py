@@ -41,10 +41,19 @@ def pytest_configure(config):
     use_compilation_cache(True)
 
 
+# modules whose tests share a module-scoped fixture (a cluster, a README user's folder, a run
+# that later tests read): pytest-xdist keeps each on one worker (``--dist loadgroup``); every
+# other test goes to whichever worker is free
+ONE_WORKER = {"test_cluster", "test_pg_service", "test_readme"}
+
+
 @pytest.hookimpl(tryfirst=True)  # before ``-m`` selects by the marks
 def pytest_collection_modifyitems(config, items):
     errors = []
     for item in items:
+        module = item.module.__name__.rpartition(".")[2]
+        if module in ONE_WORKER:
+            item.add_marker(pytest.mark.xdist_group(module))
         tiers = {m.name for m in item.iter_markers() if m.name in TIERS}
         if item.get_closest_marker("cluster") is not None:
             tiers.add("e2e")
