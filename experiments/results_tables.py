@@ -1,9 +1,10 @@
 """The results pages' tables, made from the runs committed beside them.
 
 Every ``results/<experiment>/tables.toml`` names tables: each has an ``output`` (a Markdown
-file in that folder), a ``kind`` and the ``runs`` it reads (names of run directories under
-``results/<experiment>/runs/``, each holding a run's ``config.toml``, ``summary.json`` and
-``metrics.parquet``). Kinds:
+file in that folder, or ``PAGE.md#NAME``: the block between ``<!-- table NAME -->`` and
+``<!-- /table -->`` in that page), a ``kind`` and the ``runs`` it reads (names of run
+directories under ``results/<experiment>/runs/``, each holding a run's ``config.toml``,
+``summary.json`` and ``metrics.parquet``). Kinds:
 
 - ``seeds``: :func:`experiments.seed_table.table` (one row per variant, a column per seed;
   ``rewards = N``: the mean training return of the last N iterations);
@@ -64,19 +65,42 @@ def tables(results: Path = RESULTS):
             yield path.parent, spec
 
 
+def _place(experiment: Path, output: str) -> tuple[Path, str | None]:
+    page, _, name = output.partition("#")
+    return experiment / page, name or None
+
+
+def _with_table(text: str, name: str | None, table: str) -> str:
+    """``text`` with table ``name``'s block replaced by ``table`` (the whole text if None)."""
+    if name is None:
+        return table
+    start, end = f"<!-- table {name} -->\n", "<!-- /table -->"
+    head, found, rest = text.partition(start)
+    if not found or end not in rest:
+        raise ValueError(f"no block '{start.strip()}' … '{end}' in the page")
+    return head + start + table + end + rest.split(end, 1)[1]
+
+
 def check(results: Path = RESULTS) -> list[str]:
     """The tables whose committed Markdown differs from the one their runs give."""
     stale = []
     for experiment, spec in tables(results):
-        out = experiment / spec["output"]
-        if not out.is_file() or out.read_text() != render(experiment, spec):
-            stale.append(str(out.relative_to(results.parent)))
+        out, name = _place(experiment, spec["output"])
+        text = out.read_text() if out.is_file() else ""
+        try:
+            fresh = _with_table(text, name, render(experiment, spec))
+        except ValueError:
+            fresh = None
+        if fresh != text:
+            stale.append(str(out.relative_to(results.parent)) + (f"#{name}" if name else ""))
     return stale
 
 
 def write(results: Path = RESULTS) -> None:
     for experiment, spec in tables(results):
-        (experiment / spec["output"]).write_text(render(experiment, spec))
+        out, name = _place(experiment, spec["output"])
+        text = out.read_text() if out.is_file() else ""
+        out.write_text(_with_table(text, name, render(experiment, spec)))
 
 
 def add(experiment: Path, run_dirs: list[str]) -> None:

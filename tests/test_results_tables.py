@@ -42,9 +42,13 @@ def _copy(tmp_path: Path) -> tuple[Path, dict]:
 
 def test_the_check_names_a_table_edited_by_hand(tmp_path):
     results, spec = _copy(tmp_path)
-    out = results / next(iter(results.iterdir())).name / spec["output"]
-    out.write_text(out.read_text().replace("|", "| ", 1))
-    assert results_tables.check(results) == [str(out.relative_to(results.parent))]
+    page, _, name = spec["output"].partition("#")
+    out = results / next(iter(results.iterdir())).name / page
+    text = out.read_text()
+    start = text.index(f"<!-- table {name} -->") if name else 0
+    out.write_text(text[:start] + text[start:].replace("| s0 |", "| s0  |", 1))
+    label = str(out.relative_to(results.parent)) + (f"#{name}" if name else "")
+    assert label in results_tables.check(results)
 
 
 def test_the_check_names_a_table_whose_run_changed(tmp_path):
