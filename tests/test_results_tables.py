@@ -46,7 +46,7 @@ def test_the_check_names_a_table_edited_by_hand(tmp_path):
     out = results / next(iter(results.iterdir())).name / page
     text = out.read_text()
     start = text.index(f"<!-- table {name} -->") if name else 0
-    out.write_text(text[:start] + text[start:].replace("| s0 |", "| s0  |", 1))
+    out.write_text(text[:start] + text[start:].replace(" |\n", "  |\n", 1))
     label = str(out.relative_to(results.parent)) + (f"#{name}" if name else "")
     assert label in results_tables.check(results)
 
