@@ -63,3 +63,15 @@ requested_iterations() {
     for e in "${sets[@]}"; do [[ $e == iterations=* ]] && want=${e#iterations=}; done
     echo "$want"
 }
+
+# commit_results RESULTS_DIR RUNS_GLOB: copy every finished run under RUNS_GLOB (its config,
+# summary, metrics) to RESULTS_DIR/runs and make the results pages' tables anew.
+commit_results() {
+    local results=$1 pattern=$2
+    shopt -s nullglob
+    local finished=($pattern/summary.json)
+    shopt -u nullglob
+    [[ ${#finished[@]} -gt 0 ]] || return 0
+    python experiments/results_tables.py --add "$results" "${finished[@]%/summary.json}"
+    python experiments/results_tables.py
+}

@@ -20,9 +20,4 @@ for seed in "${seeds[@]}"; do
     train hopper-trpo "runs/fig9/particles-s$seed" "$seed" "${common[@]}" \
         --set trust_region=wd_particles
 done
-shopt -s nullglob
-finished=(runs/fig9/*-s[0-9]*/summary.json)
-if [[ ${#finished[@]} -gt 0 ]]; then
-    python experiments/results_tables.py --add results/trpo "${finished[@]%/summary.json}"
-    python experiments/results_tables.py
-fi
+commit_results results/trpo "runs/fig9/*-s[0-9]*"

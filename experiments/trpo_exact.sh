@@ -39,9 +39,4 @@ for seed in "${seeds[@]}"; do
         done
     done
 done
-shopt -s nullglob
-finished=(runs/trpo/*-s[0-9]*/summary.json)
-if [[ ${#finished[@]} -gt 0 ]]; then
-    python experiments/results_tables.py --add results/trpo "${finished[@]%/summary.json}"
-    python experiments/results_tables.py
-fi
+commit_results results/trpo "runs/trpo/*-s[0-9]*"
