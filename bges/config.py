@@ -185,6 +185,7 @@ ADDED_SINCE = {
     "wd_whiten": False,
     "beta_target": 0.0,
     "beta_target_on": "kl",
+    "bgpg_fresh": 0,
 }
 
 

@@ -140,18 +140,48 @@ def test_the_reparameterised_gradient_has_lower_variance_than_the_score_function
 @pytest.mark.parametrize("embedding", ["off_policy", "on_policy"])
 def test_beta_below_zero_keeps_the_policy_close_and_above_zero_pushes_it_away(embedding):
     """One update of the same batch with β = −1, 0, 1: the WD between the old and the new
-    policy's behaviour orders with β, and β < 0 moves the policy least (KL)."""
-    base, env = _learner(f"bgpg_embedding={embedding}", "dual_steps=40")
+    policy's behaviour orders with β, and β < 0 moves the policy least (KL); on-policy
+    without fresh rollouts, so that every β sees the same trajectories."""
+    base, env = _learner(f"bgpg_embedding={embedding}", "dual_steps=40", "bgpg_fresh=0")
     ask = base.ask()
     res = collect_ask(env, ask, 1000)
     out = {}
     for beta in (-1.0, 0.0, 1.0):
-        learner, _ = _learner(f"bgpg_embedding={embedding}", "dual_steps=40", f"beta={beta}")
+        learner, _ = _learner(f"bgpg_embedding={embedding}", "dual_steps=40", "bgpg_fresh=0",
+                              f"beta={beta}")  # fmt: skip
         learner.load_state_dict(base.state_dict())
         learner.rng.bit_generator.state = base.rng.bit_generator.state
         out[beta] = learner.tell(ask, res)
     assert out[-1.0].wd < out[0.0].wd < out[1.0].wd, {b: r.wd for b, r in out.items()}
     assert out[-1.0].kl < 0.5 * out[0.0].kl, {b: r.kl for b, r in out.items()}
+
+
+@pytest.mark.service
+def test_fresh_rollouts_ask_for_the_updated_policy_within_the_iteration():
+    """``bgpg_fresh = 1`` (Alg. 5 step a; the shipped on-policy setting, which the resumed run
+    below takes through the master's loop): the batch's tell returns None and the next ask is
+    the same iteration's, of the policy halfway through the update, with the iteration's
+    normalisation and no eval episodes; the second tell ends the iteration with both
+    rollouts' timesteps, and its update differs from the one reweighting the batch alone."""
+    sets = ["bgpg_embedding=on_policy", "eval_every=1"]
+    learner, env = _learner(*sets, "bgpg_fresh=1")
+    reweighting, _ = _learner(*sets, "bgpg_fresh=0")
+    ask = learner.ask()
+    res = collect_ask(env, ask, 1000)
+    assert ask.eval_seeds.size > 0
+    assert learner.tell(ask, res) is None
+    more = learner.ask()
+    assert more.iteration == ask.iteration == 0 and more.eval_seeds.size == 0
+    assert np.array_equal(more.obs_mean, ask.obs_mean) and np.array_equal(more.obs_std, ask.obs_std)
+    moved = max(float(np.max(np.abs(more.policy[k] - ask.policy[k]))) for k in ask.policy)
+    assert moved > 0  # the policy as the first block left it
+    result = learner.tell(more, collect_ask(env, more, 1000))
+    # both rollouts' steps: the batch (with its eval episodes) and the fresh one
+    assert result.iteration == 1 and result.timesteps == res.timesteps + 256
+    assert result.eval_return is not None and np.isfinite(result.wd)
+    assert learner.ask().iteration == 1
+    other = reweighting.tell(ask, res)
+    assert other.iteration == 1 and other.kl != result.kl
 
 
 def _metrics(run) -> dict:

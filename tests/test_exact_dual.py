@@ -268,3 +268,50 @@ def test_the_on_policy_term_is_smallest_at_the_old_policy_under_a_log_std_shift(
     values = [s_gamma(t) for t in (-0.3, -0.1, 0.0, 0.1, 0.3)]
     assert abs(values[2]) < 1e-4, values
     assert all(v > values[2] for i, v in enumerate(values) if i != 2), values
+
+
+def test_fresh_trajectories_see_a_wider_policy_that_reweighted_ones_do_not():
+    """Alg. 5's μ_θ from fresh trajectories of π_θ (``bgpg_fresh``) against π_old's pieces
+    reweighted: S_γ to ν = π_old's pieces is smallest at θ_old for fresh ones too (a
+    finite-sample floor there, not 0), and grows under a wider policy as under a narrower
+    one; the reweighted estimate, which only sees π_old's samples, misses most of the
+    widening (measured: S_γ at log-std +0.3 is 0.10 reweighted against 0.69 fresh, −0.3 0.18
+    against 0.22), which is what paid the reweighted term for a wider policy."""
+    rng = np.random.default_rng(3)
+    pieces, steps, a, std = 64, 16, 3, 0.5
+
+    def embed(acts):
+        return jnp.asarray(np.concatenate([acts.mean(1), (acts**2).mean(1)], 1) / std,
+                           jnp.float32)  # fmt: skip
+
+    acts = std * rng.standard_normal((pieces, steps, a))
+    x, uniform = embed(acts), jnp.full(pieces, 1.0 / pieces)
+    iters = 4 * _setting(BGPG_SETTINGS, "sinkhorn_iters")
+
+    def wd(p, q, wp, wq):
+        cost = sqeuclidean_cost(p, q)
+        f = sinkhorn_potential(jnp.zeros(p.shape[0]), cost, jnp.log(wp), jnp.log(wq), GAMMA,
+                               iters)  # fmt: skip
+        return float(semi_dual(f, cost, jnp.log(wp), wp, wq, GAMMA))
+
+    def s_gamma(y, wy):
+        return wd(x, y, uniform, wy) - 0.5 * wd(x, x, uniform, uniform) - 0.5 * wd(y, y, wy, wy)
+
+    def fresh(shift):  # five fresh batches of π_θ's pieces
+        new_std = std * np.exp(shift)
+        draws = [embed(new_std * np.random.default_rng(100 + k).standard_normal(acts.shape))
+                 for k in range(5)]  # fmt: skip
+        return float(np.mean([s_gamma(y, uniform) for y in draws]))
+
+    def reweighted(shift):
+        new_std = std * np.exp(shift)
+        log_ratio = (-np.log(new_std / std) * a * steps
+                     - 0.5 * (acts**2).sum((1, 2)) * (1 / new_std**2 - 1 / std**2))  # fmt: skip
+        w = jnp.maximum(jax.nn.softmax(jnp.asarray(log_ratio, jnp.float32)), 1e-30)
+        return s_gamma(x, w)
+
+    shifts = (-0.3, -0.1, 0.1, 0.3)
+    at_old = fresh(0.0)
+    assert all(fresh(t) > at_old for t in shifts), (at_old, [fresh(t) for t in shifts])
+    assert reweighted(0.3) < 0.5 * fresh(0.3), (reweighted(0.3), fresh(0.3))
+    assert reweighted(0.3) < reweighted(-0.3)  # and it pays less for widening than narrowing

@@ -64,13 +64,23 @@ class Master:
         results, stats = self.pool.rollout(ask)
         t1 = time.perf_counter()
         result = self.algorithm.tell(ask, results)
+        update_s = time.perf_counter() - t1
+        first = results
+        while result is None:  # more rollouts within the iteration (BGPG's fresh ones, Alg. 5)
+            more = self.algorithm.ask()
+            results, more_stats = self.pool.rollout(more)
+            stats = stats.merged(more_stats)
+            t = time.perf_counter()
+            result = self.algorithm.tell(more, results)
+            update_s += time.perf_counter() - t
+        results = first
         t2 = time.perf_counter()
         embeddings = results.embeddings_to_save() if self.cfg.save_embeddings else None
         return IterationOutput(
             result=result,
             iteration_s=t2 - t0,
             rollout_s=stats.wall_s,
-            update_s=t2 - t1,
+            update_s=update_s,
             worker_failures=stats.failures,
             bytes_returned=stats.bytes_returned,
             episodes=stats.episodes,

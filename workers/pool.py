@@ -46,6 +46,22 @@ class PoolStats:
     episodes: int = 0  # episodes the tasks finished (training and eval)
     episodes_per_node: dict[str, int] = field(default_factory=dict)
 
+    def merged(self, other: PoolStats) -> PoolStats:
+        """Both dispatches of one iteration together (an ask and the asks that followed it)."""
+        nodes = dict(self.episodes_per_node)
+        for node, n in other.episodes_per_node.items():
+            nodes[node] = nodes.get(node, 0) + n
+        busy = [a + b for a, b in zip(self.busy_s, other.busy_s, strict=False)]
+        longer = self.busy_s if len(self.busy_s) > len(other.busy_s) else other.busy_s
+        return PoolStats(
+            wall_s=self.wall_s + other.wall_s,
+            busy_s=busy + longer[len(busy) :],
+            failures=self.failures + other.failures,
+            bytes_returned=self.bytes_returned + other.bytes_returned,
+            episodes=self.episodes + other.episodes,
+            episodes_per_node=nodes,
+        )
+
 
 def _nbytes(obj: Any) -> int:
     """Bytes of ``obj`` as pickled for transport (protocol 5, as Ray does)."""

@@ -218,6 +218,13 @@ class Config:
         "reparameterised) or `on_policy` (Alg. 5: `embedding` of the batch's trajectories, "
         "importance-weighted)",
     )
+    bgpg_fresh: int = _key(
+        0,
+        "`bgpg` `on_policy`: fresh rollouts of π_θ per iteration (Alg. 5 step a): the "
+        "`dual_steps` policy steps in `bgpg_fresh` + 1 blocks, each block's μ_θ the "
+        "trajectories of the policy it started from (the first block's: the batch), "
+        "importance-weighted within the block; each costs `steps_per_iteration` steps",
+    )
     action_noise: float = _key(
         0.3,
         "`repulsion`: fixed std of the Gaussian noise added to the mean velocity (App. B.4 "

@@ -35,22 +35,28 @@ Embeddings (``bgpg_embedding``):
   ``reward_to_go``, ``actions``, or ``module:function``) of a piece of a stream's chunk
   between episode ends (the batch's trajectories; length ≤ steps per stream, padded as the
   ES embeddings pad). ν = the pieces of this batch (π_{t−1}) and of the previous num_prev − 1
-  batches, μ_θ = this batch's pieces weighted by the self-normalised importance weights
-  w_j ∝ Π_t π_θ(a_t|s_t) / π_{t−1}(a_t|s_t) of piece j: its expectation under π_θ estimated from
-  π_{t−1}'s trajectories. The gradient of the WD term then flows through w only: a
-  score-function (REINFORCE) gradient, with a baseline. Alg. 5 as printed would roll out
-  fresh trajectories of π_θ at every one of the L inner steps; the weights give the same
-  expectation from the iteration's one batch. Embeddings are standardised per iteration by
-  the pooled mean and RMS radius of ν (which holds this batch's pieces once), so σ and γ
-  are in those units. Debiased (the default), the term is 0 at θ_old and grows under a
-  narrower or a wider π_θ (``tests/test_exact_dual.py``); the importance weights still see
-  π_θ only through π_old's trajectories (no fresh rollouts).
+  batches. μ_θ as Alg. 5 prints it, from fresh trajectories of π_θ (step a), with
+  ``bgpg_fresh`` = F ≥ 1 (the default 1): the L inner steps run in F + 1 blocks; the first
+  block's trajectories of π_θ are the batch (θ = θ_old there), and before each later block
+  the workers roll out the policy the last block ended at (``steps_per_iteration`` steps more,
+  from where the streams stand, counted in the timesteps: :meth:`tell` returns None and the
+  next :meth:`ask` is that rollout's). Within a block μ_θ is the block's pieces weighted by
+  their self-normalised importance weights w_j ∝ Π_t π_θ(a_t|s_t) / π_b(a_t|s_t) against the
+  block's policy π_b, so the WD term's gradient flows through w (a score-function gradient,
+  with a baseline); with F = 0 one block reweights the batch alone. Reweighting sees π_θ only
+  on π_old's samples and misses most of a wider policy's behaviour (S_γ under a log-std step
+  of +0.3 is a sixth of its value from fresh trajectories, ``tests/test_exact_dual.py``);
+  fresh trajectories see it, at a finite-sample floor (S_γ > 0 at θ_old, so ``wd`` reads
+  higher). Embeddings are standardised per iteration by the pooled mean and RMS radius of ν
+  (which holds this batch's pieces once), so σ and γ are in those units.
 
 Both embeddings share the duals of :mod:`bges.behavior.jax_dual` between weighted point sets
 (:func:`~bges.behavior.jax_dual.semi_dual`, :func:`~bges.behavior.jax_dual.weighted_dual`).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass, replace
 
 import jax
 import jax.numpy as jnp
@@ -66,8 +72,9 @@ from bges.behavior.jax_dual import (
     wd_features,
     weighted_dual,
 )
+from bges.common.records import IterationResult
 from bges.common.schedules import make_beta_schedule
-from bges.pg.learner import PGLearner, log_prob, mlp
+from bges.pg.learner import PGLearner, log_prob, mlp, to_jax, to_numpy
 from bges.pg.settings import BGPG_EMBEDDINGS
 from bges.pg.streams import PGAsk, PGResults
 
@@ -109,6 +116,39 @@ def _padded(z: np.ndarray, multiple: int = 32) -> tuple[jnp.ndarray, jnp.ndarray
     return jnp.asarray(out, jnp.float32), jnp.asarray(mask)
 
 
+@dataclass(frozen=True)
+class _Reference:
+    """ν of the on-policy term, standardised: this batch's pieces and the previous batches'
+    (``x`` (rows, k) padded, ``x_mask``), by the pooled mean ``center`` (k,) and RMS radius
+    ``scale`` of those pieces."""
+
+    x: jnp.ndarray
+    x_mask: jnp.ndarray
+    center: np.ndarray
+    scale: float
+
+    def embedded(self, z: np.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+        """Pieces ``z`` (M, k) in ν's units, padded, and their mask."""
+        return _padded((z - self.center) / self.scale)
+
+
+@dataclass
+class _FreshIteration:
+    """An on-policy iteration with fresh rollouts in flight (``bgpg_fresh``): the batch's
+    ask, results and update batch, θ_old, where the update stands and what remains."""
+
+    ask: PGAsk
+    res: PGResults
+    batch: dict
+    old: dict
+    params: dict
+    ref: _Reference
+    beta: float
+    blocks: list[int]  # policy steps of the blocks still to run
+    timesteps: int
+    wd: float = float("nan")
+
+
 class BGPG(PGLearner):
     """The learner of ``algo = "bgpg"``; ``cfg`` is a validated Config."""
 
@@ -129,6 +169,7 @@ class BGPG(PGLearner):
         # the reference set besides π_{t−1}: previous policies (off-policy) or previous
         # batches' trajectory embeddings (on-policy), newest first
         self.previous: list = []
+        self._fresh: _FreshIteration | None = None  # an iteration waiting for fresh rollouts
         self._dual_opt = optax.adam(cfg.dual_lr)
         self.schedule = make_beta_schedule(cfg)  # `constant` or `linear` (β → 0)
         self._compile_bgpg()
@@ -142,6 +183,78 @@ class BGPG(PGLearner):
             batch = {**batch, "piece": jnp.asarray(ids)}
         return batch, targets
 
+    def _reference(self) -> _Reference:
+        refs = [self._pieces, *self.previous]
+        pooled = np.concatenate(refs)  # μ ∪ ν: this batch's pieces once
+        center = pooled.mean(0)
+        scale = float(np.sqrt(np.mean(np.sum((pooled - center) ** 2, axis=1)))) or 1.0
+        x, x_mask = _padded((pooled - center) / scale)
+        return _Reference(x, x_mask, center, scale)
+
+    # -- fresh rollouts of π_θ within the iteration (Alg. 5 step a) ------------------------
+    def ask(self) -> PGAsk:
+        """The iteration's ask; while fresh rollouts are due, one of π_θ as the update left
+        it, from where the streams stand, with the iteration's observation normalisation and
+        no eval episodes."""
+        fresh = self._fresh
+        if fresh is None:
+            return super().ask()
+        more = self.member_ask(to_numpy(fresh.params), self.streams, self.cfg.seed,
+                               evaluate=False)  # fmt: skip
+        return replace(more, obs_mean=fresh.ask.obs_mean, obs_std=fresh.ask.obs_std)
+
+    def tell(self, ask: PGAsk, res: PGResults) -> IterationResult | None:
+        if not (self.on_policy and self.cfg.bgpg_fresh):
+            return super().tell(ask, res)
+        self.check_iteration(ask)
+        fresh = self._fresh
+        if fresh is None:  # the batch of π_{t−1}: the first block's trajectories of π_θ
+            batch, _ = self.batch(ask, res)
+            old = to_jax(self.policy)
+            blocks = [len(b) for b in np.array_split(np.arange(self.cfg.dual_steps),
+                                                     self.cfg.bgpg_fresh + 1)]  # fmt: skip
+            fresh = self._fresh = _FreshIteration(
+                ask, res, batch, old, old, self._reference(),
+                self.schedule.step(self.iteration, None), blocks, res.timesteps,
+            )  # fmt: skip
+            pieces, embs = batch, self._pieces
+        else:  # fresh trajectories of the policy the last block ended at
+            fresh.timesteps += res.timesteps
+            pieces, embs = self._fresh_pieces(ask, res, fresh.params)
+        y, y_mask = fresh.ref.embedded(embs)
+        duals = jnp.zeros((2, self.cfg.num_features), jnp.float32)
+        update = self._on_policy_update(fresh.blocks.pop(0))
+        fresh.params, self.pi_state, _, wd = update(
+            fresh.params, self.pi_state, duals, fresh.batch, pieces, jnp.float32(fresh.beta),
+            fresh.ref.x, y, fresh.ref.x_mask, y_mask,
+        )  # fmt: skip
+        fresh.wd = float(wd)
+        if fresh.blocks:
+            self.streams = self.absorb(res)
+            return None
+        self._fresh = None
+        self.previous = [self._pieces, *self.previous][: self.cfg.num_prev - 1]
+        info = {"wd": fresh.wd, "beta": fresh.beta}
+        return self.finish(fresh.res, fresh.batch, fresh.old, fresh.params, info,
+                           fresh.timesteps, latest=res)  # fmt: skip
+
+    def _fresh_pieces(self, ask: PGAsk, res: PGResults, params: dict) -> tuple[dict, np.ndarray]:
+        """The fresh rollouts' steps as :meth:`piece_weights` reads them (observations
+        normalised as the iteration's, the log-probabilities of ``params`` that rolled them
+        out) and their pieces' embeddings (M, k)."""
+        obs = np.concatenate([c.obs for c in res.chunks])
+        obs = (obs - ask.obs_mean) / ask.obs_std
+        if ask.obs_clip is not None:
+            obs = np.clip(obs, -ask.obs_clip, ask.obs_clip)
+        embs, ids = segments(res, self.piece_horizon, self.embedding)
+        pieces = {
+            "obs": jnp.asarray(obs, jnp.float32),
+            "act": jnp.asarray(np.concatenate([c.actions for c in res.chunks]), jnp.float32),
+            "piece": jnp.asarray(ids),
+        }
+        pieces["logp_old"], _ = self._old_policy(params, pieces["obs"], pieces["act"])
+        return pieces, embs
+
     # -- the update ------------------------------------------------------------------------
     def _compile_bgpg(self) -> None:
         cfg = self.cfg
@@ -151,8 +264,8 @@ class BGPG(PGLearner):
 
         exp_form = cfg.wd_dual == "exp"
 
-        def alternate(params, opt_state, duals, batch, beta, problem):
-            """L alternating steps: the test functions up on the dual, then θ on −F.
+        def alternate(params, opt_state, duals, batch, beta, problem, steps=steps):
+            """``steps`` (L) alternating steps: the test functions up on the dual, then θ on −F.
 
             ``problem(θ) → (x, y, wx, wy)`` is the two weighted point sets at θ. With the exp
             form the duals are B.1's feature coefficients (p1, p2), ``ao_steps`` Adam steps
@@ -249,25 +362,33 @@ class BGPG(PGLearner):
                 lambda t: off_policy_problem(t, obs_k, eps, refs),
             )  # fmt: skip
 
-        def piece_weights(theta, batch, y_mask):
-            """Self-normalised importance weights of the batch's pieces under π_θ (M,);
-            padding pieces (``y_mask`` False) get weight 0."""
-            log_ratio = log_prob(theta, batch["obs"], batch["act"]) - batch["logp_old"]
-            per_piece = jax.ops.segment_sum(log_ratio, batch["piece"], num_segments=y_mask.shape[0])
+        def piece_weights(theta, pieces, y_mask):
+            """Self-normalised importance weights of the pieces under π_θ (M,) against the
+            policy that rolled them out (``pieces``: ``obs``, ``act``, its ``logp_old``,
+            ``piece`` id of every step); padding pieces (``y_mask`` False) get weight 0."""
+            log_ratio = log_prob(theta, pieces["obs"], pieces["act"]) - pieces["logp_old"]
+            per_piece = jax.ops.segment_sum(log_ratio, pieces["piece"],
+                                            num_segments=y_mask.shape[0])  # fmt: skip
             return jax.nn.softmax(jnp.where(y_mask, per_piece, -jnp.inf))
 
-        def on_policy_update(params, opt_state, duals, batch, beta, x, y, x_mask, y_mask):
-            wx = x_mask / jnp.sum(x_mask)
-            tiny = 1e-30  # padding rows: weight ≈ 0 but a finite log for the Sinkhorn steps
+        def on_policy_update(n_steps):
+            """The update of ``n_steps`` policy steps: the surrogate on ``batch``, μ_θ the
+            ``pieces`` (embedded as ``y``) reweighted to π_θ."""
 
-            def problem(theta):
-                wy = piece_weights(theta, batch, y_mask)
-                return x, y, jnp.maximum(wx, tiny), jnp.maximum(wy, tiny)
+            def update(params, opt_state, duals, batch, pieces, beta, x, y, x_mask, y_mask):
+                wx = x_mask / jnp.sum(x_mask)
+                tiny = 1e-30  # padding rows: weight ≈ 0 but a finite log for the Sinkhorn steps
 
-            return alternate(params, opt_state, duals, batch, beta, problem)
+                def problem(theta):
+                    wy = piece_weights(theta, pieces, y_mask)
+                    return x, y, jnp.maximum(wx, tiny), jnp.maximum(wy, tiny)
+
+                return alternate(params, opt_state, duals, batch, beta, problem, n_steps)
+
+            return self._jit(f"on_policy_update_{n_steps}", update)
 
         self._off_policy_update = self._jit("off_policy_update", off_policy_update)
-        self._on_policy_update = self._jit("on_policy_update", on_policy_update)
+        self._on_policy_update = on_policy_update
         self.off_policy_wd, self.piece_weights = off_policy_wd, piece_weights
 
     def update_policy(self, old: dict, batch: dict) -> tuple[dict, dict]:
@@ -277,14 +398,10 @@ class BGPG(PGLearner):
         beta_t = self.schedule.step(self.iteration, None)
         beta = jnp.float32(beta_t)
         if self.on_policy:
-            refs = [self._pieces, *self.previous]
-            pooled = np.concatenate(refs)  # μ ∪ ν: this batch's pieces once
-            center = pooled.mean(0)
-            scale = np.sqrt(np.mean(np.sum((pooled - center) ** 2, axis=1))) or 1.0
-            x, x_mask = _padded((np.concatenate(refs) - center) / scale)
-            y, y_mask = _padded((self._pieces - center) / scale)
-            params, self.pi_state, _, wd = self._on_policy_update(
-                old, self.pi_state, duals, batch, beta, x, y, x_mask, y_mask
+            ref = self._reference()
+            y, y_mask = ref.embedded(self._pieces)
+            params, self.pi_state, _, wd = self._on_policy_update(cfg.dual_steps)(
+                old, self.pi_state, duals, batch, batch, beta, ref.x, y, ref.x_mask, y_mask
             )
             self.previous = [self._pieces, *self.previous][: cfg.num_prev - 1]
         else:

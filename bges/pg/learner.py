@@ -191,13 +191,20 @@ class StreamLearner:
     def normalization(self) -> tuple[np.ndarray, np.ndarray]:
         return self.obs_stat.normalization(self.cfg.obs_norm)
 
-    def member_ask(self, policy: dict, streams: list[StreamState | None], run_seed: int) -> PGAsk:
+    def member_ask(
+        self,
+        policy: dict,
+        streams: list[StreamState | None],
+        run_seed: int,
+        evaluate: bool = True,
+    ) -> PGAsk:
         """One policy's part of this iteration's ask: the chunks' noise seeds and the eval
-        seeds (eval episodes every ``eval_every`` iterations and at the last) from ``rng``."""
+        seeds (eval episodes every ``eval_every`` iterations and at the last, unless not
+        ``evaluate``) from ``rng``."""
         cfg = self.cfg
         seeds = self.rng.integers(0, 2**31 - 1, size=cfg.num_streams + cfg.eval_episodes)
         n = self.iteration + 1
-        evaluate = n % cfg.eval_every == 0 or n == cfg.iterations
+        evaluate = evaluate and (n % cfg.eval_every == 0 or n == cfg.iterations)
         mean, std = self.normalization()
         return PGAsk(
             iteration=self.iteration,
@@ -352,11 +359,29 @@ class PGLearner(StreamLearner):
         self.value = to_numpy(vparams)
         return float(self._vf_loss(vparams, obs, targets))
 
-    def tell(self, ask: PGAsk, res: PGResults) -> IterationResult:
+    def tell(self, ask: PGAsk, res: PGResults) -> IterationResult | None:
+        """The iteration's update from ``ask``'s rollouts. A learner that needs more rollouts
+        within the iteration (BGPG with ``bgpg_fresh``) returns None; its next :meth:`ask` is
+        then for those, and the iteration ends at the tell that returns a result."""
         self.check_iteration(ask)
         batch, _ = self.batch(ask, res)
         old = to_jax(self.policy)
         new, info = self.update_policy(old, batch)
+        return self.finish(res, batch, old, new, info, res.timesteps)
+
+    def finish(
+        self,
+        res: PGResults,
+        batch: dict,
+        old: dict,
+        new: dict,
+        info: dict,
+        steps: int,
+        latest: PGResults | None = None,
+    ) -> IterationResult:
+        """The iteration's end: θ ← ``new``, the value fit on ``batch``, the streams where
+        ``latest`` (default ``res``) left them, ``steps`` more timesteps, and the record
+        (returns of ``res``)."""
         stats = {
             "kl": float(self._mean_kl(new, old["log_std"], batch)),
             "policy_loss": -float(self._surrogate(new, batch)),
@@ -366,12 +391,11 @@ class PGLearner(StreamLearner):
         value_loss = info.pop("value_loss", None)
         if value_loss is None:
             value_loss = self.fit_value(batch)
-        self.streams = self.absorb(res)
-        steps = res.timesteps
+        self.streams = self.absorb(res if latest is None else latest)
         self.count(steps)
         episodes = res.episode_returns
         return IterationResult(
-            iteration=ask.iteration + 1,
+            iteration=self.iteration,
             timesteps_total=self.timesteps_total,
             timesteps=steps,
             eval_return=float(np.mean(res.eval_returns)) if res.eval_returns.size else None,

@@ -162,6 +162,12 @@ def check_bgpg(cfg: Config) -> None:
         cfg.bgpg_embedding in BGPG_EMBEDDINGS,
         f"bgpg_embedding must be one of {BGPG_EMBEDDINGS}, got {cfg.bgpg_embedding!r}",
     )
+    _check(cfg.bgpg_fresh >= 0, f"bgpg_fresh must be >= 0, got {cfg.bgpg_fresh}")
+    _check(
+        cfg.bgpg_fresh < cfg.dual_steps,
+        f"bgpg_fresh ({cfg.bgpg_fresh}) must be below dual_steps ({cfg.dual_steps}): "
+        "every block needs a policy step",
+    )
     if cfg.bgpg_embedding == "on_policy":
         from bges.behavior.embeddings import fields_used, get_embedding
 
@@ -307,6 +313,7 @@ BGPG_SETTINGS = AlgorithmSettings(
         "embedding",
         "num_prev",
         "bgpg_embedding",
+        "bgpg_fresh",
         "wd_dual",
         "wd_debias",
         "wd_whiten",
@@ -328,6 +335,8 @@ BGPG_SETTINGS = AlgorithmSettings(
         "wd_dual": "log_partition",
         "wd_debias": True,
         "wd_whiten": True,
+        # Alg. 5 as printed: μ_θ from fresh trajectories of π_θ (once per iteration, halfway)
+        "bgpg_fresh": 1,
     },
     check=check_bgpg,
 )
