@@ -3,6 +3,10 @@
 - ``parallel_efficiency``: env steps/s of whole BGES iterations with W workers divided by
   W × the steps/s of a bare single-process loop of the same policy and env (plain
   ``env.step(policy.act(obs))``, no recording), both measured in this run.
+- ``raw_efficiency``: the same steps/s against W × MuJoCo's own rate, the loop
+  ``data.ctrl[:] = policy.act(obs); mujoco.mj_step(model, data, frame_skip)`` with the env's
+  observation and nothing else (no reward, no termination, no gymnasium): the limit a
+  rollout of a gymnasium MuJoCo env can approach (``None`` for other envs).
 - ``master_overhead_frac``: share of iteration wall time in which the workers were not
   rolling out: 1 − (mean worker busy time) / (iteration wall time). It includes the
   master's test-function update and gradient step, dispatch latency and the tail of the
@@ -47,6 +51,35 @@ def bare_steps_per_s(cfg: Config, seconds: float = 2.0) -> float:
     return steps / elapsed
 
 
+def raw_mujoco_steps_per_s(cfg: Config, seconds: float = 2.0) -> float | None:
+    """Steps/s of MuJoCo itself under the run's policy (random small θ): per step the env's
+    observation, the policy, ``frame_skip`` ``mj_step``s; episodes of ``horizon`` steps from
+    the env's reset. None when the env is not a gymnasium ``MujocoEnv``."""
+    import mujoco
+    from gymnasium.envs.mujoco import MujocoEnv
+
+    env = run_env(cfg)
+    inner = env.unwrapped
+    if not isinstance(inner, MujocoEnv):
+        env.close()
+        return None
+    policy = build_policy(cfg)
+    policy.set_params(0.1 * np.random.default_rng(0).standard_normal(policy.num_params))
+    model, data, skip = inner.model, inner.data, inner.frame_skip
+    steps, episode = 0, 0
+    start = time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        env.reset(seed=episode)
+        for _ in range(cfg.horizon):
+            data.ctrl[:] = policy.act(inner._get_obs())
+            mujoco.mj_step(model, data, nstep=skip)
+        steps += cfg.horizon
+        episode += 1
+    elapsed = time.perf_counter() - start
+    env.close()
+    return steps / elapsed
+
+
 # The setting the published figures were measured at (README, Performance): Swimmer-v5,
 # 80 perturbations, horizon 1000, 2 workers, reward-to-go embedding, 100 dual steps.
 # ``bges-bench --set`` overrides apply on top.
@@ -64,7 +97,7 @@ def bench_service(cfg: Config, iterations: int = 4) -> dict:
     cfg = dataclasses.replace(
         cfg, iterations=iterations + 1, num_workers=cfg.worker_count(), save_embeddings=True
     )
-    bare = [bare_steps_per_s(cfg)]
+    bare, raw = [bare_steps_per_s(cfg)], [raw_mujoco_steps_per_s(cfg)]
     started = connect(None, cfg)
     master = Master.remote(cfg)
     try:
@@ -78,6 +111,8 @@ def bench_service(cfg: Config, iterations: int = 4) -> dict:
         if started:
             ray.shutdown()
     bare.append(bare_steps_per_s(cfg))
+    raw.append(raw_mujoco_steps_per_s(cfg))
+    raw_sps = None if raw[0] is None else float(np.mean(raw))
     steps = sum(o.result.timesteps for o in outs)
     it_s = np.array([o.iteration_s for o in outs])
     busy = np.array([np.mean(o.busy_s) for o in outs])
@@ -97,6 +132,10 @@ def bench_service(cfg: Config, iterations: int = 4) -> dict:
         "bare_steps_per_s_before_after": [float(b) for b in bare],
         "bges_steps_per_s": sps,
         "parallel_efficiency": sps / (cfg.num_workers * bare_sps),
+        "raw_steps_per_s": raw_sps,
+        "raw_steps_per_s_before_after": raw if raw_sps is not None else None,
+        "raw_efficiency": None if raw_sps is None else sps / (cfg.num_workers * raw_sps),
+        "raw_efficiency_target": 0.85,
         "iteration_s_mean": float(it_s.mean()),
         "master_overhead_frac": float(np.mean(1.0 - busy / it_s)),
         "update_frac": float(np.mean(update / it_s)),

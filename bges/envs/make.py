@@ -7,11 +7,12 @@ from __future__ import annotations
 
 import logging
 import os
+from collections.abc import Callable
 
 import gymnasium as gym
 import numpy as np
 
-__all__ = ["env_spaces", "headless", "log_mujoco_warnings", "make_env", "run_env"]
+__all__ = ["env_spaces", "headless", "lean_step", "log_mujoco_warnings", "make_env", "run_env"]
 
 
 def make_env(env_id: str, horizon: int, env_kwargs: dict | None = None) -> gym.Env:
@@ -38,6 +39,33 @@ def make_env(env_id: str, horizon: int, env_kwargs: dict | None = None) -> gym.E
     if isinstance(env.observation_space, gym.spaces.Dict):
         env = gym.wrappers.FlattenObservation(env)
     return env
+
+
+#: the wrappers of ``gymnasium.make`` whose work a rollout loop that resets first and stops
+#: at the horizon does itself: TimeLimit (truncation at ``max_episode_steps`` = the horizon),
+#: OrderEnforcing (reset before step), PassiveEnvChecker (checks of the first calls only)
+MAKE_WRAPPERS = frozenset({"TimeLimit", "OrderEnforcing", "PassiveEnvChecker"})
+
+
+def lean_step(env: gym.Env) -> tuple[Callable, bool]:
+    """The step function for a loop that resets ``env`` first and stops at its horizon,
+    and whether that step copies the action it is given (so the loop may pass one reused
+    buffer).
+
+    The unwrapped env's ``step`` when every wrapper around it is one of
+    :data:`MAKE_WRAPPERS` (the same transitions, rewards and observations, bit for bit,
+    without three Python calls a step), else ``env.step``. Only gymnasium's ``MujocoEnv``
+    (which writes the action into ``data.ctrl`` and reads it within the step) is known to
+    copy the action.
+    """
+    from gymnasium.envs.mujoco import MujocoEnv
+
+    inner, lean = env, True
+    while isinstance(inner, gym.Wrapper):
+        lean = lean and type(inner).__name__ in MAKE_WRAPPERS
+        inner = inner.env
+    step = inner.step if lean else env.step
+    return step, lean and isinstance(inner, MujocoEnv)
 
 
 def headless(env_id: str) -> None:

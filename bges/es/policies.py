@@ -50,6 +50,14 @@ class LinearPolicy:
         """``obs`` normalised, shape ``(obs_dim,)`` → action ``(act_dim,)`` within bounds."""
         return np.minimum(np.maximum(self._w @ obs + self._b, self.low), self.high)
 
+    def act_into(self, obs: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """:meth:`act` written into ``out`` (act_dim,) float64, bit for bit, allocating
+        nothing; returns ``out``."""
+        np.matmul(self._w, obs, out=out)
+        np.add(out, self._b, out=out)
+        np.maximum(out, self.low, out=out)
+        return np.minimum(out, self.high, out=out)
+
 
 class MLPPolicy:
     """tanh MLP: hidden layers with tanh, a linear output clipped to the action bounds.
@@ -72,6 +80,7 @@ class MLPPolicy:
         self.shapes = list(zip(sizes[1:], sizes[:-1], strict=True))
         self.num_params = sum(o * i + o for o, i in self.shapes)
         self._layers: list[tuple[np.ndarray, np.ndarray]] = []
+        self._hidden: list[np.ndarray] = []  # act_into's hidden activations
         self.set_params(np.zeros(self.num_params))
 
     def initial_params(self, rng: np.random.Generator) -> np.ndarray:
@@ -97,6 +106,22 @@ class MLPPolicy:
             h = np.tanh(w @ h + b)
         w, b = self._layers[-1]
         return np.minimum(np.maximum(w @ h + b, self.low), self.high)
+
+    def act_into(self, obs: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """:meth:`act` written into ``out`` (act_dim,) float64, bit for bit, through hidden
+        buffers made once; returns ``out``."""
+        if len(self._hidden) != len(self._layers) - 1:
+            self._hidden = [np.empty(o) for o, _ in self.shapes[:-1]]
+        h = obs
+        for (w, b), buf in zip(self._layers[:-1], self._hidden, strict=True):
+            np.matmul(w, h, out=buf)
+            np.add(buf, b, out=buf)
+            h = np.tanh(buf, out=buf)
+        w, b = self._layers[-1]
+        np.matmul(w, h, out=out)
+        np.add(out, b, out=out)
+        np.maximum(out, self.low, out=out)
+        return np.minimum(out, self.high, out=out)
 
 
 def make_policy(

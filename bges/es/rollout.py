@@ -23,6 +23,7 @@ from bges.common.tasks import EVAL, TaskResult, WorkerKit, run_in_process
 from bges.envs.make import (  # noqa: F401  (documented here too)
     env_spaces,
     headless,
+    lean_step,
     log_mujoco_warnings,
     make_env,
     run_env,
@@ -67,6 +68,7 @@ def rollout(
     """One episode of at most ``horizon`` steps of the deterministic policy θ."""
     policy.set_params(theta)
     obs, _ = env.reset(seed=int(seed))
+    step, copies_action = lean_step(env)
     uses = fields_used(embedding)
     record_actions, record_positions = "actions" in uses, "positions" in uses
     observations = np.empty((horizon + 1, policy.obs_dim))  # always: observation statistics
@@ -78,10 +80,13 @@ def rollout(
     observations[0] = obs
     positions[0] = qpos[:2]
     inv_std = 1.0 / obs_std
+    z, buffer = np.empty(policy.obs_dim), np.empty(policy.act_dim)
     t, finite = 0, True
     while t < horizon:
-        action = policy.act((obs - obs_mean) * inv_std)
-        obs, reward, terminated, truncated, _ = env.step(action)
+        np.subtract(obs, obs_mean, out=z)
+        np.multiply(z, inv_std, out=z)
+        action = policy.act_into(z, buffer if copies_action else np.empty(policy.act_dim))
+        obs, reward, terminated, truncated, _ = step(action)
         rewards[t] = reward
         if record_actions:
             actions[t] = action
