@@ -227,7 +227,10 @@ BENCHMARKS = {
     "--set changes it): steps/s against the bare loop and the learner's share",
     "wd-trust": "seconds per policy step of the WD trust region by alternating optimisation "
     "(T = 1, 5, 10) and by particles (Fig. 9), on one core",
-    "all": "all of them",
+    "scale": "the service by simulation (bges/Sleep-v0: steps that sleep) at 2–64 workers: "
+    "ES at 80–10 000 perturbations, TRPO at 1 024–65 536 steps, iteration time against the "
+    "ideal, the master's share, dispatch, bytes, memory (minutes; not in `all`)",
+    "all": "all of them but scale",
 }
 
 
@@ -283,6 +286,10 @@ def bench_main(argv: list[str] | None = None) -> int:
         from workers.bench import bench_pg
 
         out["pg"] = bench_pg(pg_cfg, args.iterations)
+    if args.what == "scale":
+        from workers.bench_scale import bench_scale
+
+        out["scale"] = bench_scale(iterations=args.iterations)
     print(json.dumps(out, indent=1))
     return 0
 

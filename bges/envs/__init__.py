@@ -6,6 +6,8 @@
   reach (15, 0) past a similar trap; horizon 400.
 * ``bges/Multigoal-v0`` (:class:`bges.envs.multigoal.MultigoalEnv`): a point on the plane
   with two goals at (±5, 0), the repulsion / attraction task of Alg. 8; horizon 30.
+* ``bges/Sleep-v0`` (:class:`bges.envs.sleep.SleepEnv`): not a task — a synthetic env whose
+  step costs a fixed wall time without holding a core, for ``bges-bench scale``; horizon 1000.
 
 The first two reward ``-||goal - xy||`` every step, so pushing straight at the goal ends in the
 trap's back wall: a local maximum that plain ES stays in (Pacchiano et al. 2020, App. B).
@@ -28,11 +30,14 @@ POINT_HORIZON = 50
 QUADRUPED_HORIZON = 400
 MULTIGOAL_ID = "bges/Multigoal-v0"
 MULTIGOAL_HORIZON = 30
+SLEEP_ID = "bges/Sleep-v0"
+SLEEP_HORIZON = 1000
 
 _SPECS = (
     (POINT_ID, "bges.envs.point:PointEnv", POINT_HORIZON),
     (QUADRUPED_ID, "bges.envs.quadruped:QuadrupedEnv", QUADRUPED_HORIZON),
     (MULTIGOAL_ID, "bges.envs.multigoal:MultigoalEnv", MULTIGOAL_HORIZON),
+    (SLEEP_ID, "bges.envs.sleep:SleepEnv", SLEEP_HORIZON),
 )
 
 
@@ -74,6 +79,8 @@ __all__ = [
     "POINT_ID",
     "QUADRUPED_HORIZON",
     "QUADRUPED_ID",
+    "SLEEP_HORIZON",
+    "SLEEP_ID",
     "asset_path",
     "register_envs",
 ]

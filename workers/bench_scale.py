@@ -1,0 +1,169 @@
+"""``bges-bench scale``: the service at scale, by simulation on a few cores.
+
+The real driver-side master, pool and worker actors on a local Ray, over ``bges/Sleep-v0``
+(:mod:`bges.envs.sleep`): its step sleeps, so a worker holds no core while it "rolls out",
+and 64 worker actors (each reserving ``cores / W`` CPUs) fit on 2 cores. The simulated
+episode costs ``episode_s = W · worker_ms`` ms of wall time, so that the workers together
+ask the same small share of the cores at every W and the ideal iteration — the simulated
+rollout time ÷ W — is the same for every W at one batch size.
+
+Per setting it reports the iteration's wall time against two ideals: ``ideal_s``, the
+nominal rollout time ÷ W (episodes × episode_s ÷ W, or steps × step_s ÷ W), and
+``busy_ideal_s``, the workers' measured busy time ÷ W (which counts what a sleep overshoots
+and the workers' own Python); ``efficiency`` = ideal_s / iteration_s. Beside them: the
+master's update (``update_s``, its share ``update_frac``), the dispatch
+(``dispatch_s`` = rollout wall − busy_ideal_s), the bytes the tasks returned, and the
+resident memory of the driver and of the master actor.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import time
+
+import numpy as np
+import ray
+
+from bges.config import Config, build_config
+from workers.driver import LOOPBACK_NODE_IP
+from workers.master import Master
+
+ES_WORKERS = (2, 8, 32, 64)
+ES_PERTURBATIONS = (80, 1000, 10000)
+PG_WORKERS = (2, 8, 32, 64)
+PG_STEPS = (1024, 16384, 65536)
+HORIZON_ES = 10  # steps of a simulated ES episode; `states` of 100-d observations: Φ ∈ ℝ¹⁰⁰⁰
+OBS_DIM_ES = 100
+
+
+def rss_mb(pid: int | None = None) -> float:
+    """Resident set size of process ``pid`` (default: this one) in MB, from /proc."""
+    with open(f"/proc/{pid or os.getpid()}/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def _sleep_kwargs(step_s: float) -> str:
+    every = max(1, math.ceil(1e-3 / step_s))  # one sleep of ≥ 1 ms at a time
+    return f"env_kwargs={{obs_dim = {OBS_DIM_ES}, step_s = {step_s!r}, sleep_every = {every}}}"
+
+
+def es_config(workers: int, perturbations: int, worker_ms: float, cores: float) -> Config:
+    """The BGES run of one ES setting: WD-guided (the master's fit included), 1 000-d
+    behavioural embeddings, D = 1 000 features, 100 dual steps (the paper's App. B.2)."""
+    step_s = workers * worker_ms * 1e-3 / HORIZON_ES
+    return build_config(
+        None,
+        [
+            "env=bges/Sleep-v0",
+            _sleep_kwargs(step_s),
+            f"horizon={HORIZON_ES}",
+            "policy=linear",
+            "embedding=states",
+            "num_features=1000",
+            "dual_steps=100",
+            f"num_workers={workers}",
+            f"cpus_per_worker={cores / workers}",
+            f"num_perturbations={perturbations}",
+            "eval_episodes=1",
+        ],
+    )
+
+
+def pg_config(workers: int, steps: int, worker_us: float, cores: float) -> Config:
+    """The KL-TRPO run of one PG setting, ``max(workers, 8)`` streams."""
+    step_s = workers * worker_us * 1e-6
+    streams = max(workers, 8)
+    return build_config(
+        None,
+        [
+            "algo=trpo",
+            "env=bges/Sleep-v0",
+            _sleep_kwargs(step_s),
+            "horizon=1000",
+            "trust_region=kl",
+            f"steps_per_iteration={steps}",
+            f"num_streams={streams}",
+            f"num_workers={workers}",
+            f"cpus_per_worker={cores / workers}",
+            "eval_every=1000000",
+        ],
+    )
+
+
+def _time_master(cfg: Config, iterations: int, nominal_s: float) -> dict:
+    """``iterations`` timed iterations of ``cfg`` (after one warm-up) on the live Ray."""
+    cfg = dataclasses.replace(cfg, iterations=iterations + 1)
+    master = Master.remote(cfg)
+    try:
+        ray.get(master.run_iteration.remote())
+        outs = [ray.get(master.run_iteration.remote()) for _ in range(iterations)]
+        master_mb = rss_mb(ray.get(master.pid.remote()))
+    finally:
+        ray.kill(master)
+    it_s = float(np.median([o.iteration_s for o in outs]))
+    busy = float(np.median([np.sum(o.busy_s) for o in outs])) / cfg.num_workers
+    rollout = float(np.median([o.rollout_s for o in outs]))
+    update = float(np.median([o.update_s for o in outs]))
+    ideal = nominal_s / cfg.num_workers
+    return {
+        "num_workers": cfg.num_workers,
+        "iteration_s": it_s,
+        "ideal_s": ideal,
+        "efficiency": ideal / it_s,
+        "busy_ideal_s": busy,
+        "busy_efficiency": busy / it_s,
+        "update_s": update,
+        "update_frac": update / it_s,
+        "dispatch_s": rollout - busy,
+        "bytes_per_iteration": float(np.median([o.bytes_returned for o in outs])),
+        "driver_rss_mb": rss_mb(),
+        "master_rss_mb": master_mb,
+    }
+
+
+def bench_scale(
+    es_workers=ES_WORKERS,
+    es_perturbations=ES_PERTURBATIONS,
+    pg_workers=PG_WORKERS,
+    pg_steps=PG_STEPS,
+    iterations: int = 2,
+    worker_ms: float = 1.0,
+    worker_us: float = 200.0,
+    cores: float | None = None,
+) -> dict:
+    """Every ES (workers × perturbations) and PG (workers × steps per iteration) setting,
+    each W on a fresh local Ray of ``cores`` CPUs (default: this machine's)."""
+    joined = ray.is_initialized()  # a live session (a test's): its CPUs, kept running
+    if joined:
+        cores = float(ray.cluster_resources().get("CPU", 1.0))
+    cores = float(cores or len(os.sched_getaffinity(0)))
+    out: dict = {"cores": cores, "worker_ms": worker_ms, "worker_us": worker_us, "es": [], "pg": []}
+    for w in sorted(set(es_workers) | set(pg_workers)):
+        if not joined:
+            ray.init(
+                num_cpus=cores,
+                include_dashboard=False,
+                _node_ip_address=LOOPBACK_NODE_IP,
+                log_to_driver=False,
+                configure_logging=False,
+            )
+        try:
+            for p in es_perturbations if w in es_workers else ():
+                cfg = es_config(w, p, worker_ms, cores)
+                episodes = 2 * p + cfg.eval_episodes
+                row = _time_master(cfg, iterations, episodes * w * worker_ms * 1e-3)
+                out["es"].append({"num_perturbations": p, **row})
+            for s in pg_steps if w in pg_workers else ():
+                cfg = pg_config(w, s, worker_us, cores)
+                row = _time_master(cfg, iterations, s * w * worker_us * 1e-6)
+                out["pg"].append({"steps_per_iteration": s, **row})
+        finally:
+            if not joined:
+                ray.shutdown()
+                time.sleep(1.0)
+    return out
