@@ -8,6 +8,7 @@ import pytest
 from bges.algorithms import ES_ALGOS, make_algorithm
 from bges.app.training import embedding_dim, load_expert
 from bges.behavior.embeddings import get_embedding
+from bges.common.tasks import iterate
 from bges.config import PACKAGE_DIR, build_config, shipped_configs
 from bges.envs.make import run_env
 from bges.es.noise import NoiseTable, make_noise
@@ -42,8 +43,7 @@ def test_shipped_policy_gradient_config_runs_two_iterations(name):
     env = run_env(cfg)
     theta0 = learner.theta.copy()
     for it in range(2):
-        ask = learner.ask()
-        info = learner.tell(ask, collect_ask(env, ask, cfg.horizon))
+        info = iterate(learner, lambda ask: collect_ask(env, ask, cfg.horizon))
         assert info.iteration == it + 1 and np.isfinite(info.eval_return)
     assert not np.array_equal(learner.theta, theta0)
 

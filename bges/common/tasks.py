@@ -20,11 +20,14 @@ finished. :func:`run_task` is what a worker runs (on Ray, or in this process:
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, Generic, Protocol, TypeVar
 
-__all__ = ["EVAL", "Ask", "Task", "TaskResult", "Work", "WorkerKit", "run_in_process", "run_task"]
+__all__ = [
+    "EVAL", "Ask", "Task", "TaskResult", "Work", "WorkerKit", "iterate", "run_in_process",
+    "run_task",
+]  # fmt: skip
 
 EVAL = -1  # the id of the (first member's) eval task
 
@@ -92,3 +95,15 @@ def run_in_process(ask: Ask, kit: WorkerKit) -> Any:
     """A whole iteration's tasks, one after another in this process, assembled (the no-Ray
     path of ask/tell; the same tasks and assembly as the service's)."""
     return ask.assemble({t.id: run_task(ask, t, kit) for t in ask.tasks(1)})
+
+
+def iterate(algorithm: Any, collect: Callable[[Any], Any]) -> Any:
+    """One whole iteration of an ask/tell ``algorithm`` in this process: ``collect(ask)``
+    rolls out each ask until ``tell`` returns the iteration's record. Most algorithms ask
+    once per iteration; BGPG on-policy with ``bgpg_fresh`` asks again for fresh rollouts of
+    the policy its update reached (Alg. 5), and its earlier tells return None."""
+    while True:
+        ask = algorithm.ask()
+        result = algorithm.tell(ask, collect(ask))
+        if result is not None:
+            return result

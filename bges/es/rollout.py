@@ -81,11 +81,15 @@ def rollout(
     positions[0] = qpos[:2]
     inv_std = 1.0 / obs_std
     z, buffer = np.empty(policy.obs_dim), np.empty(policy.act_dim)
+    act_into = getattr(policy, "act_into", None)  # a policy without it (PG eval) allocates
     t, finite = 0, True
     while t < horizon:
         np.subtract(obs, obs_mean, out=z)
         np.multiply(z, inv_std, out=z)
-        action = policy.act_into(z, buffer if copies_action else np.empty(policy.act_dim))
+        if act_into is None:
+            action = policy.act(z)
+        else:
+            action = act_into(z, buffer if copies_action else np.empty(policy.act_dim))
         obs, reward, terminated, truncated, _ = step(action)
         rewards[t] = reward
         if record_actions:
