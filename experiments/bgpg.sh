@@ -22,7 +22,7 @@ for seed in "${seeds[@]}"; do
             config=$env-bgpg
             case $variant in
                 off) args=() ;;
-                on) args=(--set bgpg_embedding=on_policy) ;;
+                on) args=(--set bgpg_embedding=on_policy --set bgpg_fresh=0) ;;  # as in 0.2
                 ppo) config=$env-ppo args=() ;;
                 off-b*) args=(--set "beta=${variant#off-b}") ;;
             esac

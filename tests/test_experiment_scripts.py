@@ -157,7 +157,7 @@ def test_bgpg_variants_map_to_their_settings(tmp_path, stub_path):
     for env in ("hopper", "halfcheetah", "walker2d"):
         for variant, sets in (
             ("off", ""),
-            ("on", " --set bgpg_embedding=on_policy"),
+            ("on", " --set bgpg_embedding=on_policy --set bgpg_fresh=0"),
             ("ppo", ""),
             ("off-b-10", " --set beta=-10"),
             ("off-b-0.1", " --set beta=-0.1"),
@@ -188,10 +188,26 @@ def test_trpo_exact_variants_map_to_their_settings(tmp_path, stub_path):
     ]
 
 
+def test_bgpg_exact_variants_map_to_their_settings(tmp_path, stub_path):
+    calls = _run_script(tmp_path, stub_path, "bgpg_exact.sh", "off on onrw", "1")
+    sets = {
+        "off": "",
+        "on": " --set bgpg_embedding=on_policy --set iterations=489",
+        "onrw": " --set bgpg_embedding=on_policy --set bgpg_fresh=0",
+    }
+    assert calls == [
+        f"--config {env}-bgpg --set seed=1{sets[v]} --out runs/bgpg/{env}-{v}-s1 --no-progress"
+        for env in ("hopper", "walker2d")
+        for v in sets
+        if v == "off" or env == "hopper"
+    ]
+
+
 @pytest.mark.parametrize(
     "script, known",
     [
         ("bgpg.sh", "off-b-10"),
+        ("bgpg_exact.sh", "onrw"),
         ("trpo_exact.sh", "wdnew"),
         ("imitation.sh", "states"),
         ("multigoal.sh", "repel"),
