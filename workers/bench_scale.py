@@ -91,13 +91,15 @@ def pg_config(workers: int, steps: int, worker_us: float, cores: float) -> Confi
             f"num_workers={workers}",
             f"cpus_per_worker={cores / workers}",
             "eval_every=1000000",
+            "eval_episodes=1",
         ],
     )
 
 
 def _time_master(cfg: Config, iterations: int, nominal_s: float) -> dict:
     """``iterations`` timed iterations of ``cfg`` (after one warm-up) on the live Ray."""
-    cfg = dataclasses.replace(cfg, iterations=iterations + 1)
+    # one iteration more than run: the last one of a PG run would add its eval episodes
+    cfg = dataclasses.replace(cfg, iterations=iterations + 2)
     master = Master.remote(cfg)
     try:
         ray.get(master.run_iteration.remote())
