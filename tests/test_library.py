@@ -29,7 +29,7 @@ def test_import_bges_registers_its_environments():
         "print(sorted(i for i in gymnasium.registry if i.startswith('bges/')))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
-    expected = "['bges/Multigoal-v0', 'bges/Point-v0', 'bges/Quadruped-v0']"
+    expected = "['bges/Multigoal-v0', 'bges/Point-v0', 'bges/Quadruped-v0', 'bges/Sleep-v0']"
     assert out.stdout.strip() == expected, out.stderr
 
 
