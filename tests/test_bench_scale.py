@@ -18,4 +18,5 @@ def test_the_scale_benchmark_times_both_families_on_the_live_session(ray_session
         assert 0 < row["ideal_s"] < row["iteration_s"] and 0 < row["efficiency"] < 1
         assert 0 < row["update_frac"] < 1 and row["bytes_per_iteration"] > 0
         assert row["driver_rss_mb"] > 50 and row["master_rss_mb"] > 50
-    assert out["es"][0]["ideal_s"] == pytest.approx(17 * 2 * 1e-3 / 2)
+    # 8 perturbations and 1 eval episode of 2 · 1 ms each, on 2 workers
+    assert out["es"][0]["ideal_s"] == pytest.approx(9 * 2 * 1e-3 / 2)

@@ -157,7 +157,7 @@ def bench_scale(
         try:
             for p in es_perturbations if w in es_workers else ():
                 cfg = es_config(w, p, worker_ms, cores)
-                episodes = 2 * p + cfg.eval_episodes
+                episodes = p + cfg.eval_episodes  # p perturbations: p/2 antithetic pairs
                 row = _time_master(cfg, iterations, episodes * w * worker_ms * 1e-3)
                 out["es"].append({"num_perturbations": p, **row})
             for s in pg_steps if w in pg_workers else ():
