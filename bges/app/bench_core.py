@@ -8,7 +8,9 @@ the hundreds. Two numbers are reported, each the median over ``repeats`` runs:
 (a) ``iteration_ms``: ``WassersteinRegularizer.update`` (Alg. 1, Alg. 7 step 4) +
     ``scores`` (step 5) + the ES gradient of step 6, ``g = (weights @ eps) / (n · σ)``,
     with a stand-in ``eps`` of shape (80, P = 1000) (the ES module itself lives elsewhere);
-(b) ``estimate_wd_ms``: ``estimate_wd(x, y, gamma=1.0, num_features=1000, steps=100)``.
+(b) ``estimate_wd_ms``: ``estimate_wd(x, y, gamma=1.0, num_features=1000, steps=100)``;
+(c) ``update_1000_ms``: the update alone at 1 000 perturbed policies against 2 000 reference
+    embeddings (the minibatch regime of the dual, n·m > 10⁶; ``bges-bench scale``'s wall).
 
 BLAS is pinned to one thread while timing, with threadpoolctl (``blas_threads`` in the
 result says what was in force).
@@ -36,6 +38,7 @@ DUAL_STEPS = 100
 NUM_PARAMS = 1000
 SIGMA = 0.02
 BETA = 0.5
+LARGE = 1000  # perturbed policies of the large update (against 2 × LARGE references)
 
 
 @contextlib.contextmanager
@@ -111,6 +114,15 @@ def bench_core(repeats: int = 5) -> dict:
             x, y, gamma=1.0, num_features=NUM_FEATURES, steps=DUAL_STEPS
         )
 
+    large_x = _reward_to_go(rng, LARGE, 0.52)
+    large_y = _reward_to_go(rng, 2 * LARGE, 0.50)
+    large = WassersteinRegularizer(
+        EMBED_DIM, gamma=1.0, num_features=NUM_FEATURES, steps=DUAL_STEPS, seed=0
+    )
+
+    def large_update() -> None:
+        out["wd_1000"] = large.update(large_x, large_y)
+
     split: list[tuple[float, float, float]] = []
     with _single_blas_thread() as threads:
         iteration()  # warm-up: feature map construction, caches
@@ -119,6 +131,8 @@ def bench_core(repeats: int = 5) -> dict:
             parts()
         estimate()
         estimate_ms = _median_ms(estimate, repeats)
+        large_update()
+        large_ms = _median_ms(large_update, max(1, repeats // 2))
     update_ms, scores_ms, grad_ms = (float(v) * 1e3 for v in np.median(np.array(split), axis=0))
     return {
         "iteration_ms": round(iteration_ms, 3),
@@ -126,6 +140,7 @@ def bench_core(repeats: int = 5) -> dict:
         "scores_ms": round(scores_ms, 3),
         "es_gradient_ms": round(grad_ms, 3),
         "estimate_wd_ms": round(estimate_ms, 3),
+        "update_1000_ms": round(large_ms, 3),
         "target_ms": 50.0,
         "repeats": int(repeats),
         "blas_threads": threads,

@@ -126,6 +126,7 @@ _GAMMA_STD_MIN = 1e-12
 _GAMMA_OPT_MIN = 1e-3  # smallest γ_std the ascent itself uses (see ascend)
 _GAMMA_REF = 0.05  # γ_std below which the Adam step shrinks like sqrt(γ_std / γ_REF)
 _CHUNK_ELEMENTS = 1 << 22  # bound on temporaries of chunked computations (elements)
+_COST_CACHE_PAIRS = 10**7  # minibatch mode keeps the whole cost matrix up to this n·m (80 MB)
 _EVAL_PAIRS = 10**8  # the final value uses the full product when n·m ≤ this ...
 _EVAL_BUDGET = 2e9  # ... and n·m·d ≤ this; otherwise a random block of pairs
 _FEATURE_DTYPE = np.float32  # hot loop precision; values are re-evaluated in float64
@@ -322,7 +323,8 @@ class DualProblem:
 
     Attributes: ``zx`` (n, d), ``zy`` (m, d) centred points with RMS radius 1 (cost inputs);
     ``ux``, ``uy`` feature inputs; ``phi_x`` (n, D), ``phi_y`` (m, D) float32 features (or
-    None when too large to keep); ``costs`` (n, m) standardised costs (full mode only);
+    None when too large to keep); ``costs`` (n, m) standardised costs (full mode, and minibatch mode
+    up to n·m = 10⁷: the blocks are read from it);
     ``cost_scale`` a and ``gamma_std`` = γ / a; ``dim`` d and ``max_pairs``.
     """
 
@@ -363,6 +365,10 @@ class DualProblem:
             self.cost_scale = float(np.float64(scale) ** COST_DEGREE[cost] * kappa)  # a
             gamma_std = np.float64(gamma) / (1.0 if relative_gamma else np.float64(self.cost_scale))
         self.gamma_std = float(np.clip(gamma_std, _GAMMA_STD_MIN, 1.0 / _GAMMA_STD_MIN))
+        if c_std is None and n * m <= _COST_CACHE_PAIRS:
+            # minibatch steps and the final value read blocks of one cost matrix, computed
+            # once, instead of recomputing each block (d-dimensional distances dominate)
+            c_std = raw_cost(self.zx, self.zy, cost)
         self.costs = None if c_std is None else c_std / kappa
         self.phi_x = self.phi(self.ux) if keep_features else None
         self.phi_y = self.phi(self.uy) if keep_features else None
@@ -375,6 +381,8 @@ class DualProblem:
         """Features and standardised costs of a block of pairs (minibatch mode)."""
         fx = self.phi_x[rows] if self.phi_x is not None else self.phi(self.ux[rows])
         fy = self.phi_y[cols] if self.phi_y is not None else self.phi(self.uy[cols])
+        if self.costs is not None:
+            return fx, fy, self.costs[np.ix_(rows, cols)]
         return fx, fy, raw_cost(self.zx[rows], self.zy[cols], self.cost) / self.kappa
 
 
@@ -495,8 +503,10 @@ def final_value(prob: DualProblem, params: np.ndarray, rows: np.ndarray, cols: n
     chunk = max(1, _CHUNK_ELEMENTS // (cols.size * max(1, prob.zx.shape[1] // 64)))
     tops, excess, counts = [], [], []
     for s in range(0, rows.size, chunk):
-        if prob.full and rows.size == prob.n and cols.size == prob.m:
+        if prob.costs is not None and rows.size == prob.n and cols.size == prob.m:
             costs = prob.costs[s : s + chunk]
+        elif prob.costs is not None:
+            costs = prob.costs[np.ix_(rows[s : s + chunk], cols)]
         else:
             sel = rows[s : s + chunk]
             costs = raw_cost(prob.zx[sel], prob.zy[cols], prob.cost) / prob.kappa
