@@ -34,10 +34,14 @@ class SleepEnv(gym.Env):
         return self._state.copy(), {}
 
     def step(self, action):
-        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
-        self._state = 0.9 * self._state
-        self._state[:2] += 0.1 * a
+        # as little CPU as a step can take, so that the sleep is the step's cost
+        a0 = min(max(float(action[0]), -1.0), 1.0)
+        a1 = min(max(float(action[1]), -1.0), 1.0)
+        state = self._state
+        state *= 0.9
+        state[0] += 0.1 * a0
+        state[1] += 0.1 * a1
         self._t += 1
         if self._t % self.sleep_every == 0:
             time.sleep(self.sleep_every * self.step_s)
-        return self._state.copy(), -float(np.sum((a - 0.5) ** 2)), False, False, {}
+        return state.copy(), -((a0 - 0.5) ** 2 + (a1 - 0.5) ** 2), False, False, {}
