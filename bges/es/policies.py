@@ -80,7 +80,7 @@ class MLPPolicy:
         self.shapes = list(zip(sizes[1:], sizes[:-1], strict=True))
         self.num_params = sum(o * i + o for o, i in self.shapes)
         self._layers: list[tuple[np.ndarray, np.ndarray]] = []
-        self._hidden: list[np.ndarray] = []  # act_into's hidden activations
+        self._hidden = [np.empty(o) for o, _ in self.shapes[:-1]]  # act_into's activations
         self.set_params(np.zeros(self.num_params))
 
     def initial_params(self, rng: np.random.Generator) -> np.ndarray:
@@ -110,8 +110,6 @@ class MLPPolicy:
     def act_into(self, obs: np.ndarray, out: np.ndarray) -> np.ndarray:
         """:meth:`act` written into ``out`` (act_dim,) float64, bit for bit, through hidden
         buffers made once; returns ``out``."""
-        if len(self._hidden) != len(self._layers) - 1:
-            self._hidden = [np.empty(o) for o, _ in self.shapes[:-1]]
         h = obs
         for (w, b), buf in zip(self._layers[:-1], self._hidden, strict=True):
             np.matmul(w, h, out=buf)

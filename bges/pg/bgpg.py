@@ -74,7 +74,7 @@ from bges.behavior.jax_dual import (
 )
 from bges.common.records import IterationResult
 from bges.common.schedules import make_beta_schedule
-from bges.pg.learner import PGLearner, log_prob, mlp, to_jax, to_numpy
+from bges.pg.learner import PGLearner, log_prob, mlp, normalized_obs, to_jax, to_numpy
 from bges.pg.settings import BGPG_EMBEDDINGS
 from bges.pg.streams import PGAsk, PGResults
 
@@ -242,10 +242,7 @@ class BGPG(PGLearner):
         """The fresh rollouts' steps as :meth:`piece_weights` reads them (observations
         normalised as the iteration's, the log-probabilities of ``params`` that rolled them
         out) and their pieces' embeddings (M, k)."""
-        obs = np.concatenate([c.obs for c in res.chunks])
-        obs = (obs - ask.obs_mean) / ask.obs_std
-        if ask.obs_clip is not None:
-            obs = np.clip(obs, -ask.obs_clip, ask.obs_clip)
+        obs = normalized_obs(ask, np.concatenate([c.obs for c in res.chunks]))
         embs, ids = segments(res, self.piece_horizon, self.embedding)
         pieces = {
             "obs": jnp.asarray(obs, jnp.float32),

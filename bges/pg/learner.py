@@ -17,6 +17,7 @@ the workers) with a state-independent log-std, and a separate value network.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import OrderedDict
 from collections.abc import Callable
@@ -115,6 +116,13 @@ def gae(
         running = delta[t] + discount * lam * running * (0.0 if done[t] else 1.0)
         adv[t] = running
     return adv
+
+
+def normalized_obs(ask: PGAsk, obs: np.ndarray) -> np.ndarray:
+    """Observations ``obs`` (n, obs_dim) as ``ask``'s policy saw them: normalised by its
+    frozen statistics, clipped at ±``obs_clip`` if set."""
+    z = (obs - ask.obs_mean) / ask.obs_std
+    return z if ask.obs_clip is None else np.clip(z, -ask.obs_clip, ask.obs_clip)
 
 
 def restore_tree(template, leaves: list) -> object:
@@ -298,11 +306,7 @@ class PGLearner(StreamLearner):
         """The update's batch as JAX arrays (``obs`` normalised, ``act``, ``adv`` normalised,
         ``logp_old``, ``mean_old``, ``values``, ``returns``) and the value targets (n,)."""
         cfg = self.cfg
-
-        def norm(o):
-            z = (o - ask.obs_mean) / ask.obs_std
-            return z if ask.obs_clip is None else np.clip(z, -ask.obs_clip, ask.obs_clip)
-
+        norm = functools.partial(normalized_obs, ask)
         obs = norm(np.concatenate([c.obs for c in res.chunks])).astype(np.float32)
         next_obs = norm(np.concatenate([c.next_obs for c in res.chunks])).astype(np.float32)
         actions = np.concatenate([c.actions for c in res.chunks]).astype(np.float32)
