@@ -1,4 +1,5 @@
-"""The console scripts ``bges-train``, ``bges-eval``, ``bges-plot`` and ``bges-bench``.
+"""The console scripts ``bges-train``, ``bges-sweep``, ``bges-eval``, ``bges-plot`` and
+``bges-bench``.
 
 Importing bges takes a few tenths of a second, seconds on a busy machine (gymnasium, NumPy,
 JAX): this module imports only the standard library before it, so that a Ctrl-C during
@@ -82,6 +83,10 @@ def eval_main() -> int:
 
 def plot_main() -> int:
     return _main("bges-plot", "plot_main")
+
+
+def sweep_main() -> int:
+    return _main("bges-sweep", "sweep_main")
 
 
 def bench_main() -> int:

@@ -215,6 +215,10 @@ def resolve(values: Mapping[str, Any], *, stored: bool = False) -> Config:
 def build_config(config: str | None = None, overrides: list[str] | None = None) -> Config:
     """The algorithm's defaults ← TOML file ← ``--set`` overrides, validated."""
     values = load_toml(resolve_config_path(config)) if config else {}
+    if "sweep" in values:
+        raise ConfigError(
+            f"{config} has a [sweep] table: run it with bges-sweep (bges-train runs one run)"
+        )
     return resolve({**values, **parse_set(overrides or [])})
 
 

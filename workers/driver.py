@@ -40,6 +40,8 @@ from pathlib import Path
 import numpy as np
 import ray
 from ray.exceptions import ActorDiedError, ActorUnavailableError, RayActorError
+from ray.util.placement_group import PlacementGroup
+from ray.util.scheduling_strategies import PlacementGroupSchedulingStrategy
 
 from bges.common.checkpoint import (
     CheckpointError,
@@ -217,7 +219,7 @@ START_POLL_S = 0.1  # the wait for the workers wakes this often (a signal is see
 
 
 def _wait_for_start(
-    master, workers: int, cpus_per_worker: float, signals: _Signals
+    master, workers: int, cpus_per_worker: float, signals: Signals
 ) -> list[dict] | None:
     """The workers' locations once the master and its pool are up, or None as soon as a
     signal arrives (nothing is written yet, so there is nothing to wait for); ConnectError
@@ -245,7 +247,7 @@ class _StartStopped(BaseException):
     """A signal while Ray starts: the start is abandoned at once (nothing is written yet)."""
 
 
-class _Signals:
+class Signals:
     """SIGINT / SIGTERM set ``received``; a second one raises KeyboardInterrupt at once.
 
     While ``at_once`` (Ray starting, which takes seconds) the first one also raises
@@ -266,6 +268,11 @@ class _Signals:
             raise _StartStopped
         if not first:
             raise KeyboardInterrupt
+
+    def request(self, signum: int = signal.SIGINT) -> None:
+        """Stop as a first signal would (from another thread: a sweep's stop request)."""
+        if self.received is None:
+            self.received = signum
 
     def install(self) -> None:
         """(Re)install the handlers; ``ray.init`` replaces the SIGTERM handler with its own."""
@@ -433,12 +440,18 @@ def train(
     expert: np.ndarray | None = None,
     init: dict | None = None,
     progress: bool = True,
+    placement_group: PlacementGroup | None = None,
+    signals: Signals | None = None,
 ) -> dict:
     """Run iterations ``start_iteration + 1 … cfg.iterations``; returns the summary dict.
 
     ``state``/``start_iteration``: a checkpoint to resume from (None/0 for a new run).
     ``init`` (from :func:`bges.app.cli.load_init`) warm-starts a new run: its ``theta`` and
     ``obs_stat`` replace the random θ_0 and the empty observation statistics.
+    ``placement_group``: the master and one rollout worker per bundle go into it (a sweep's
+    run; ``cfg.num_workers`` is then the bundle count). ``signals``: a :class:`Signals`
+    whose :meth:`~Signals.request` stops the run as SIGINT would (a caller outside the main
+    thread, where no handler is installed).
 
     Raises:
         ConnectError: the cluster at ``address`` cannot be joined (nothing written).
@@ -447,7 +460,7 @@ def train(
     """
     run_dir = Path(run_dir)
     created = not run_dir.exists() or not any(run_dir.iterdir())
-    signals = _Signals()
+    signals = signals or Signals()
     run: _Run | None = None
     started = False
     master = None
@@ -458,9 +471,13 @@ def train(
             started = connect(address, cfg)
             signals.at_once = False
             signals.install()
-            workers = cfg.worker_count(ray.cluster_resources().get("CPU"))
+            if placement_group is None:
+                workers = cfg.worker_count(ray.cluster_resources().get("CPU"))
+            else:
+                workers = len(placement_group.bundle_specs)
             actor_cfg = dataclasses.replace(cfg, num_workers=workers)  # "auto" resolved
-            master = Master.remote(actor_cfg, state, expert, init)
+            new_master = _master_factory(placement_group)
+            master = new_master(actor_cfg, state, expert, init)
             locations = _wait_for_start(master, workers, cfg.cpus_per_worker, signals)
             if signals.received is None:
                 run = _Run(cfg, run_dir, start_iteration, resumed=state is not None)
@@ -494,7 +511,7 @@ def train(
                             start_iteration,
                         )
                         run.rewind(start_iteration)
-                        master = Master.remote(actor_cfg, state, expert, init)
+                        master = new_master(actor_cfg, state, expert, init)
                         continue
                     deaths = 0
                     row = run.record(out)
@@ -529,6 +546,17 @@ def train(
             raise Interrupted(signals.received, run.done, run_dir, False)
         raise Interrupted(signals.received, run.done, run_dir, True)
     return run.summary
+
+
+def _master_factory(placement_group: PlacementGroup | None):
+    """``Master.remote``, into ``placement_group`` when given: the master and the rollout
+    workers it creates (they follow it there) take that group's bundles."""
+    if placement_group is None:
+        return Master.remote
+    strategy = PlacementGroupSchedulingStrategy(
+        placement_group, placement_group_capture_child_tasks=True
+    )
+    return Master.options(scheduling_strategy=strategy).remote
 
 
 def _has_iterations(run_dir: Path) -> bool:

@@ -20,6 +20,8 @@ from typing import Any
 
 import ray
 from ray.exceptions import ActorUnavailableError, RayActorError, WorkerCrashedError
+from ray.util.placement_group import get_current_placement_group
+from ray.util.scheduling_strategies import PlacementGroupSchedulingStrategy
 
 from bges.common.config import Config
 from bges.common.tasks import Ask, Task, TaskResult
@@ -69,13 +71,17 @@ def _nbytes(obj: Any) -> int:
 
 
 class WorkerPool:
-    """``cfg.num_workers`` rollout actors spread over the cluster's nodes."""
+    """``cfg.num_workers`` rollout actors spread over the cluster's nodes (or over the
+    bundles of the master's placement group)."""
 
     def __init__(self, cfg: Config, noise_ref: ray.ObjectRef | None):
         self.cfg = cfg
+        # a sweep's run: the placement group the master was put in (one bundle per worker)
+        group = get_current_placement_group()
+        strategy = "SPREAD" if group is None else PlacementGroupSchedulingStrategy(group)
         self.workers = [
             RolloutWorker.options(
-                num_cpus=cfg.cpus_per_worker, scheduling_strategy="SPREAD"
+                num_cpus=cfg.cpus_per_worker, scheduling_strategy=strategy
             ).remote(cfg, noise_ref, i)
             for i in range(cfg.num_workers)
         ]

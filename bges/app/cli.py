@@ -368,3 +368,118 @@ def plot_main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(train_main())
+
+
+def sweep_main(argv: list[str] | None = None) -> int:
+    parser = _Parser(
+        prog="bges-sweep",
+        description=textwrap.fill(
+            "Run many bges-train runs of one config as one Ray job: every seed × variant × "
+            "grid point, concurrently, each run's master and workers in one placement group, "
+            "on a local Ray or the cluster at --address (ray job submit runs it there). Each "
+            "run's directory is a bges-train run's, OUT/<variant>-<key>=<value>-s<seed>. "
+            "Rerunning the command skips finished runs and resumes interrupted or failed "
+            "ones; Ctrl-C checkpoints every running run.",
+            92,
+        ),
+        epilog=textwrap.dedent(
+            """\
+            examples:
+              bges-sweep --config swimmer --seeds 0-11 --grid regularizer=wd,kl,tv --out runs/sw
+              bges-sweep --config point --seeds 0-29 --variant bges --variant 'es algo=es' \\
+                  --out runs/point
+            exit status: 0 every run finished, 1 some run failed (the others ran), 2 bad
+            input (nothing started), 128 + N stopped by signal N (running runs checkpointed)"""
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument(
+        "--config",
+        help="a TOML file (it may hold a [sweep] table: seeds, grid, variants) or the name of "
+        "a shipped config",
+    )
+    parser.add_argument("--out", required=True, help="folder of the sweep's run directories")
+    parser.add_argument(
+        "--seeds", help='seeds: "0-11", "0,3,5-7" (default: the config\'s seed, or [sweep])'
+    )
+    parser.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        metavar="KEY=V1,V2",
+        help="one run per value (repeatable: every combination); values as --set reads them",
+    )
+    parser.add_argument(
+        "--variant",
+        action="append",
+        default=[],
+        metavar="'NAME [KEY=VALUE ...]'",
+        help="a named set of keys (repeatable): one family of runs each, OUT/NAME-...-s<seed>",
+    )
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=_SET_HELP)
+    parser.add_argument("--address", help="Ray cluster address (default: RAY_ADDRESS or local)")
+    parser.add_argument(
+        "--max-concurrent", type=int, help="at most this many runs at once (default: all that fit)"
+    )
+    parser.add_argument(
+        "--dry-run", action="store_true", help="list the runs and what each needs, start nothing"
+    )
+    try:
+        args = parser.parse_args(argv)
+        if args.max_concurrent is not None and args.max_concurrent < 1:
+            raise UsageError("--max-concurrent must be >= 1")
+        from bges.app.sweep import clear_for_restart, load_sweep, plan_sweep
+
+        sweep = load_sweep(
+            args.config,
+            args.out,
+            seeds=args.seeds,
+            grid=args.grid,
+            variants=args.variant,
+            overrides=args.set,
+        )
+        planned = plan_sweep(sweep)
+        if args.dry_run:
+            for p in planned:
+                print(f"{p.action:8} {p.run_dir}")
+            return 0
+        from workers.driver import ConnectError
+        from workers.sweep import run_sweep
+    except (UsageError, ConfigError) as err:
+        return _fail("bges-sweep", str(err))
+    except KeyboardInterrupt:
+        print(
+            "bges-sweep: interrupted before the sweep started; nothing was written", file=sys.stderr
+        )
+        return 130
+
+    def say(line: str) -> None:
+        print(line, flush=True)
+
+    try:
+        clear_for_restart(planned)
+        outcome = run_sweep(
+            planned, sweep.out, address=args.address, max_concurrent=args.max_concurrent, say=say
+        )
+    except ConnectError as err:
+        return _fail("bges-sweep", str(err))
+    except KeyboardInterrupt:
+        print("bges-sweep: stopped; the latest checkpoints are kept", file=sys.stderr)
+        return 130
+    counts = {s: outcome.count(s) for s in ("finished", "skipped", "failed", "interrupted")}
+    counts["not_started"] = outcome.count("not started")
+    print(json.dumps({"out": str(sweep.out), **counts}))
+    if outcome.signum is not None:
+        print(
+            "bges-sweep: interrupted; the running runs are checkpointed: run the same command "
+            "again to continue",
+            file=sys.stderr,
+        )
+    elif counts["failed"]:
+        names = [n for n, s in outcome.status.items() if s == "failed"]
+        print(
+            f"bges-sweep: {len(names)} run(s) failed ({', '.join(names)}); their latest "
+            "checkpoints are kept: run the same command again to resume them",
+            file=sys.stderr,
+        )
+    return outcome.exit_code
