@@ -229,3 +229,34 @@ def test_an_unknown_variant_stops_a_script_before_any_run(tmp_path, stub_path, s
     assert out.stderr.startswith(f"{script}: unknown variant 'misspelt' (known: ")
     assert len(out.stderr.splitlines()) == 1
     assert not log.exists()
+
+
+def test_point_runs_its_variants_as_one_sweep(tmp_path, stub_path):
+    """experiments/point.sh is one bges-sweep call (a stub records it); its runs, as the
+    sweep plans them, are the page's runs/point/<variant>-s<seed> with each variant's keys."""
+    stub = stub_path / "bges-sweep"
+    stub.write_text('#!/usr/bin/env bash\nfor a in "$@"; do echo "$a"; done >> "$STUB_LOG"\n')
+    stub.chmod(0o755)
+    script = _copy_script(tmp_path, "point.sh")
+    log = tmp_path / "calls.log"
+    env = _stub_env(stub_path, log, VARIANTS="es bges prev5")
+    subprocess.run(
+        ["bash", str(script), "3", "7", "--", "iterations=50"], check=True, env=env, timeout=30
+    )
+    args = log.read_text().splitlines()
+    assert args == [
+        "--config", "point", "--seeds", "3,7", "--variant", "es algo=es", "--variant", "bges ",
+        "--variant", "prev5 num_prev=5", "--set", "iterations=50", "--out", "runs/point",
+    ]  # fmt: skip
+    from bges.app.sweep import load_sweep, sweep_runs
+
+    sweep = load_sweep("point", "runs/point", seeds="3,7", variants=args[5:10:2])
+    runs = {r.name: r.values for r in sweep_runs(sweep)}
+    assert list(runs) == ["es-s3", "es-s7", "bges-s3", "bges-s7", "prev5-s3", "prev5-s7"]
+    assert runs["es-s7"] == {"algo": "es", "seed": 7} and runs["bges-s3"] == {"seed": 3}
+    # no argument: BGES against ES on seeds 0-29
+    log.unlink()
+    subprocess.run(["bash", str(script)], check=True, env={**env, "VARIANTS": ""}, timeout=30)
+    args = log.read_text().splitlines()
+    assert args[:4] == ["--config", "point", "--seeds", ",".join(map(str, range(30)))]
+    assert args[4:8] == ["--variant", "bges ", "--variant", "es algo=es"]
