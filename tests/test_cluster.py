@@ -252,3 +252,60 @@ def test_more_workers_than_the_cluster_has_cpus_are_refused_at_once(cluster, tmp
         "cpus_per_worker\n"
     )
     assert not run_dir.exists()
+
+
+def test_a_sweep_job_on_three_node_cluster_with_a_worker_killed(cluster, tmp_path):
+    """``ray job submit -- bges-sweep``: two runs at once, one placement group of one worker
+    each (the cluster's 2 CPUs shared); a rollout worker is killed mid-sweep and its run's
+    pool re-dispatches; both runs finish, the rollouts on both worker nodes, none on the head."""
+    nodes = cluster.list("nodes", "state=ALIVE")
+    workers = {n["node_id"] for n in nodes if not n["is_head_node"]}
+    out = tmp_path / "sweep"
+    job_id = f"bges-sweep-test-{uuid.uuid4().hex[:8]}"
+    submit = [
+        BIN / "ray", "job", "submit", "--address", cluster.address, "--submission-id", job_id,
+        "--runtime-env", RUNTIME_ENV.relative_to(ROOT), "--working-dir", ".", "--",
+        "bges-sweep", "--seeds", "0-1", "--set", "env=Swimmer-v5", "--set", "horizon=200",
+        "--set", "num_perturbations=8", "--set", "iterations=16", "--set", "checkpoint_every=2",
+        "--set", "noise_size=100000", "--set", "num_features=100", "--set", "dual_steps=10",
+        "--out", out,
+    ]  # fmt: skip
+    job = subprocess.Popen(
+        [str(a) for a in submit], cwd=ROOT, env=cluster.env, stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT, text=True, stdin=subprocess.DEVNULL,
+    )  # fmt: skip
+    killed = None
+    try:
+        deadline = time.monotonic() + JOB_TIMEOUT_S
+        runs = [out / "s0", out / "s1"]
+        while killed is None and job.poll() is None and time.monotonic() < deadline:
+            if all((r / "checkpoints" / "ckpt-000002").is_dir() for r in runs):
+                for pid in _session_members(_recorded_sessions(cluster.dir)):
+                    try:
+                        title = Path(f"/proc/{pid}/cmdline").read_bytes()
+                    except OSError:
+                        continue
+                    if title.startswith(b"ray::RolloutWorker"):
+                        os.kill(pid, signal.SIGKILL)
+                        killed = pid
+                        break
+            time.sleep(0.1)
+        output, _ = job.communicate(timeout=max(1.0, deadline - time.monotonic()))
+    except subprocess.TimeoutExpired:
+        job.kill()
+        cluster.ray("job", "stop", "--address", cluster.address, job_id, check=False)
+        pytest.fail(f"sweep job did not finish in {JOB_TIMEOUT_S}s")
+    status = [j.get("status") for j in cluster.list("jobs", f"submission_id={job_id}")]
+    report = f"job {job_id} {status}, killed {killed}; output:\n{output[-6000:]}"
+    assert job.returncode == 0 and status == ["SUCCEEDED"] and killed is not None, report
+    assert "finished s0: iteration 16" in output and "finished s1: iteration 16" in output, report
+    seen = set()
+    for run in runs:
+        summary = json.loads((run / "summary.json").read_text())
+        assert summary["iteration"] == 16, summary
+        # one worker per run (its placement group), on a worker node
+        assert len(summary["worker_locations"]) == 1, summary
+        seen |= set(summary["episodes_per_node"])
+    assert seen == workers, (seen, workers)
+    logs = "".join((r / "train.log").read_text() for r in runs)
+    assert "worker failure(s), tasks re-dispatched" in logs, report
