@@ -1,9 +1,11 @@
 """bges: Behavior-Guided Reinforcement Learning (Pacchiano et al., ICML 2020) on Ray.
 
 ``import bges`` registers the package's environments with gymnasium (``bges/Point-v0``,
-``bges/Quadruped-v0``, ``bges/Multigoal-v0``) and gives the two library entry points:
+``bges/Quadruped-v0``, ``bges/Multigoal-v0``) and gives the library entry points:
 
 - :func:`bges.train` — train a policy on Ray, as ``bges-train`` does;
+- :func:`bges.sweep` — many runs of a config (seeds × variants × grid) as one Ray job, as
+  ``bges-sweep`` does;
 - :func:`bges.load_policy` — a trained policy from a run directory, callable on
   observations.
 
@@ -14,6 +16,7 @@ listed in ``docs/api.md``.
 
 from bges import _moved
 from bges import envs as _envs  # noqa: F401  (registers the environments with gymnasium)
+from bges.app.sweep import sweep
 from bges.app.trained import TrainedPolicy, load_policy
 from bges.app.training import train
 
@@ -21,4 +24,4 @@ _moved.install()  # the module paths of 0.2 (bges.strategy, bges.trpo, …) stay
 
 __version__ = "0.2.0"
 
-__all__ = ["TrainedPolicy", "__version__", "load_policy", "train"]
+__all__ = ["TrainedPolicy", "__version__", "load_policy", "sweep", "train"]

@@ -302,3 +302,25 @@ def test_a_sweep_survives_a_killed_worker_and_driver_then_ctrl_c_and_reruns(tmp_
     assert _iterations(failed) == 40 and np.array_equal(thetas[0], thetas[1])
     logs = "".join((r / "train.log").read_text() for r in runs)
     assert "worker failure(s), tasks re-dispatched" in logs
+
+
+def test_bges_sweep_in_a_session_that_has_ray_already(ray_session, tmp_path):
+    """``bges.sweep`` joins the Ray this process runs (the test session's: 2 CPUs, so one
+    worker per run) and leaves it running; its runs are bit for bit ``bges.train``'s."""
+    import bges
+
+    lines = []
+    sets = [*SMALL, "iterations=3"]
+    status = bges.sweep(None, tmp_path / "sw", seeds=[0, 1], overrides=sets, say=lines.append)
+    assert status == {"s0": "finished", "s1": "finished"}, lines
+    assert ray_session.is_initialized()
+    assert any("starting s0 on 1 workers" in line for line in lines), lines
+    bges.train(None, tmp_path / "one", overrides=[*sets, "seed=1"])
+    thetas = [
+        load_checkpoint(latest_checkpoint(d))[1]["theta"]
+        for d in (tmp_path / "sw" / "s1", tmp_path / "one")
+    ]
+    assert np.array_equal(*thetas)
+    assert bges.sweep(None, tmp_path / "sw", seeds="0-1", overrides=sets) == {
+        "s0": "skipped", "s1": "skipped",
+    }  # fmt: skip

@@ -55,6 +55,7 @@ __all__ = [
     "load_sweep",
     "parse_seeds",
     "plan_sweep",
+    "sweep",
     "sweep_runs",
 ]
 
@@ -186,7 +187,7 @@ def load_sweep(
     config: str | None,
     out: str | Path,
     *,
-    seeds: str | None = None,
+    seeds: str | Sequence[int] | None = None,
     grid: Sequence[str] = (),
     variants: Sequence[str] = (),
     overrides: Sequence[str] = (),
@@ -318,3 +319,34 @@ def clear_for_restart(planned: list[PlannedRun]) -> None:
         if p.action == "restart":
             shutil.rmtree(p.run_dir)
             p.action = "new"
+
+
+def sweep(
+    config: str | None,
+    out: str | Path,
+    *,
+    seeds: str | Sequence[int] | None = None,
+    grid: Sequence[str] = (),
+    variants: Sequence[str] = (),
+    overrides: Sequence[str] = (),
+    address: str | None = None,
+    max_concurrent: int | None = None,
+    say=print,
+) -> dict[str, str]:
+    """Run a sweep on Ray, as ``bges-sweep`` does; returns each run's status by name
+    (``finished``, ``skipped``, ``failed``, ``interrupted``, ``not started``).
+
+    Raises ConfigError (one line, nothing started) on bad input, and
+    :class:`workers.driver.ConnectError` when the cluster cannot be joined.
+    """
+    the_sweep = load_sweep(
+        config, out, seeds=seeds, grid=grid, variants=variants, overrides=overrides
+    )
+    planned = plan_sweep(the_sweep)
+    from workers.sweep import run_sweep  # Ray is imported only for a good sweep
+
+    clear_for_restart(planned)
+    outcome = run_sweep(
+        planned, the_sweep.out, address=address, max_concurrent=max_concurrent, say=say
+    )
+    return outcome.status
