@@ -5,9 +5,10 @@
 #          on-policy setting, bgpg_fresh = 1): 2048 steps an iteration, so 489 iterations;
 #   onrw   on-policy by reweighting the batch alone (bgpg_fresh = 0, as in 0.2), 977 iterations;
 # the KL-TRPO runs of experiments/trpo_exact.sh (runs/trpo/<env>-kl-s<seed>) are the reference.
-# One run after the other into runs/bgpg/<env>-<variant>-s<seed> (skipped when finished,
-# resumed when interrupted), then the runs' data go to results/bgpg/runs and the tables are
-# made anew (experiments/results_tables.py).
+# One bges-sweep into runs/bgpg/<env>-<variant>-s<seed>, seed by seed (skipped when
+# finished, resumed when interrupted; concurrently, one worker each where the CPUs are fewer
+# than the runs), then the runs' data go to results/bgpg/runs and the tables are made anew
+# (experiments/results_tables.py).
 # Usage: [ENVS="hopper walker2d"] [VARIANTS="off on onrw"] experiments/bgpg_exact.sh \
 #        [SEEDS...] [-- SETS...]
 set -euo pipefail
@@ -22,16 +23,15 @@ declare -A args=(
     [on]="--set bgpg_embedding=on_policy --set iterations=489"
     [onrw]="--set bgpg_embedding=on_policy --set bgpg_fresh=0"
 )
-for seed in "${seeds[@]}"; do
-    for env in "${envs[@]}"; do
-        for variant in "${variants[@]}"; do
-            # on-policy on Hopper only (the issue's plan)
-            [[ $variant == off || $env == hopper ]] || continue
-            # shellcheck disable=SC2086  # the variant's arguments are words on purpose
-            train "$env-bgpg" "runs/bgpg/$env-$variant-s$seed" "$seed" ${args[$variant]}
-        done
+for env in "${envs[@]}"; do
+    for variant in "${variants[@]}"; do
+        # on-policy on Hopper only (the issue's plan)
+        [[ $variant == off || $env == hopper ]] || continue
+        # shellcheck disable=SC2086  # the variant's arguments are words on purpose
+        sweep_variant "$env-$variant" "$env-bgpg" ${args[$variant]}
     done
 done
+run_sweep runs/bgpg
 commit_results results/bgpg "runs/bgpg/*-s[0-9]*"
 commit_results results/bgpg "runs/trpo/hopper-kl-s[0-9]*"
 commit_results results/bgpg "runs/trpo/walker2d-kl-s[0-9]*"

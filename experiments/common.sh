@@ -75,3 +75,31 @@ commit_results() {
     python experiments/results_tables.py --add "$results" "${finished[@]%/summary.json}"
     python experiments/results_tables.py
 }
+
+# sweep_variant NAME CONFIG [--set KEY=VALUE ...]: one variant of the script's sweep: runs
+# NAME-s<seed> from the shipped config CONFIG with the keys (bges-sweep --variant).
+sweep_variants=()
+sweep_variant() {
+    local name=$1 keys="config=$2"
+    shift 2
+    while [[ $# -gt 0 ]]; do
+        [[ $1 == --set ]] && shift
+        keys+=" $1"
+        shift
+    done
+    sweep_variants+=(--variant "$name $keys")
+}
+
+# run_sweep OUT: every variant on every seed as one bges-sweep into OUT (the command line's
+# SETS over every run); finished runs are skipped, interrupted or failed ones resumed. A
+# sweep with failed runs (exit 1) goes on to the caller's commit of the finished ones.
+run_sweep() {
+    local rc=0
+    bges-sweep --seeds "$(IFS=,; echo "${seeds[*]}")" "${sweep_variants[@]}" "${sets[@]}" \
+        --out "$1" || rc=$?
+    if [[ $rc -eq 1 ]]; then
+        echo "$(basename "$0"): some runs failed (bges-sweep said which); rerun to resume them" >&2
+    elif [[ $rc -ne 0 ]]; then
+        exit "$rc"
+    fi
+}

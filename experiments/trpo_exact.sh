@@ -9,9 +9,10 @@
 #           the same β adaptation and line search;
 # and the ablation on Hopper (what each of 1–4 adds, β = 1, no adaptation, no line search):
 #   exact   the exact WD_γ only;  debias  + the Sinkhorn divergence;  whiten  + whitened cost.
-# One run after the other into runs/trpo/<env>-<variant>-s<seed> (skipped when finished,
-# resumed when interrupted), then the runs' data go to results/trpo/runs and the tables are
-# made anew (experiments/results_tables.py).
+# One bges-sweep into runs/trpo/<env>-<variant>-s<seed>, seed by seed (skipped when
+# finished, resumed when interrupted; the runs go concurrently, one worker each where the
+# CPUs are fewer than the runs), then the runs' data go to results/trpo/runs and the tables
+# are made anew (experiments/results_tables.py).
 # Usage: [ENVS="hopper halfcheetah walker2d"] [VARIANTS="kl wd-b1 wdnew w2"] \
 #        experiments/trpo_exact.sh [SEEDS...] [-- SETS...]
 set -euo pipefail
@@ -31,12 +32,11 @@ declare -A args=(
     [debias]="${exact[*]} --set wd_debias=true --set wd_whiten=false"
     [whiten]="${exact[*]} --set wd_debias=true --set wd_whiten=true"
 )
-for seed in "${seeds[@]}"; do
-    for env in "${envs[@]}"; do
-        for variant in "${variants[@]}"; do
-            # shellcheck disable=SC2086  # the variant's arguments are words on purpose
-            train "$env-trpo" "runs/trpo/$env-$variant-s$seed" "$seed" ${args[$variant]}
-        done
+for env in "${envs[@]}"; do
+    for variant in "${variants[@]}"; do
+        # shellcheck disable=SC2086  # the variant's arguments are words on purpose
+        sweep_variant "$env-$variant" "$env-trpo" ${args[$variant]}
     done
 done
+run_sweep runs/trpo
 commit_results results/trpo "runs/trpo/*-s[0-9]*"

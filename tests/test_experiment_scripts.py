@@ -170,37 +170,82 @@ def test_bgpg_variants_map_to_their_settings(tmp_path, stub_path):
     assert calls == expected
 
 
+def _sweep_runs(tmp_path, stub_path, name: str, variants: str, *args: str) -> dict[str, dict]:
+    """Run experiments/NAME from a copy with a stub bges-sweep; the runs of the sweep it
+    asked for, as bges-sweep plans them: run directory -> config keys."""
+    stub = stub_path / "bges-sweep"
+    stub.write_text('#!/usr/bin/env bash\nfor a in "$@"; do echo "$a"; done >> "$STUB_LOG"\n')
+    stub.chmod(0o755)
+    script = _copy_script(tmp_path, name)
+    log = tmp_path / "calls.log"
+    env = _stub_env(stub_path, log, VARIANTS=variants)
+    subprocess.run(["bash", str(script), *args], check=True, env=env, timeout=30)
+    words = log.read_text().splitlines()
+    given: dict[str, list[str]] = {"--seeds": [], "--variant": [], "--set": [], "--out": []}
+    for flag, value in zip(words[::2], words[1::2], strict=True):
+        given[flag].append(value)
+    from bges.app.sweep import load_sweep, run_values, sweep_runs
+
+    [seeds], [out] = given["--seeds"], given["--out"]
+    sweep = load_sweep(
+        None, out, seeds=seeds, variants=given["--variant"], overrides=given["--set"]
+    )
+    return {f"{out}/{r.name}": run_values(sweep, r) for r in sweep_runs(sweep)}
+
+
+def _keys(values: dict, expected: dict) -> dict:
+    return {k: values.get(k) for k in expected}
+
+
+ENV_IDS = {"hopper": "Hopper-v5", "halfcheetah": "HalfCheetah-v5", "walker2d": "Walker2d-v5"}
+
+
 def test_trpo_exact_variants_map_to_their_settings(tmp_path, stub_path):
-    calls = _run_script(tmp_path, stub_path, "trpo_exact.sh", "kl wd-b1 wdnew w2 exact", "2")
-    exact = "--set trust_region=wd --set beta_target=0 --set max_wd=0"
-    sets = {
-        "kl": "--set trust_region=kl",
-        "wd-b1": "--set trust_region=wd --set wd_dual=exp --set wd_debias=false "
-        "--set wd_whiten=false --set beta_target=0 --set max_wd=0",
-        "wdnew": "--set trust_region=wd",
-        "w2": "--set trust_region=w2_gaussian",
-        "exact": f"{exact} --set wd_debias=false --set wd_whiten=false",
+    runs = _sweep_runs(tmp_path, stub_path, "trpo_exact.sh", "kl wd-b1 wdnew w2 exact", "2")
+    exact = {"trust_region": "wd", "beta_target": 0, "max_wd": 0}
+    keys = {
+        "kl": {"trust_region": "kl"},
+        "wd-b1": {**exact, "wd_dual": "exp", "wd_debias": False, "wd_whiten": False},
+        "wdnew": {"trust_region": "wd"},
+        "w2": {"trust_region": "w2_gaussian"},
+        "exact": {**exact, "wd_debias": False, "wd_whiten": False},
     }
-    assert calls == [
-        f"--config {env}-trpo --set seed=2 {sets[v]} --out runs/trpo/{env}-{v}-s2 --no-progress"
-        for env in ("hopper", "halfcheetah", "walker2d")
-        for v in sets
-    ]
+    names = [f"runs/trpo/{e}-{v}-s2" for e in ("hopper", "halfcheetah", "walker2d") for v in keys]
+    assert list(runs) == names
+    for env in ENV_IDS:
+        for v, expected in keys.items():
+            values = runs[f"runs/trpo/{env}-{v}-s2"]
+            assert _keys(values, expected) == expected, (env, v)
+            assert values["env"] == ENV_IDS[env] and values["seed"] == 2
+            assert values["algo"] == "trpo"
 
 
 def test_bgpg_exact_variants_map_to_their_settings(tmp_path, stub_path):
-    calls = _run_script(tmp_path, stub_path, "bgpg_exact.sh", "off on onrw", "1")
-    sets = {
-        "off": "",
-        "on": " --set bgpg_embedding=on_policy --set iterations=489",
-        "onrw": " --set bgpg_embedding=on_policy --set bgpg_fresh=0",
+    runs = _sweep_runs(tmp_path, stub_path, "bgpg_exact.sh", "off on onrw", "1", "--", "sigma=1")
+    keys = {
+        "off": {"bgpg_embedding": "off_policy"},
+        "on": {"bgpg_embedding": "on_policy", "iterations": 489},
+        "onrw": {"bgpg_embedding": "on_policy", "bgpg_fresh": 0},
     }
-    assert calls == [
-        f"--config {env}-bgpg --set seed=1{sets[v]} --out runs/bgpg/{env}-{v}-s1 --no-progress"
-        for env in ("hopper", "walker2d")
-        for v in sets
-        if v == "off" or env == "hopper"
-    ]
+    assert list(runs) == [
+        "runs/bgpg/hopper-off-s1", "runs/bgpg/hopper-on-s1", "runs/bgpg/hopper-onrw-s1",
+        "runs/bgpg/walker2d-off-s1",
+    ]  # fmt: skip
+    for name, values in runs.items():
+        env, v = Path(name).name.split("-")[:2]
+        assert values["env"] == ENV_IDS[env] and values["algo"] == "bgpg"
+        assert _keys(values, keys[v]) == keys[v] and values["sigma"] == 1, name
+
+
+def test_fig9_runs_both_methods_at_one_budget(tmp_path, stub_path):
+    runs = _sweep_runs(tmp_path, stub_path, "fig9.sh", "", "3", "4")
+    assert list(runs) == [f"runs/fig9/{m}-s{s}" for s in (3, 4) for m in ("ao5", "particles")]
+    budget = {"max_wd": 0.01, "beta": 1, "wd_states": 128, "iterations": 150}
+    for name, values in runs.items():
+        assert _keys(values, budget) == budget and values["env"] == "Hopper-v5", name
+    assert runs["runs/fig9/ao5-s3"]["trust_region"] == "wd"
+    assert runs["runs/fig9/ao5-s3"]["ao_steps"] == 5
+    assert runs["runs/fig9/particles-s4"]["trust_region"] == "wd_particles"
 
 
 @pytest.mark.parametrize(
@@ -252,7 +297,7 @@ def test_point_runs_its_variants_as_one_sweep(tmp_path, stub_path):
 
     sweep = load_sweep("point", "runs/point", seeds="3,7", variants=args[5:10:2])
     runs = {r.name: r.values for r in sweep_runs(sweep)}
-    assert list(runs) == ["es-s3", "es-s7", "bges-s3", "bges-s7", "prev5-s3", "prev5-s7"]
+    assert list(runs) == ["es-s3", "bges-s3", "prev5-s3", "es-s7", "bges-s7", "prev5-s7"]
     assert runs["es-s7"] == {"algo": "es", "seed": 7} and runs["bges-s3"] == {"seed": 3}
     # no argument: BGES against ES on seeds 0-29
     log.unlink()

@@ -71,15 +71,37 @@ def test_runs_are_variants_then_grid_then_seeds(tmp_path):
     names = [r.name for r in sweep_runs(sweep)]
     assert names[:4] == [
         "bges-regularizer=wd-beta=0.5-s0",
-        "bges-regularizer=wd-beta=0.5-s1",
         "bges-regularizer=kl-beta=0.5-s0",
-        "bges-regularizer=kl-beta=0.5-s1",
+        "es-regularizer=wd-beta=0.5-s0",
+        "es-regularizer=kl-beta=0.5-s0",
     ]
-    assert len(names) == 8 and names[4] == "es-regularizer=wd-beta=0.5-s0"
-    es = sweep_runs(sweep)[4].values
+    assert len(names) == 8 and names[4] == "bges-regularizer=wd-beta=0.5-s1"
+    es = sweep_runs(sweep)[2].values
     assert es == {"algo": "es", "regularizer": "wd", "beta": 0.5, "seed": 0}
     plain = load_sweep(None, tmp_path, seeds="3", overrides=SMALL)
     assert [r.name for r in sweep_runs(plain)] == ["s3"]
+
+
+@pytest.mark.unit
+def test_a_variant_may_name_a_config_file_of_its_own(tmp_path):
+    """``config=NAME`` in a variant: that file's keys, then the sweep's ``--set``, then the
+    variant's own keys, the grid's and the seed."""
+    from bges.app.sweep import run_values
+
+    sweep = load_sweep(
+        "point",
+        tmp_path,
+        seeds="1",
+        variants=["bges", "hopper-kl config=hopper-trpo trust_region=kl iterations=3"],
+        overrides=["iterations=7", "checkpoint_every=5"],
+    )
+    point, hopper = (run_values(sweep, r) for r in sweep_runs(sweep))
+    assert point["env"] == "bges/Point-v0" and point["iterations"] == 7 and point["seed"] == 1
+    assert hopper["env"] == "Hopper-v5" and hopper["algo"] == "trpo"
+    assert hopper["trust_region"] == "kl" and hopper["iterations"] == 3
+    assert hopper["checkpoint_every"] == 5 and "config" not in hopper and hopper["seed"] == 1
+    with pytest.raises(ConfigError, match="is not a file nor a shipped config"):
+        load_sweep(None, tmp_path, variants=["x config=no-such-file"])
 
 
 @pytest.mark.unit

@@ -21,6 +21,7 @@ The ``[sweep]`` table of a config file (the rest of the file is the runs' config
     [sweep.variants]                     # named sets of keys, one run family each
     bges = {}
     es = { algo = "es" }
+    hopper-kl = { config = "hopper-trpo", trust_region = "kl" }   # a file of its own
 
 ``--seeds`` replaces the table's seeds, ``--grid`` and ``--variant`` add to (or replace
 keys of) its grid and variants.
@@ -73,13 +74,15 @@ class SweepRun:
 @dataclass
 class Sweep:
     """The runs' shared config (a mapping of keys, the file's without ``[sweep]``, then
-    ``--set``), the seeds, the grid and the variants, and the folder of the run dirs."""
+    ``--set``), the seeds, the grid and the variants (a variant's ``config`` key names a
+    file of its own under the same ``--set``), and the folder of the run dirs."""
 
     base: dict[str, Any]
     seeds: list[int]
     out: Path
     grid: dict[str, list[Any]] = field(default_factory=dict)
     variants: dict[str, dict[str, Any]] = field(default_factory=dict)
+    sets: dict[str, Any] = field(default_factory=dict)  # ``--set``: over a variant's file too
 
 
 @dataclass
@@ -200,7 +203,8 @@ def load_sweep(
     unknown = sorted(set(table) - {"seeds", "grid", "variants"})
     if unknown:
         raise ConfigError(f"[sweep] has unknown key {unknown[0]!r} (seeds, grid, variants)")
-    base.update(parse_set(list(overrides)))
+    sets = parse_set(list(overrides))
+    base.update(sets)
     if "seed" in base and (seeds is not None or "seeds" in table):
         raise ConfigError("give the seeds with --seeds (or [sweep] seeds), not with seed =")
     if seeds is not None:
@@ -224,7 +228,13 @@ def load_sweep(
     for key in (*the_grid, *(k for v in the_variants.values() for k in v)):
         if key == "seed":
             raise ConfigError("seed cannot be a grid or variant key; give the seeds with --seeds")
-    return Sweep(base, seed_list, Path(out), the_grid, the_variants)
+    for name, values in the_variants.items():
+        if "config" in values:
+            if not isinstance(values["config"], str):
+                raise ConfigError(f"variant {name}: config must be a file or config name")
+            _file_values(values["config"])  # exists and is TOML, or one line now
+    sets.pop("seed", None)
+    return Sweep(base, seed_list, Path(out), the_grid, the_variants, sets)
 
 
 def _label(value: Any) -> str:
@@ -233,19 +243,20 @@ def _label(value: Any) -> str:
 
 
 def sweep_runs(sweep: Sweep) -> list[SweepRun]:
-    """Every run, variants outermost, then the grid (in the order its keys were given), then
-    the seeds; ConfigError when two runs would share a directory."""
+    """Every run, the seeds outermost (a sweep cut short has every variant on its first
+    seeds), then the variants, then the grid (in the order its keys were given);
+    ConfigError when two runs would share a directory."""
     variants = sweep.variants or {"": {}}
     keys = list(sweep.grid)
     points = list(itertools.product(*(sweep.grid[k] for k in keys)))
     if len(variants) * len(points) * len(sweep.seeds) > MAX_RUNS:
         raise ConfigError(f"the sweep has more than {MAX_RUNS} runs")
     runs, names = [], set()
-    for variant, vvalues in variants.items():
-        for point in points:
-            parts = [variant] if variant else []
-            parts += [f"{k}={_label(v)}" for k, v in zip(keys, point, strict=True)]
-            for seed in sweep.seeds:
+    for seed in sweep.seeds:
+        for variant, vvalues in variants.items():
+            for point in points:
+                parts = [variant] if variant else []
+                parts += [f"{k}={_label(v)}" for k, v in zip(keys, point, strict=True)]
                 name = "-".join([*parts, f"s{seed}"])
                 if name in names:
                     raise ConfigError(f"two runs of the sweep would share the directory {name}")
@@ -255,6 +266,23 @@ def sweep_runs(sweep: Sweep) -> list[SweepRun]:
     return runs
 
 
+def _file_values(config: str) -> dict[str, Any]:
+    values = load_toml(resolve_config_path(config))
+    values.pop("sweep", None)  # a variant's own file: its runs, not a second sweep
+    return values
+
+
+def run_values(sweep: Sweep, run: SweepRun) -> dict[str, Any]:
+    """The config keys of one run: the sweep's (its file, then ``--set``), or with a
+    variant's ``config`` that file's keys then the sweep's ``--set``; then the variant's
+    keys, the grid point's and the seed."""
+    own = dict(run.values)
+    config = own.pop("config", None)
+    if config is None:
+        return {**sweep.base, **own}
+    return {**_file_values(str(config)), **sweep.sets, **own}
+
+
 def _differences(stored: Mapping[str, Any], wanted: Mapping[str, Any]) -> list[str]:
     keys = [k for k in {**stored, **wanted} if k not in RESUMABLE_KEYS]
     return [k for k in keys if stored.get(k) != wanted.get(k)]
@@ -262,7 +290,7 @@ def _differences(stored: Mapping[str, Any], wanted: Mapping[str, Any]) -> list[s
 
 def _plan_one(sweep: Sweep, run: SweepRun) -> PlannedRun:
     run_dir = sweep.out / run.name
-    values = {**sweep.base, **run.values}
+    values = run_values(sweep, run)
     if not run_dir.is_dir() or not any(run_dir.iterdir()):
         return PlannedRun(run, run_dir, "new", prepare(values, run_dir))
     try:
