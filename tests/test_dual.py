@@ -205,7 +205,8 @@ def test_the_duals_documented_paths_name_the_one_implementation(path, home):
 def test_minibatch_steps_read_one_cost_matrix_and_give_the_same_fit(monkeypatch):
     """Above max_pairs the ascent takes blocks of pairs; up to 10⁷ pairs they are read from
     one cost matrix computed once (3.3 × faster at 1 000 × 2 000 points of dimension 1 000 on
-    one core) — the same fit as recomputing every block, to rounding."""
+    one core) — the same fit as recomputing every block (beyond the cache: the cross term in
+    float32, the ascent's precision), to float32 rounding."""
     import bges.behavior.dual as dual
     from bges.behavior.wasserstein import WassersteinRegularizer
 
@@ -222,5 +223,6 @@ def test_minibatch_steps_read_one_cost_matrix_and_give_the_same_fit(monkeypatch)
     cached = fit()
     monkeypatch.setattr(dual, "_COST_CACHE_PAIRS", 0)
     recomputed = fit()
-    np.testing.assert_allclose(cached[0], recomputed[0], rtol=1e-9)
-    np.testing.assert_allclose(cached[1], recomputed[1], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(cached[0], recomputed[0], rtol=1e-6)
+    # the second update starts where the first ended: its scores carry both fits' rounding
+    np.testing.assert_allclose(cached[1], recomputed[1], rtol=1e-4, atol=1e-4)

@@ -10,7 +10,9 @@ the service's timings are not. Integers and strings must be equal; floats equal 
 1e-5: on the machine that made the rows they are equal bit for bit, but another CPU's BLAS and
 XLA kernels (AVX-512 or not) round float32 sums differently in the last bits (≈ 1e-7 relative
 after two iterations, measured between an Intel and an AMD machine), which is not a change of
-the code. ``python tests/test_reference_runs.py`` rewrites the
+the code; or to an absolute 1e-7 (float32's resolution at O(1)): the debiased WD of BGPG,
+≈ 1.6e-3, a difference of O(1) float32 terms, differed by 1.8e-5 relative (3e-8 absolute)
+on a third machine. ``python tests/test_reference_runs.py`` rewrites the
 reference file — only for a change that is meant to change results.
 """
 
@@ -104,7 +106,10 @@ def _same(a, b) -> bool:
     if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
         return True
     if isinstance(a, float) and isinstance(b, float):
-        return math.isclose(a, b, rel_tol=1e-5, abs_tol=1e-12)
+        # relative 1e-5: float32 sums in BLAS/XLA kernels differ between CPUs by ~1e-7; and
+        # absolute 1e-7, float32's resolution at O(1): a small difference of O(1) float32
+        # terms (the debiased S_γ = WD_γ − ½ self terms, ≈ 1e-3) keeps fewer relative digits
+        return math.isclose(a, b, rel_tol=1e-5, abs_tol=1e-7)
     return a == b and type(a) is type(b)
 
 

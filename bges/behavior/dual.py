@@ -130,7 +130,7 @@ _COST_CACHE_PAIRS = 10**7  # minibatch mode keeps the whole cost matrix up to th
 _EVAL_PAIRS = 10**8  # the final value uses the full product when n·m ≤ this ...
 _EVAL_BUDGET = 2e9  # ... and n·m·d ≤ this; otherwise a random block of pairs
 _FEATURE_DTYPE = np.float32  # hot loop precision; values are re-evaluated in float64
-_FEATURE_CACHE_ELEMENTS = 1 << 24  # keep all features when (n + m)·D is at most this
+_FEATURE_CACHE_ELEMENTS = 1 << 26  # keep all features when (n + m)·D is at most this (256 MB)
 
 
 def _log_partition(
@@ -370,6 +370,16 @@ class DualProblem:
             # once, instead of recomputing each block (d-dimensional distances dominate)
             c_std = raw_cost(self.zx, self.zy, cost)
         self.costs = None if c_std is None else c_std / kappa
+        self._fast = None
+        if self.costs is None and cost in ("sqeuclidean", "l2"):
+            # minibatch blocks without the cost matrix: ‖z‖² once, the cross term in float32
+            # (the ascent's precision; the final value recomputes its costs in float64)
+            self._fast = (
+                np.einsum("ij,ij->i", self.zx, self.zx),
+                np.einsum("ij,ij->i", self.zy, self.zy),
+                self.zx.astype(_FEATURE_DTYPE),
+                self.zy.astype(_FEATURE_DTYPE),
+            )
         self.phi_x = self.phi(self.ux) if keep_features else None
         self.phi_y = self.phi(self.uy) if keep_features else None
 
@@ -383,6 +393,12 @@ class DualProblem:
         fy = self.phi_y[cols] if self.phi_y is not None else self.phi(self.uy[cols])
         if self.costs is not None:
             return fx, fy, self.costs[np.ix_(rows, cols)]
+        if self._fast is not None:
+            sq_x, sq_y, zx, zy = self._fast
+            sq = sq_x[rows, None] + sq_y[None, cols]
+            sq -= 2.0 * (zx[rows] @ zy[cols].T)
+            np.maximum(sq, 0.0, out=sq)
+            return fx, fy, (sq if self.cost == "sqeuclidean" else np.sqrt(sq)) / self.kappa
         return fx, fy, raw_cost(self.zx[rows], self.zy[cols], self.cost) / self.kappa
 
 
@@ -478,7 +494,22 @@ def _evaluation_pairs(
     return rows, sample_indices(rng, prob.m, max_eval_pairs // rows.size)
 
 
-def final_value(prob: DualProblem, params: np.ndarray, rows: np.ndarray, cols: np.ndarray):
+def evaluation_costs(prob: DualProblem, rows: np.ndarray, cols: np.ndarray) -> np.ndarray | None:
+    """float64 standardised costs of the evaluation block rows × cols, computed once for
+    every candidate of :func:`solve` (None when the problem keeps its cost matrix, or when
+    the block is larger than the cost cache)."""
+    if prob.costs is not None or rows.size * cols.size > _COST_CACHE_PAIRS:
+        return None
+    return raw_cost(prob.zx[rows], prob.zy[cols], prob.cost) / prob.kappa
+
+
+def final_value(
+    prob: DualProblem,
+    params: np.ndarray,
+    rows: np.ndarray,
+    cols: np.ndarray,
+    block_costs: np.ndarray | None = None,
+):
     """Final value in standardised units, in float64, on the pairs rows × cols.
 
     λ1 = φ p_μ is kept; on ν's support λ2 is replaced by the exact maximiser given λ1, the
@@ -489,7 +520,8 @@ def final_value(prob: DualProblem, params: np.ndarray, rows: np.ndarray, cols: n
     At p = 0 the value is ``−E_ν γ log E_μ exp(−C/γ) ≥ 0``.
 
     Returns ``(value, offset, lambda1)`` with offset = E_ν λ2ᶜ, so value = mean(lambda1) −
-    offset; lambda1 (n,) is None when μ had to be subsampled.
+    offset; lambda1 (n,) is None when μ had to be subsampled. ``block_costs``: the costs of
+    rows × cols (:func:`evaluation_costs`), else they are read or computed here.
     """
     p_mu = params[: params.size // 2]
     if p_mu.any():
@@ -503,7 +535,9 @@ def final_value(prob: DualProblem, params: np.ndarray, rows: np.ndarray, cols: n
     chunk = max(1, _CHUNK_ELEMENTS // (cols.size * max(1, prob.zx.shape[1] // 64)))
     tops, excess, counts = [], [], []
     for s in range(0, rows.size, chunk):
-        if prob.costs is not None and rows.size == prob.n and cols.size == prob.m:
+        if block_costs is not None:
+            costs = block_costs[s : s + chunk]
+        elif prob.costs is not None and rows.size == prob.n and cols.size == prob.m:
             costs = prob.costs[s : s + chunk]
         elif prob.costs is not None:
             costs = prob.costs[np.ix_(rows[s : s + chunk], cols)]
@@ -553,10 +587,12 @@ def solve(
     start = params.copy()
     ascend(prob, params, adam, steps, lr, batch_size, rng)
     rows, cols = _evaluation_pairs(prob, eval_pair_budget(prob.max_pairs, prob.dim), rng)
+    candidates = _candidates(params, start)
+    block = evaluation_costs(prob, rows, cols) if len(candidates) > 1 else None
     # every candidate is a lower bound, so the update never reports (or keeps) a worse one
     # than it began with
     best = max(
-        ((final_value(prob, p, rows, cols), name, p) for name, p in _candidates(params, start)),
+        ((final_value(prob, p, rows, cols, block), name, p) for name, p in candidates),
         key=lambda item: item[0][0],
     )
     (value, offset, lambda1), kept, winner = best
