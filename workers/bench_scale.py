@@ -122,6 +122,7 @@ def _time_master(cfg: Config, iterations: int, nominal_s: float) -> dict:
         "update_s": update,
         "update_frac": update / it_s,
         "dispatch_s": rollout - busy,
+        "tasks": int(np.median([o.tasks for o in outs])),
         "bytes_per_iteration": float(np.median([o.bytes_returned for o in outs])),
         "driver_rss_mb": rss_mb(),
         "master_rss_mb": master_mb,

@@ -31,6 +31,7 @@ class IterationOutput:
     worker_failures: int
     bytes_returned: int
     episodes: int  # episodes the workers finished (training and eval)
+    tasks: int = 0  # tasks the iteration's asks split into
     busy_s: list[float] = field(default_factory=list)  # per worker
     episodes_per_node: dict[str, int] = field(default_factory=dict)
     # the policy whose eval return ``result`` reports: θ_t and the observation statistics
@@ -84,6 +85,7 @@ class Master:
             worker_failures=stats.failures,
             bytes_returned=stats.bytes_returned,
             episodes=stats.episodes,
+            tasks=stats.tasks,
             busy_s=stats.busy_s,
             episodes_per_node=stats.episodes_per_node,
             policy={**ask.policy_snapshot(), "obs_stat": obs_stat},

@@ -47,6 +47,7 @@ class PoolStats:
     bytes_returned: int = 0  # the tasks' outputs as pickled for transport
     episodes: int = 0  # episodes the tasks finished (training and eval)
     episodes_per_node: dict[str, int] = field(default_factory=dict)
+    tasks: int = 0  # tasks the ask split into (re-dispatches not counted)
 
     def merged(self, other: PoolStats) -> PoolStats:
         """Both dispatches of one iteration together (an ask and the asks that followed it)."""
@@ -62,6 +63,7 @@ class PoolStats:
             bytes_returned=self.bytes_returned + other.bytes_returned,
             episodes=self.episodes + other.episodes,
             episodes_per_node=nodes,
+            tasks=self.tasks + other.tasks,
         )
 
 
@@ -112,37 +114,44 @@ class WorkerPool:
             for w in range(len(self.workers)):
                 if queue:
                     submit(w)
+        stats.tasks = len(tasks)
         while pending:
-            [ref], _ = ray.wait(list(pending), num_returns=1)
-            w, task = pending.pop(ref)
-            try:
-                result: TaskResult = ray.get(ref)
-            except FAILURES as err:
-                attempts[task.id] += 1
-                stats.failures += 1
-                log.warning(
-                    "worker %d failed on task %d (%s); re-dispatching",
-                    w,
-                    task.id,
-                    type(err).__name__,
-                )
-                if attempts[task.id] >= MAX_ATTEMPTS:
-                    raise RuntimeError(f"task {task.id} failed {MAX_ATTEMPTS} times") from err
-                queue.appendleft(task)
-                submit(w)  # the restarted actor takes it (calls wait for the restart)
-                continue
-            done[task.id] = result
-            stats.busy_s[w] += result.work.busy_s
-            stats.bytes_returned += _nbytes(result.output)
-            n = result.work.episodes
-            stats.episodes += n
-            node = self.locations[w]["node_id"]
-            stats.episodes_per_node[node] = stats.episodes_per_node.get(node, 0) + n
-            if queue:
-                submit(w)
+            # every result that is in, in one call: one ray.wait costs O(len(pending)), so
+            # one per result would make the dispatch grow like tasks × workers
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            more, _ = ray.wait(list(pending), num_returns=len(pending), timeout=0)
+            for ref in dict.fromkeys([*ready, *more]):
+                self._take(ref, pending, attempts, queue, done, stats, submit)
         if stats.failures:
             self.failures_total += stats.failures
             self.locations = ray.get([w.where.remote() for w in self.workers])
         results = ask.assemble(done)
         stats.wall_s = time.perf_counter() - start
         return results, stats
+
+    def _take(self, ref, pending, attempts, queue, done, stats: PoolStats, submit) -> None:
+        """One finished task: keep its result and give its worker the next task, or put it
+        back in the queue when its worker died."""
+        w, task = pending.pop(ref)
+        try:
+            result: TaskResult = ray.get(ref)
+        except FAILURES as err:
+            attempts[task.id] += 1
+            stats.failures += 1
+            log.warning(
+                "worker %d failed on task %d (%s); re-dispatching", w, task.id, type(err).__name__
+            )
+            if attempts[task.id] >= MAX_ATTEMPTS:
+                raise RuntimeError(f"task {task.id} failed {MAX_ATTEMPTS} times") from err
+            queue.appendleft(task)
+            submit(w)  # the restarted actor takes it (calls wait for the restart)
+            return
+        done[task.id] = result
+        stats.busy_s[w] += result.work.busy_s
+        stats.bytes_returned += _nbytes(result.output)
+        n = result.work.episodes
+        stats.episodes += n
+        node = self.locations[w]["node_id"]
+        stats.episodes_per_node[node] = stats.episodes_per_node.get(node, 0) + n
+        if queue:
+            submit(w)
