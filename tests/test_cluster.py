@@ -75,6 +75,14 @@ def _session_members(sids: set[int]) -> list[int]:
     return pids
 
 
+def _proc_state(pid: int) -> str:
+    """The process's state letter (R running, S sleeping, ...), from /proc; "" if gone."""
+    try:
+        return (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return ""
+
+
 class Cluster:
     def __init__(self):
         # short path: Ray puts Unix sockets under its temp dir (limit ~107 characters)
@@ -285,7 +293,10 @@ def test_a_sweep_job_on_three_node_cluster_with_a_worker_killed(cluster, tmp_pat
                         title = Path(f"/proc/{pid}/cmdline").read_bytes()
                     except OSError:
                         continue
-                    if title.startswith(b"ray::RolloutWorker"):
+                    # a running one: a task of it fails (an idle worker would be restarted
+                    # by Ray before its next task, unseen by the pool)
+                    running = _proc_state(pid) == "R"
+                    if title.startswith(b"ray::RolloutWorker") and running:
                         os.kill(pid, signal.SIGKILL)
                         killed = pid
                         break

@@ -231,16 +231,31 @@ def _descendants(root: int) -> list[int]:
     return out
 
 
-def _kill_one(root: int, title: bytes) -> int:
-    """SIGKILL one process below ``root`` whose command line starts with ``title``."""
-    for pid in _descendants(root):
-        try:
-            if Path(f"/proc/{pid}/cmdline").read_bytes().startswith(title):
-                os.kill(pid, signal.SIGKILL)
-                return pid
-        except OSError:
-            continue
-    raise AssertionError(f"no {title.decode()} process below {root}")
+def _running(pid: int) -> bool:
+    """Whether ``pid`` is on a CPU now (state R): a rollout worker in the middle of a task."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "R"
+    except (OSError, IndexError):
+        return False
+
+
+def _kill_one(root: int, title: bytes, busy: bool = False, timeout: float = 30.0) -> int:
+    """SIGKILL one process below ``root`` whose command line starts with ``title`` (with
+    ``busy``: one that is running, so that a task of it fails rather than a worker between
+    tasks being restarted unseen)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for pid in _descendants(root):
+            try:
+                if Path(f"/proc/{pid}/cmdline").read_bytes().startswith(title):
+                    if busy and not _running(pid):
+                        continue
+                    os.kill(pid, signal.SIGKILL)
+                    return pid
+            except OSError:
+                continue
+        time.sleep(0.005)
+    raise AssertionError(f"no {'running ' if busy else ''}{title.decode()} process below {root}")
 
 
 def _iterations(run_dir: Path) -> int:
@@ -280,7 +295,7 @@ def test_a_sweep_survives_a_killed_worker_and_driver_then_ctrl_c_and_reruns(tmp_
     proc = start()
     try:
         _wait(lambda: min(map(_iterations, runs)) >= 4, 120, proc, "both runs at iteration 4")
-        _kill_one(proc.pid, b"ray::RolloutWorker")
+        _kill_one(proc.pid, b"ray::RolloutWorker", busy=True)
         _wait(lambda: max(map(_iterations, runs)) >= 8, 60, proc, "a run at iteration 8")
         _kill_one(proc.pid, b"ray::RunDriver")
         stdout, stderr = proc.communicate(timeout=120)
