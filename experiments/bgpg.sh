@@ -5,8 +5,8 @@
 # runs/bgpg/<env>-<variant>-s<seed>; KL-TRPO's runs are experiments/trpo.sh's. Variants:
 #   off, on, ppo  BGPG off-policy, BGPG on-policy, PPO-clip (the default set)
 #   off-b<β>      BGPG off-policy with β instead of −1 (off-b-10: β = −10, off-b-0.1: −0.1)
-# One bges-train run after the other, seed by seed; finished runs are skipped, interrupted
-# ones resumed.
+# All as one bges-sweep, seed by seed (concurrently, one worker each where the CPUs are fewer
+# than the runs); finished runs are skipped, interrupted or failed ones resumed.
 # Usage: [ENVS="hopper halfcheetah walker2d"] [VARIANTS="off on ppo"] experiments/bgpg.sh
 #        [SEEDS...] [-- SETS...]
 set -euo pipefail
@@ -16,17 +16,16 @@ parse_args "0 1 2" "$@"
 read -r -a envs <<< "${ENVS:-hopper halfcheetah walker2d}"
 read -r -a variants <<< "${VARIANTS:-off on ppo}"
 check_variants "off on ppo off-b*" "${variants[@]}"
-for seed in "${seeds[@]}"; do
-    for env in "${envs[@]}"; do
-        for variant in "${variants[@]}"; do
-            config=$env-bgpg
-            case $variant in
-                off) args=() ;;
-                on) args=(--set bgpg_embedding=on_policy --set bgpg_fresh=0) ;;  # as in 0.2
-                ppo) config=$env-ppo args=() ;;
-                off-b*) args=(--set "beta=${variant#off-b}") ;;
-            esac
-            train "$config" "runs/bgpg/$env-$variant-s$seed" "$seed" "${args[@]}"
-        done
+for env in "${envs[@]}"; do
+    for variant in "${variants[@]}"; do
+        config=$env-bgpg
+        case $variant in
+            off) args=() ;;
+            on) args=(--set bgpg_embedding=on_policy --set bgpg_fresh=0) ;;  # as in 0.2
+            ppo) config=$env-ppo args=() ;;
+            off-b*) args=(--set "beta=${variant#off-b}") ;;
+        esac
+        sweep_variant "$env-$variant" "$config" "${args[@]}"
     done
 done
+run_sweep runs/bgpg

@@ -1,4 +1,5 @@
-# Sourced by the experiment scripts: their command line and one skippable bges-train run.
+# Sourced by the experiment scripts: their command line, their runs as one bges-sweep, and
+# the commit of finished runs' data to a results page.
 
 # parse_args "DEFAULT SEEDS" [SEEDS...] [-- SETS...]: sets the arrays `seeds` and `sets`
 # (the latter as `--set KEY=VALUE` pairs for bges-train).
@@ -28,40 +29,6 @@ check_variants() {
         echo "$(basename "$0"): unknown variant '$variant' (known: $known)" >&2
         exit 2
     done
-}
-
-# train CONFIG OUT SEED [ARGS...]: one run into OUT, skipped when OUT has already finished;
-# a finished run is continued (bges-train --resume, bit for bit) when the command line's
-# `-- iterations=N` asks for more iterations than it has, and an interrupted one (killed,
-# or stopped by a signal before its last iteration) from its latest checkpoint.
-train() {
-    local config=$1 out=$2 seed=$3
-    shift 3
-    if [[ -e "$out/summary.json" ]]; then
-        local want done
-        want=$(requested_iterations)
-        # a run stopped by a signal also writes its summary: compare with its own iterations
-        [[ -n "$want" ]] || want=$(python -c 'import sys, tomllib
-print(tomllib.load(open(sys.argv[1], "rb"))["iterations"])' "$out/config.toml")
-        done=$(python -c 'import json, sys; print(json.load(open(sys.argv[1]))["iteration"])' \
-            "$out/summary.json")
-        [[ "$want" -gt "$done" ]] || return 0
-        bges-train --resume "$out" --set "iterations=$want" --no-progress
-        return
-    fi
-    if compgen -G "$out/checkpoints/ckpt-*" > /dev/null; then
-        bges-train --resume "$out" --no-progress
-        return
-    fi
-    rm -rf "$out"
-    bges-train --config "$config" --set "seed=$seed" "$@" "${sets[@]}" --out "$out" --no-progress
-}
-
-# requested_iterations: N of the last `iterations=N` among the command line's SETS, else "".
-requested_iterations() {
-    local want="" e
-    for e in "${sets[@]}"; do [[ $e == iterations=* ]] && want=${e#iterations=}; done
-    echo "$want"
 }
 
 # commit_results RESULTS_DIR RUNS_GLOB: copy every finished run under RUNS_GLOB (its config,

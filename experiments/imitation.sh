@@ -11,7 +11,9 @@
 #   states-steps02     the `states` attraction with those step sizes
 #   states             attraction toward the same expert's state sequences
 #                      (`bges-train --config imitation-states`); its ES baseline is `es`
-# One bges-train run each, sequentially (each uses both cores); finished runs are skipped.
+# All as one bges-sweep into runs/imitation/<variant>-s<seed>, seed by seed
+# (concurrently, one worker each where the CPUs are fewer than the runs); finished runs
+# are skipped, interrupted or failed ones resumed.
 # Usage: [VARIANTS="bges es"] experiments/imitation.sh [SEEDS...] [-- SETS...]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -22,20 +24,19 @@ check_variants "bges es states zscore zscore-es beta09 rtg-norm steps02 steps02-
     states-steps02" "${variants[@]}"
 steps02=(--set sigma=0.02 --set lr=0.02)
 for variant in "${variants[@]}"; do
-    for seed in "${seeds[@]}"; do
-        config=imitation
-        case $variant in
-            bges) args=() ;;
-            es) args=(--set algo=es) ;;
-            states) config=imitation-states args=() ;;
-            zscore) args=(--set fitness_shaping=zscore) ;;
-            zscore-es) args=(--set fitness_shaping=zscore --set algo=es) ;;
-            beta09) args=(--set beta=-0.9) ;;
-            rtg-norm) args=(--set embedding_norm=expert) ;;
-            steps02) args=("${steps02[@]}") ;;
-            steps02-es) args=("${steps02[@]}" --set algo=es) ;;
-            states-steps02) config=imitation-states args=("${steps02[@]}") ;;
-        esac
-        train "$config" "runs/imitation/$variant-s$seed" "$seed" "${args[@]}"
-    done
+    config=imitation
+    case $variant in
+        bges) args=() ;;
+        es) args=(--set algo=es) ;;
+        states) config=imitation-states args=() ;;
+        zscore) args=(--set fitness_shaping=zscore) ;;
+        zscore-es) args=(--set fitness_shaping=zscore --set algo=es) ;;
+        beta09) args=(--set beta=-0.9) ;;
+        rtg-norm) args=(--set embedding_norm=expert) ;;
+        steps02) args=("${steps02[@]}") ;;
+        steps02-es) args=("${steps02[@]}" --set algo=es) ;;
+        states-steps02) config=imitation-states args=("${steps02[@]}") ;;
+    esac
+    sweep_variant "$variant" "$config" "${args[@]}"
 done
+run_sweep runs/imitation

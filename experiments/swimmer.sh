@@ -7,8 +7,10 @@
 # for BGES, es-b3steps, hellinger-b3steps, kl-b3steps for the baselines), and with the
 # `states` embedding standardised by the running observation statistics (obsnorm for BGES,
 # hellinger-obsnorm, kl-obsnorm), and BGES with the function-preserving and the cold warm start
-# of the dual instead of the relative one (function, cold). One
-# bges-train run each, sequentially (each uses both cores); finished runs are skipped.
+# of the dual instead of the relative one (function, cold). All as
+# one bges-sweep into runs/swimmer/<variant>-s<seed>, seed by seed
+# (concurrently, one worker each where the CPUs are fewer than the runs); finished runs
+# are skipped, interrupted or failed ones resumed.
 # Usage: [VARIANTS="bges es"] experiments/swimmer.sh [SEEDS...] [-- SETS...]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -23,24 +25,23 @@ check_variants "bges es dual100 rtg rtg-linear beta25 b3steps es-b3steps obsnorm
 rtg=(--set embedding=reward_to_go --set save_embeddings=true --set dual_steps=100)
 b3steps=(--set sigma=0.01 --set lr=0.1)
 for variant in "${variants[@]}"; do
-    for seed in "${seeds[@]}"; do
-        case $variant in
-            bges) args=() ;;
-            es) args=(--set algo=es) ;;
-            dual100) args=(--set dual_steps=100) ;;
-            rtg) args=("${rtg[@]}" --set beta_schedule=constant) ;;
-            rtg-linear) args=("${rtg[@]}") ;;
-            beta25) args=(--set beta=0.25) ;;
-            *-beta25) args=(--set "regularizer=${variant%-beta25}" --set beta=0.25) ;;
-            b3steps) args=("${b3steps[@]}") ;;
-            es-b3steps) args=(--set algo=es "${b3steps[@]}") ;;
-            *-b3steps) args=(--set "regularizer=${variant%-b3steps}" "${b3steps[@]}") ;;
-            obsnorm) args=(--set embedding_norm=obs) ;;
-            function) args=(--set dual_warm_start=function) ;;
-            cold) args=(--set dual_warm_start=none) ;;
-            *-obsnorm) args=(--set "regularizer=${variant%-obsnorm}" --set embedding_norm=obs) ;;
-            *) args=(--set "regularizer=$variant") ;;
-        esac
-        train swimmer "runs/swimmer/$variant-s$seed" "$seed" "${args[@]}"
-    done
+    case $variant in
+        bges) args=() ;;
+        es) args=(--set algo=es) ;;
+        dual100) args=(--set dual_steps=100) ;;
+        rtg) args=("${rtg[@]}" --set beta_schedule=constant) ;;
+        rtg-linear) args=("${rtg[@]}") ;;
+        beta25) args=(--set beta=0.25) ;;
+        *-beta25) args=(--set "regularizer=${variant%-beta25}" --set beta=0.25) ;;
+        b3steps) args=("${b3steps[@]}") ;;
+        es-b3steps) args=(--set algo=es "${b3steps[@]}") ;;
+        *-b3steps) args=(--set "regularizer=${variant%-b3steps}" "${b3steps[@]}") ;;
+        obsnorm) args=(--set embedding_norm=obs) ;;
+        function) args=(--set dual_warm_start=function) ;;
+        cold) args=(--set dual_warm_start=none) ;;
+        *-obsnorm) args=(--set "regularizer=${variant%-obsnorm}" --set embedding_norm=obs) ;;
+        *) args=(--set "regularizer=$variant") ;;
+    esac
+    sweep_variant "$variant" swimmer "${args[@]}"
 done
+run_sweep runs/swimmer

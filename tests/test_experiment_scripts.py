@@ -1,9 +1,9 @@
-"""experiments/common.sh: which bges-train command a script runs for a run directory.
+"""experiments/*.sh: the bges-sweep each script runs, as its runs (directory and config keys).
 
-A stub ``bges-train`` on PATH records its arguments, so these tests run no training.
+A stub ``bges-sweep`` on PATH records its arguments, so these tests run no training; the
+real sweep planner (:mod:`bges.app.sweep`) turns them into runs.
 """
 
-import json
 import os
 import subprocess
 from pathlib import Path
@@ -33,57 +33,6 @@ def _stub_env(stub_path: Path, log: Path, **extra: str) -> dict[str, str]:
     }
 
 
-def _train(tmp_path, stub_path, out: Path, cli_args: str) -> list[str]:
-    """Source common.sh, parse ``cli_args`` as a script's command line, train seed 3 into out."""
-    log = tmp_path / "calls.log"
-    script = (
-        f'source "{COMMON}"; parse_args "0 1" {cli_args}; train swimmer "{out}" 3 --set algo=es'
-    )
-    env = _stub_env(stub_path, log)
-    subprocess.run(["bash", "-euo", "pipefail", "-c", script], check=True, env=env, timeout=30)
-    return log.read_text().splitlines() if log.exists() else []
-
-
-def _finished(run_dir: Path, iterations: int, planned: int | None = None) -> Path:
-    """A run directory whose summary says ``iterations`` of its ``planned`` (default: all)."""
-    run_dir.mkdir()
-    (run_dir / "summary.json").write_text(json.dumps({"iteration": iterations}))
-    (run_dir / "config.toml").write_text(f"iterations = {planned or iterations}\n")
-    return run_dir
-
-
-def test_a_new_run_gets_the_config_seed_and_the_command_lines_sets(tmp_path, stub_path):
-    out = tmp_path / "run"
-    calls = _train(tmp_path, stub_path, out, "3 -- iterations=40 lr=0.1")
-    assert calls == [
-        f"--config swimmer --set seed=3 --set algo=es --set iterations=40 --set lr=0.1 "
-        f"--out {out} --no-progress"
-    ]
-
-
-def test_a_finished_run_is_skipped_unless_more_iterations_are_asked_for(tmp_path, stub_path):
-    out = _finished(tmp_path / "run", 40)
-    assert _train(tmp_path, stub_path, out, "3") == []
-    assert _train(tmp_path, stub_path, out, "3 -- iterations=40") == []
-    assert _train(tmp_path, stub_path, out, "3 -- iterations=30") == []
-    calls = _train(tmp_path, stub_path, out, "3 -- iterations=100")
-    assert calls == [f"--resume {out} --set iterations=100 --no-progress"]
-    assert (out / "summary.json").exists()  # continued, not deleted
-
-
-def test_an_interrupted_run_is_resumed_not_restarted(tmp_path, stub_path):
-    # stopped by a signal at iteration 29 of 100: it wrote its summary
-    stopped = _finished(tmp_path / "stopped", 29, planned=100)
-    calls = _train(tmp_path, stub_path, stopped, "3")
-    assert calls == [f"--resume {stopped} --set iterations=100 --no-progress"]
-    # killed: no summary, but a checkpoint
-    killed = tmp_path / "killed"
-    (killed / "checkpoints" / "ckpt-000010").mkdir(parents=True)
-    (tmp_path / "calls.log").unlink()
-    assert _train(tmp_path, stub_path, killed, "3") == [f"--resume {killed} --no-progress"]
-    assert (killed / "checkpoints" / "ckpt-000010").is_dir()  # nothing deleted
-
-
 def _copy_script(tmp_path, name: str) -> Path:
     """experiments/NAME and common.sh copied under tmp_path (so no real run directory is
     touched); the copy's path."""
@@ -94,25 +43,16 @@ def _copy_script(tmp_path, name: str) -> Path:
     return copy / name
 
 
-def _run_script(tmp_path, stub_path, name: str, variants: str, seed: str) -> list[str]:
-    """Run experiments/NAME from a copy for one seed; the bges-train calls it made."""
-    script = _copy_script(tmp_path, name)
-    log = tmp_path / "calls.log"
-    env = _stub_env(stub_path, log, VARIANTS=variants)
-    subprocess.run(["bash", str(script), seed], check=True, env=env, timeout=30)
-    return log.read_text().splitlines()
-
-
 def test_swimmer_variants_map_to_their_settings(tmp_path, stub_path):
     variants = (
         "bges es kl beta25 kl-beta25 b3steps es-b3steps hellinger-b3steps obsnorm kl-obsnorm "
         "function cold"
     )
-    calls = _run_script(tmp_path, stub_path, "swimmer.sh", variants, "3")
+    runs = _sweep_runs(tmp_path, stub_path, "swimmer.sh", variants, "3")
     steps = "--set sigma=0.01 --set lr=0.1"
     norm = "--set embedding_norm=obs"
     tail = "--no-progress"
-    assert calls == [
+    calls = [
         f"--config swimmer --set seed=3 --out runs/swimmer/bges-s3 {tail}",
         f"--config swimmer --set seed=3 --set algo=es --out runs/swimmer/es-s3 {tail}",
         f"--config swimmer --set seed=3 --set regularizer=kl --out runs/swimmer/kl-s3 {tail}",
@@ -132,15 +72,16 @@ def test_swimmer_variants_map_to_their_settings(tmp_path, stub_path):
         f"--config swimmer --set seed=3 --set dual_warm_start=none "
         f"--out runs/swimmer/cold-s3 {tail}",
     ]
+    assert list(runs.items()) == [_train_call_values(c) for c in calls]
 
 
 def test_imitation_variants_map_to_their_settings(tmp_path, stub_path):
-    calls = _run_script(
+    runs = _sweep_runs(
         tmp_path, stub_path, "imitation.sh", "es states steps02 steps02-es states-steps02", "2"
     )
     steps = "--set sigma=0.02 --set lr=0.02"
     tail = "--no-progress"
-    assert calls == [
+    calls = [
         f"--config imitation --set seed=2 --set algo=es --out runs/imitation/es-s2 {tail}",
         f"--config imitation-states --set seed=2 --out runs/imitation/states-s2 {tail}",
         f"--config imitation --set seed=2 {steps} --out runs/imitation/steps02-s2 {tail}",
@@ -149,10 +90,11 @@ def test_imitation_variants_map_to_their_settings(tmp_path, stub_path):
         f"--config imitation-states --set seed=2 {steps} "
         f"--out runs/imitation/states-steps02-s2 {tail}",
     ]
+    assert list(runs.items()) == [_train_call_values(c) for c in calls]
 
 
 def test_bgpg_variants_map_to_their_settings(tmp_path, stub_path):
-    calls = _run_script(tmp_path, stub_path, "bgpg.sh", "off on ppo off-b-10 off-b-0.1", "1")
+    runs = _sweep_runs(tmp_path, stub_path, "bgpg.sh", "off on ppo off-b-10 off-b-0.1", "1")
     expected = []
     for env in ("hopper", "halfcheetah", "walker2d"):
         for variant, sets in (
@@ -167,7 +109,7 @@ def test_bgpg_variants_map_to_their_settings(tmp_path, stub_path):
                 f"--config {config} --set seed=1{sets} "
                 f"--out runs/bgpg/{env}-{variant}-s1 --no-progress"
             )
-    assert calls == expected
+    assert list(runs.items()) == [_train_call_values(c) for c in expected]
 
 
 def _sweep_runs(tmp_path, stub_path, name: str, variants: str, *args: str) -> dict[str, dict]:
@@ -191,6 +133,18 @@ def _sweep_runs(tmp_path, stub_path, name: str, variants: str, *args: str) -> di
         None, out, seeds=seeds, variants=given["--variant"], overrides=given["--set"]
     )
     return {f"{out}/{r.name}": run_values(sweep, r) for r in sweep_runs(sweep)}
+
+
+def _train_call_values(call: str) -> tuple[str, dict]:
+    """The run directory and config keys of a ``bges-train --config C --set ... --out D``
+    command line (what the script ran before it was a sweep), as a sweep's run has them."""
+    from bges.app.sweep import config_file_values
+    from bges.config import parse_set
+
+    words = call.split()
+    sets = [words[i + 1] for i, w in enumerate(words) if w == "--set"]
+    config = words[words.index("--config") + 1]
+    return words[words.index("--out") + 1], {**config_file_values(config), **parse_set(sets)}
 
 
 def _keys(values: dict, expected: dict) -> dict:

@@ -50,12 +50,14 @@ from bges.config import (
 
 __all__ = [
     "PlannedRun",
-    "clear_for_restart",
     "Sweep",
     "SweepRun",
+    "clear_for_restart",
+    "config_file_values",
     "load_sweep",
     "parse_seeds",
     "plan_sweep",
+    "run_values",
     "sweep",
     "sweep_runs",
 ]
@@ -232,7 +234,7 @@ def load_sweep(
         if "config" in values:
             if not isinstance(values["config"], str):
                 raise ConfigError(f"variant {name}: config must be a file or config name")
-            _file_values(values["config"])  # exists and is TOML, or one line now
+            config_file_values(values["config"])  # exists and is TOML, or one line now
     sets.pop("seed", None)
     return Sweep(base, seed_list, Path(out), the_grid, the_variants, sets)
 
@@ -266,7 +268,8 @@ def sweep_runs(sweep: Sweep) -> list[SweepRun]:
     return runs
 
 
-def _file_values(config: str) -> dict[str, Any]:
+def config_file_values(config: str) -> dict[str, Any]:
+    """The keys of a config file or shipped config (its ``[sweep]`` table dropped)."""
     values = load_toml(resolve_config_path(config))
     values.pop("sweep", None)  # a variant's own file: its runs, not a second sweep
     return values
@@ -280,7 +283,7 @@ def run_values(sweep: Sweep, run: SweepRun) -> dict[str, Any]:
     config = own.pop("config", None)
     if config is None:
         return {**sweep.base, **own}
-    return {**_file_values(str(config)), **sweep.sets, **own}
+    return {**config_file_values(str(config)), **sweep.sets, **own}
 
 
 def _differences(stored: Mapping[str, Any], wanted: Mapping[str, Any]) -> list[str]:
