@@ -146,6 +146,22 @@ def test_bench_help_explains_each_benchmark(capsys):
     assert "--set KEY=VALUE override a key of the benchmarked run's config" in text
 
 
+def test_bench_out_writes_a_new_file_only(tmp_path, capsys, monkeypatch):
+    import bges.app.bench_core
+    from bges.app.cli import bench_main
+
+    monkeypatch.setattr(bges.app.bench_core, "bench_core", lambda: {"iteration_ms": 1.0})
+    out = tmp_path / "bench.json"
+    assert bench_main(["core", "--out", str(out)]) == 0
+    assert json.loads(out.read_text()) == {"core": {"iteration_ms": 1.0}}
+    assert capsys.readouterr().out.strip() == str(out)
+    assert bench_main(["core", "--out", str(out)]) == 2  # never overwritten
+    err = capsys.readouterr().err
+    assert err == f"bges-bench: error: --out {out} exists; not overwriting it\n"
+    assert bench_main(["core", "--out", str(tmp_path / "no" / "b.json")]) == 2
+    assert "no folder" in capsys.readouterr().err
+
+
 def test_installed_script_exit_code():
     exe = shutil.which("bges-train")
     assert exe, "bges-train is not installed"

@@ -260,8 +260,19 @@ def bench_main(argv: list[str] | None = None) -> int:
         help="override a key of the benchmarked run's config (service: a BGES config, pg: "
         "hopper-trpo); VALUE is a TOML literal",
     )
+    parser.add_argument(
+        "--out",
+        metavar="FILE.json",
+        help="write the JSON to this new file (Ray's own warnings may share stdout)",
+    )
     try:
         args = parser.parse_args(argv)
+        if args.out:
+            out_path = Path(args.out)
+            if out_path.exists():
+                raise UsageError(f"--out {out_path} exists; not overwriting it")
+            if not out_path.parent.is_dir():
+                raise UsageError(f"--out {out_path}: no folder {out_path.parent}")
         from workers.bench import SERVICE_SETTINGS
 
         service_cfg = pg_cfg = None
@@ -290,7 +301,14 @@ def bench_main(argv: list[str] | None = None) -> int:
         from workers.bench_scale import bench_scale
 
         out["scale"] = bench_scale(iterations=args.iterations)
-    print(json.dumps(out, indent=1))
+    text = json.dumps(out, indent=1)
+    if args.out:
+        tmp = out_path.with_name(out_path.name + ".tmp")
+        tmp.write_text(text + "\n")
+        tmp.replace(out_path)
+        print(out_path)
+    else:
+        print(text)
     return 0
 
 
