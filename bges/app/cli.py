@@ -432,7 +432,8 @@ def sweep_main(argv: list[str] | None = None) -> int:
         action="append",
         default=[],
         metavar="'NAME [KEY=VALUE ...]'",
-        help="a named set of keys (repeatable): one family of runs each, OUT/NAME-...-s<seed>",
+        help="a named set of keys (repeatable): one family of runs each, OUT/NAME-...-s<seed>; "
+        "its keys win over --set, and config=FILE gives it a config file of its own",
     )
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=_SET_HELP)
     parser.add_argument("--address", help="Ray cluster address (default: RAY_ADDRESS or local)")
