@@ -182,9 +182,13 @@ def test_train_resume_extend_and_eval(ray_session, capsys, tmp_path):
     _one_line_error(
         capsys, train_main(["--resume", str(run), "--set", "beta=0.1"]), "cannot change beta"
     )
+    episodes = sum(json.loads((run / "summary.json").read_text())["episodes_per_node"].values())
     assert train_main(["--resume", str(run), "--set", "iterations=3", "--no-progress"]) == 0
     capsys.readouterr()
     assert pq.read_table(run / "metrics.parquet").num_rows == 3
+    # the summary's counters go on from the run it continues (episodes: 2 iterations, then 1)
+    after = json.loads((run / "summary.json").read_text())
+    assert sum(after["episodes_per_node"].values()) > episodes > 0
     assert eval_main([str(run), "--episodes", "2"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert result["checkpoint"].endswith("ckpt-000003") and len(result["returns"]) == 2

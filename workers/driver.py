@@ -348,6 +348,28 @@ class _Run:
             "wd_flat_iterations": 0,
             "episodes_per_node": {},
         }
+        if resumed:
+            self._carry_counters(start_iteration)
+
+    _COUNTERS = ("worker_failures", "master_restarts", "dropped_pairs", "wd_flat_iterations")
+
+    def _carry_counters(self, start_iteration: int) -> None:
+        """A resumed run's counters go on from the summary of the run it continues, when that
+        summary was written at the checkpoint it resumes from (else they count from here)."""
+        try:
+            old = json.loads((self.run_dir / "summary.json").read_text())
+        except (OSError, ValueError):
+            return
+        if not isinstance(old, dict) or old.get("iteration") != start_iteration:
+            return
+        for key in self._COUNTERS:
+            if isinstance(old.get(key), int):
+                self.summary[key] = old[key]
+        nodes = old.get("episodes_per_node")
+        if isinstance(nodes, dict):
+            self.summary["episodes_per_node"] = {
+                str(k): int(v) for k, v in nodes.items() if isinstance(v, int)
+            }
 
     def record(self, out: IterationOutput) -> dict:
         """Log one iteration's row, warnings and counters; keep its policy if it is the best."""
