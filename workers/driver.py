@@ -276,13 +276,13 @@ class Signals:
 
     def install(self) -> None:
         """(Re)install the handlers; ``ray.init`` replaces the SIGTERM handler with its own."""
-        if sys.platform != "win32" and _main_thread():
+        if sys.platform != "win32" and main_thread():
             for s in (signal.SIGINT, signal.SIGTERM):
                 signal.signal(s, self._handle)
 
     @contextmanager
     def installed(self):
-        if sys.platform == "win32" or not _main_thread():
+        if sys.platform == "win32" or not main_thread():
             yield self
             return
         old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -294,7 +294,8 @@ class Signals:
                 signal.signal(s, handler)
 
 
-def _main_thread() -> bool:
+def main_thread() -> bool:
+    """Whether this is the interpreter's main thread (where signal handlers can be set)."""
     import threading
 
     return threading.current_thread() is threading.main_thread()
@@ -303,7 +304,8 @@ def _main_thread() -> bool:
 # -- the run directory ----------------------------------------------------------------------
 
 
-def _write_json(path: Path, doc: dict) -> None:
+def write_json(path: Path, doc: dict) -> None:
+    """``doc`` as JSON at ``path``, atomically (a temporary file, then a rename)."""
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(doc, indent=1))
     os.replace(tmp, path)
@@ -432,7 +434,7 @@ class _Run:
     def close(self, worker_locations: list | None) -> None:
         if worker_locations is not None:
             self.summary["worker_locations"] = worker_locations
-            _write_json(self.run_dir / "summary.json", self.summary)
+            write_json(self.run_dir / "summary.json", self.summary)
         self.runlog.close()
         for name in ("bges", "bges.pool"):
             logging.getLogger(name).removeHandler(self.handler)
@@ -568,6 +570,21 @@ def train(
             raise Interrupted(signals.received, run.done, run_dir, False)
         raise Interrupted(signals.received, run.done, run_dir, True)
     return run.summary
+
+
+def train_plan(plan, **options) -> dict:
+    """:func:`train` of a checked run (:class:`bges.app.training.RunPlan`: its config,
+    directory, checkpoint state, start iteration, expert and warm start); ``options`` are
+    train's others (address, progress, placement_group, signals)."""
+    return train(
+        plan.cfg,
+        plan.run_dir,
+        state=plan.state,
+        start_iteration=plan.start_iteration,
+        expert=plan.expert,
+        init=plan.init,
+        **options,
+    )
 
 
 def _master_factory(placement_group: PlacementGroup | None):

@@ -23,9 +23,8 @@ planned order. What can happen to a run, and what the sweep does:
 
 from __future__ import annotations
 
-import json
+import dataclasses
 import logging
-import os
 import signal
 import sys
 import time
@@ -47,7 +46,9 @@ from workers.driver import (
     Signals,
     check_fit,
     connect,
-    train,
+    main_thread,
+    train_plan,
+    write_json,
 )
 
 log = logging.getLogger("bges")
@@ -76,18 +77,9 @@ class RunDriver:
         self.signals = Signals()
 
     def run(self, planned: PlannedRun, group) -> dict:
-        plan = planned.plan
         try:
-            summary = train(
-                plan.cfg,
-                plan.run_dir,
-                state=plan.state,
-                start_iteration=plan.start_iteration,
-                expert=plan.expert,
-                init=plan.init,
-                progress=False,
-                placement_group=group,
-                signals=self.signals,
+            summary = train_plan(
+                planned.plan, progress=False, placement_group=group, signals=self.signals
             )
         except Interrupted as err:
             return {"status": "interrupted", "iteration": err.iteration, "message": str(err)}
@@ -158,12 +150,6 @@ class _SweepSignals:
         self.received = signum
 
 
-def _write_json(path: Path, doc: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=1))
-    os.replace(tmp, path)
-
-
 def run_sweep(
     planned: list[PlannedRun],
     out: Path,
@@ -190,7 +176,7 @@ def run_sweep(
     started = False
     active: dict[str, _Active] = {}
     old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-    main = sys.platform != "win32" and _main_thread()
+    main = sys.platform != "win32" and main_thread()
     try:
         started = connect(address, widest.plan.cfg)
         if main:
@@ -199,7 +185,7 @@ def run_sweep(
         cpus = ray.cluster_resources().get("CPU", 0.0)
         workers = {p.name: run_workers(p, cpus, len(todo)) for p in todo}
         for p in todo:
-            check_fit(_with_workers(p, workers[p.name]), cpus)
+            check_fit(dataclasses.replace(p.plan.cfg, num_workers=workers[p.name]), cpus)
         here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
         queue = deque(todo)
         free = cpus
@@ -243,7 +229,7 @@ def run_sweep(
                     a.result = a.driver.run.remote(a.planned, a.group)
                     record(name, "running")
                     verb = "resuming" if a.planned.action == "resume" else "starting"
-                    say(f"[{_done(outcome, total)}/{total}] {verb} {name} on {a.workers} workers")
+                    say(f"[{_done(outcome)}/{total}] {verb} {name} on {a.workers} workers")
                     continue
                 try:
                     result = ray.get(ref)
@@ -259,7 +245,7 @@ def run_sweep(
                 status = result["status"]
                 record(name, status, result.get("message"))
                 wall = time.monotonic() - a.started_s
-                n = _done(outcome, total)
+                n = _done(outcome)
                 if status == "finished":
                     s = result["summary"]
                     say(
@@ -288,13 +274,7 @@ def run_sweep(
             ray.shutdown()
 
 
-def _with_workers(planned: PlannedRun, workers: int):
-    import dataclasses
-
-    return dataclasses.replace(planned.plan.cfg, num_workers=workers)
-
-
-def _done(outcome: SweepOutcome, total: int) -> int:
+def _done(outcome: SweepOutcome) -> int:
     return sum(
         s in ("finished", "failed", "interrupted", "skipped") for s in outcome.status.values()
     )
@@ -315,7 +295,7 @@ class _Recorder:
         }
         for name, status in outcome.status.items():
             self.runs[name]["status"] = "finished" if status == "skipped" else status
-        _write_json(self.path, {"runs": self.runs})
+        write_json(self.path, {"runs": self.runs})
 
     def __call__(self, name: str, status: str, message: str | None = None) -> None:
         if status != "running":
@@ -327,10 +307,4 @@ class _Recorder:
             self.runs[name]["message"] = message
         else:
             self.runs[name].pop("message", None)
-        _write_json(self.path, {"runs": self.runs})
-
-
-def _main_thread() -> bool:
-    import threading
-
-    return threading.current_thread() is threading.main_thread()
+        write_json(self.path, {"runs": self.runs})

@@ -116,7 +116,12 @@ def train_main(argv: list[str] | None = None) -> int:
         plan = prepare(
             args.config, args.resume or args.out, overrides=args.set, resume=bool(args.resume)
         )
-        from workers.driver import ConnectError, Interrupted, MasterFailed, train  # Ray: ~1 s
+        from workers.driver import (  # Ray: ~1 s
+            ConnectError,
+            Interrupted,
+            MasterFailed,
+            train_plan,
+        )
     except (UsageError, ConfigError) as err:
         return _fail("bges-train", str(err))
     except KeyboardInterrupt:
@@ -126,16 +131,7 @@ def train_main(argv: list[str] | None = None) -> int:
         return 130
 
     try:
-        summary = train(
-            plan.cfg,
-            plan.run_dir,
-            address=args.address,
-            state=plan.state,
-            start_iteration=plan.start_iteration,
-            expert=plan.expert,
-            init=plan.init,
-            progress=not args.no_progress,
-        )
+        summary = train_plan(plan, address=args.address, progress=not args.no_progress)
     except ConnectError as err:
         return _fail("bges-train", str(err))
     except MasterFailed as err:

@@ -255,15 +255,6 @@ def train(
         workers.driver.ConnectError, Interrupted, MasterFailed: see :mod:`workers.driver`.
     """
     plan = prepare(config, run_dir, overrides=overrides, resume=resume)
-    from workers.driver import train as run_on_ray  # Ray is imported only for a good run
+    from workers.driver import train_plan  # Ray is imported only for a good run
 
-    return run_on_ray(
-        plan.cfg,
-        plan.run_dir,
-        address=address,
-        state=plan.state,
-        start_iteration=plan.start_iteration,
-        expert=plan.expert,
-        init=plan.init,
-        progress=progress,
-    )
+    return train_plan(plan, address=address, progress=progress)
