@@ -25,6 +25,7 @@ import uuid
 from pathlib import Path
 
 import pytest
+from processes import FELT, proc_state, run_logs
 
 pytestmark = pytest.mark.cluster
 
@@ -73,14 +74,6 @@ def _session_members(sids: set[int]) -> list[int]:
         if int(session) in sids and state != "Z":
             pids.append(int(proc.name))
     return pids
-
-
-def _proc_state(pid: int) -> str:
-    """The process's state letter (R running, S sleeping, ...), from /proc; "" if gone."""
-    try:
-        return (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0]
-    except (OSError, IndexError):
-        return ""
 
 
 class Cluster:
@@ -282,25 +275,29 @@ def test_a_sweep_job_on_three_node_cluster_with_a_worker_killed(cluster, tmp_pat
         [str(a) for a in submit], cwd=ROOT, env=cluster.env, stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT, text=True, stdin=subprocess.DEVNULL,
     )  # fmt: skip
-    killed = None
+    killed = []
     try:
         deadline = time.monotonic() + JOB_TIMEOUT_S
         runs = [out / "s0", out / "s1"]
-        while killed is None and job.poll() is None and time.monotonic() < deadline:
-            if all((r / "checkpoints" / "ckpt-000002").is_dir() for r in runs):
+        # kill a running worker once both runs checkpointed iteration 2, and again (at most
+        # twice more, four iterations apart) while no run has logged a re-dispatched task: a
+        # process on a CPU can be between tasks, and Ray restarts such a worker unseen
+        next_kill = 2
+        while len(killed) < 3 and job.poll() is None and time.monotonic() < deadline:
+            if FELT in run_logs(runs):
+                break
+            if all((r / "checkpoints" / f"ckpt-{next_kill:06d}").is_dir() for r in runs):
                 for pid in _session_members(_recorded_sessions(cluster.dir)):
                     try:
                         title = Path(f"/proc/{pid}/cmdline").read_bytes()
                     except OSError:
                         continue
-                    # a running one: a task of it fails (an idle worker would be restarted
-                    # by Ray before its next task, unseen by the pool)
-                    running = _proc_state(pid) == "R"
-                    if title.startswith(b"ray::RolloutWorker") and running:
+                    if title.startswith(b"ray::RolloutWorker") and proc_state(pid) == "R":
                         os.kill(pid, signal.SIGKILL)
-                        killed = pid
+                        killed.append(pid)
+                        next_kill += 4
                         break
-            time.sleep(0.1)
+            time.sleep(0.05)
         output, _ = job.communicate(timeout=max(1.0, deadline - time.monotonic()))
     except subprocess.TimeoutExpired:
         job.kill()
@@ -308,7 +305,7 @@ def test_a_sweep_job_on_three_node_cluster_with_a_worker_killed(cluster, tmp_pat
         pytest.fail(f"sweep job did not finish in {JOB_TIMEOUT_S}s")
     status = [j.get("status") for j in cluster.list("jobs", f"submission_id={job_id}")]
     report = f"job {job_id} {status}, killed {killed}; output:\n{output[-6000:]}"
-    assert job.returncode == 0 and status == ["SUCCEEDED"] and killed is not None, report
+    assert job.returncode == 0 and status == ["SUCCEEDED"] and killed, report
     assert "finished s0: iteration 16" in output and "finished s1: iteration 16" in output, report
     seen = set()
     for run in runs:
@@ -318,5 +315,4 @@ def test_a_sweep_job_on_three_node_cluster_with_a_worker_killed(cluster, tmp_pat
         assert len(summary["worker_locations"]) == 1, summary
         seen |= set(summary["episodes_per_node"])
     assert seen == workers, (seen, workers)
-    logs = "".join((r / "train.log").read_text() for r in runs)
-    assert "worker failure(s), tasks re-dispatched" in logs, report
+    assert FELT in run_logs(runs), report

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from processes import FELT, proc_state, run_logs
 
 from bges.app.cli import sweep_main, train_main
 from bges.app.sweep import load_sweep, parse_grid, parse_seeds, plan_sweep, split_values, sweep_runs
@@ -231,14 +232,6 @@ def _descendants(root: int) -> list[int]:
     return out
 
 
-def _running(pid: int) -> bool:
-    """Whether ``pid`` is on a CPU now (state R): a rollout worker in the middle of a task."""
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "R"
-    except (OSError, IndexError):
-        return False
-
-
 def _kill_one(root: int, title: bytes, busy: bool = False, timeout: float = 30.0) -> int:
     """SIGKILL one process below ``root`` whose command line starts with ``title`` (with
     ``busy``: one that is running, so that a task of it fails rather than a worker between
@@ -248,7 +241,7 @@ def _kill_one(root: int, title: bytes, busy: bool = False, timeout: float = 30.0
         for pid in _descendants(root):
             try:
                 if Path(f"/proc/{pid}/cmdline").read_bytes().startswith(title):
-                    if busy and not _running(pid):
+                    if busy and proc_state(pid) != "R":
                         continue
                     os.kill(pid, signal.SIGKILL)
                     return pid
@@ -256,6 +249,23 @@ def _kill_one(root: int, title: bytes, busy: bool = False, timeout: float = 30.0
                 continue
         time.sleep(0.005)
     raise AssertionError(f"no {'running ' if busy else ''}{title.decode()} process below {root}")
+
+
+def _kill_workers_until_felt(proc: subprocess.Popen, runs: list[Path], tries: int = 3) -> int:
+    """SIGKILL running rollout workers until a run logs the re-dispatch of a task; returns the
+    iteration it was seen at. A process on a CPU can still be between tasks (serialising a
+    result, Ray's own threads), and Ray restarts such a worker unseen, so one kill may not hit
+    a task: then a few iterations later another worker is killed."""
+    for _ in range(tries):
+        _kill_one(proc.pid, b"ray::RolloutWorker", busy=True)
+        at = max(map(_iterations, runs))
+        _wait(
+            lambda at=at: FELT in run_logs(runs) or min(map(_iterations, runs)) >= at + 4,
+            90, proc, "the kill felt or four more iterations",
+        )  # fmt: skip
+        if FELT in run_logs(runs):
+            return max(map(_iterations, runs))
+    raise AssertionError(f"{tries} killed rollout workers and no run re-dispatched a task")
 
 
 def _iterations(run_dir: Path) -> int:
@@ -295,8 +305,8 @@ def test_a_sweep_survives_a_killed_worker_and_driver_then_ctrl_c_and_reruns(tmp_
     proc = start()
     try:
         _wait(lambda: min(map(_iterations, runs)) >= 4, 120, proc, "both runs at iteration 4")
-        _kill_one(proc.pid, b"ray::RolloutWorker", busy=True)
-        _wait(lambda: max(map(_iterations, runs)) >= 8, 60, proc, "a run at iteration 8")
+        felt_at = _kill_workers_until_felt(proc, runs)
+        _wait(lambda: max(map(_iterations, runs)) >= felt_at + 4, 60, proc, "a run 4 on")
         _kill_one(proc.pid, b"ray::RunDriver")
         stdout, stderr = proc.communicate(timeout=120)
     finally:
@@ -337,8 +347,6 @@ def test_a_sweep_survives_a_killed_worker_and_driver_then_ctrl_c_and_reruns(tmp_
     assert (done / "metrics.parquet").stat().st_mtime_ns == done_mtime  # never touched
     thetas = [load_checkpoint(latest_checkpoint(r))[1]["theta"] for r in runs]
     assert _iterations(failed) == 40 and np.array_equal(thetas[0], thetas[1])
-    logs = "".join((r / "train.log").read_text() for r in runs)
-    assert "worker failure(s), tasks re-dispatched" in logs
 
 
 def test_bges_sweep_in_a_session_that_has_ray_already(ray_session, tmp_path):
