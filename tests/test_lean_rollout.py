@@ -12,6 +12,7 @@ import pytest
 from bges.behavior.embeddings import Trajectory, embed, get_embedding
 from bges.envs import POINT_ID
 from bges.envs.make import lean_step, make_env
+from bges.envs.mujoco_steps import direct_step
 from bges.es.policies import LinearPolicy, MLPPolicy, RunningStat, make_policy
 from bges.es.rollout import rollout
 
@@ -49,6 +50,8 @@ def _plain_rollout(env, policy, theta, mean, std, horizon, seed, embedding):
     [
         ("Swimmer-v5", 300, "linear", "reward_to_go"),
         ("Hopper-v5", 300, "mlp", "actions"),  # episodes end early (terminated)
+        ("Walker2d-v5", 200, "linear", "reward_to_go"),
+        ("HalfCheetah-v5", 100, "mlp", "actions"),
         (POINT_ID, 50, "linear", "positions"),
         ("nan_env/NaNPoint-v0", 20, "linear", "reward_to_go"),  # a NaN return
     ],
@@ -75,13 +78,70 @@ def test_the_lean_loop_returns_what_the_plain_loop_returns_bit_for_bit(
         assert np.array_equal(lean.obs_stat, stat)
 
 
-def test_the_lean_step_is_the_unwrapped_one_only_under_gymnasium_s_own_wrappers():
+def test_the_lean_step_is_direct_or_unwrapped_only_under_gymnasium_s_own_wrappers():
     env = make_env("Swimmer-v5", 10)
     step, copies = lean_step(env)
-    assert step == env.unwrapped.step and copies
+    assert step.__qualname__.startswith("_swimmer") and copies
+    ant = make_env("Ant-v5", 10)  # observes contact forces: gymnasium's own step
+    step, copies = lean_step(ant)
+    assert step == ant.unwrapped.step and copies
     other = gym.wrappers.ClipAction(make_env("Swimmer-v5", 10))
     step, copies = lean_step(other)
     assert step == other.step and not copies
+    assert direct_step(gym.make("Hopper-v5", render_mode="rgb_array").unwrapped) is None
+
+
+NO_EXCLUDE = "exclude_current_positions_from_observation"
+
+
+@pytest.mark.parametrize(
+    ("env_id", "kwargs"),
+    [
+        ("Swimmer-v5", {}),
+        ("Swimmer-v5", {NO_EXCLUDE: False, "ctrl_cost_weight": 0.3}),
+        ("HalfCheetah-v5", {}),
+        ("HalfCheetah-v5", {"forward_reward_weight": 2.0, NO_EXCLUDE: False}),
+        ("Hopper-v5", {}),
+        ("Hopper-v5", {"terminate_when_unhealthy": False, "healthy_state_range": (-2.0, 2.0)}),
+        ("Walker2d-v5", {}),
+        ("Walker2d-v5", {"healthy_reward": 0.5, "terminate_when_unhealthy": False}),
+    ],
+)  # fmt: skip
+def test_the_direct_mujoco_step_is_gymnasium_s_step_bit_for_bit(env_id, kwargs):
+    """Observation, reward, termination and the whole MuJoCo state after every step, with
+    actions up to 3× the action bound (MuJoCo clamps them; Hopper and Walker2d fall, and
+    when they do not terminate their velocities pass ±10), over episodes reset with the same
+    seeds."""
+    reference, direct = (gym.make(env_id, **kwargs).unwrapped for _ in range(2))
+    step = direct_step(direct)
+    assert step is not None
+    rng = np.random.default_rng(2)
+    high = reference.action_space.high
+    terminations = clipped = 0
+    for episode in range(4):
+        obs_a, _ = reference.reset(seed=episode)
+        obs_b, _ = direct.reset(seed=episode)
+        assert np.array_equal(obs_a, obs_b)
+        scale = 1.0 + episode * 0.7
+        for _ in range(150):
+            action = scale * high * rng.uniform(-1, 1, high.shape)
+            obs_a, rew_a, term_a, trunc_a, _ = reference.step(action)
+            obs_b, rew_b, term_b, trunc_b, info = step(action.copy())
+            assert np.array_equal(obs_a, obs_b) and rew_a == rew_b, (env_id, episode)
+            assert (term_a, trunc_a, info) == (term_b, trunc_b, {})
+            assert np.array_equal(reference.data.qpos, direct.data.qpos)
+            assert np.array_equal(reference.data.qvel, direct.data.qvel)
+            clipped += bool(np.any(np.abs(reference.data.qvel) > 10))
+            if term_a:
+                terminations += 1
+                break
+    if env_id in ("Hopper-v5", "Walker2d-v5"):
+        if kwargs.get("terminate_when_unhealthy", True):
+            assert terminations > 0  # the health check was exercised
+        else:
+            assert clipped > 0  # so was the observation's velocity clip
+    with pytest.raises(ValueError, match="Action dimension mismatch"):
+        step(np.zeros(high.size + 1))
 
 
 @pytest.mark.parametrize("policy", ["linear", "mlp"])

@@ -52,20 +52,24 @@ def lean_step(env: gym.Env) -> tuple[Callable, bool]:
     and whether that step copies the action it is given (so the loop may pass one reused
     buffer).
 
-    The unwrapped env's ``step`` when every wrapper around it is one of
-    :data:`MAKE_WRAPPERS` (the same transitions, rewards and observations, bit for bit,
-    without three Python calls a step), else ``env.step``. Only gymnasium's ``MujocoEnv``
-    (which writes the action into ``data.ctrl`` and reads it within the step) is known to
-    copy the action.
+    When every wrapper around the env is one of :data:`MAKE_WRAPPERS`: the step of gymnasium's
+    v5 Swimmer, HalfCheetah, Hopper and Walker2d written against MuJoCo directly
+    (:func:`bges.envs.mujoco_steps.direct_step`), else the unwrapped env's ``step`` — the same
+    transitions, rewards and observations, bit for bit, without three Python calls a step.
+    Otherwise ``env.step``. Only gymnasium's ``MujocoEnv`` (which writes the action into
+    ``data.ctrl`` and reads it within the step) is known to copy the action.
     """
     from gymnasium.envs.mujoco import MujocoEnv
+
+    from bges.envs.mujoco_steps import direct_step
 
     inner, lean = env, True
     while isinstance(inner, gym.Wrapper):
         lean = lean and type(inner).__name__ in MAKE_WRAPPERS
         inner = inner.env
-    step = inner.step if lean else env.step
-    return step, lean and isinstance(inner, MujocoEnv)
+    if not lean:
+        return env.step, False
+    return direct_step(inner) or inner.step, isinstance(inner, MujocoEnv)
 
 
 def headless(env_id: str) -> None:

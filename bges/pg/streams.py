@@ -15,7 +15,9 @@ The workers' tasks (:mod:`bges.common.tasks`): a :class:`StreamsTask` collects t
 eval episodes; a :class:`PGAsk` (or the :class:`PairAsk` of two policies) splits itself into
 them and assembles their outputs into :class:`PGResults`.
 
-Envs are stepped through ``env.unwrapped`` with the time limit (``horizon``) kept here.
+Envs are stepped through ``env.unwrapped`` with the time limit (``horizon``) kept here
+(gymnasium's v5 locomotion envs through the same step written against MuJoCo,
+:func:`bges.envs.mujoco_steps.direct_step`).
 The physics state is MuJoCo's (``mj_getState``) of a gymnasium MuJoCo env or of a DeepMind
 Control task through shimmy (whose ``Dict`` observations are flattened as
 ``gymnasium.wrappers.FlattenObservation`` does, and whose own time limit
@@ -35,6 +37,7 @@ import numpy as np
 
 from bges.common.running_stat import RunningStat
 from bges.common.tasks import EVAL, TaskResult, WorkerKit, run_in_process
+from bges.envs.mujoco_steps import direct_step
 from bges.pg.gaussian import mean_action, sample_action
 
 __all__ = [
@@ -141,6 +144,13 @@ class Chunk:
 def episode_seed(run_seed: int, stream: int, episode: int) -> int:
     """Env reset seed of a stream's ``episode``-th episode."""
     return int(np.random.SeedSequence([run_seed, stream, episode, 0x5EED]).generate_state(1)[0])
+
+
+def unwrapped_step(env: gym.Env):
+    """``env.unwrapped.step``, or for gymnasium's v5 locomotion envs the same step written
+    against MuJoCo (:func:`bges.envs.mujoco_steps.direct_step`, bit for bit; its info is
+    empty)."""
+    return direct_step(env.unwrapped) or env.unwrapped.step
 
 
 def _mujoco(env: gym.Env):
@@ -251,10 +261,11 @@ def collect(
     returns, lengths = [], []
     obs, elapsed, ep_return, disc = state.obs, state.elapsed, state.ep_return, state.disc_return
     inv_std = 1.0 / obs_std
+    step = unwrapped_step(env)
     for t in range(steps):
         z = _normalise(obs, obs_mean, inv_std, obs_clip)
         action = sample_action(params, z, rng, activation)
-        next_obs, reward, terminated, _, _ = env.unwrapped.step(np.clip(action, low, high))
+        next_obs, reward, terminated, _, _ = step(np.clip(action, low, high))
         next_obs = flat(next_obs)
         elapsed += 1
         ep_return += float(reward)
@@ -303,12 +314,10 @@ def run_mean_episode(
     low, high = np.asarray(space.low, np.float64), np.asarray(space.high, np.float64)
     obs, _ = env.unwrapped.reset(seed=int(seed))
     total, inv_std = 0.0, 1.0 / obs_std
-    flat = _flattener(env)
+    flat, step = _flattener(env), unwrapped_step(env)
     for t in range(horizon):
         z = _normalise(flat(obs), obs_mean, inv_std, obs_clip)
-        obs, reward, terminated, _, _ = env.unwrapped.step(
-            np.clip(mean_action(params, z, activation), low, high)
-        )
+        obs, reward, terminated, _, _ = step(np.clip(mean_action(params, z, activation), low, high))
         total += float(reward)
         if terminated:
             return total, t + 1
