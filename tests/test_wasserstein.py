@@ -8,6 +8,7 @@ import numpy as np
 import ot
 import pytest
 
+from bges.behavior.dual import sample_indices
 from bges.behavior.features import RandomFeatures
 from bges.behavior.wasserstein import (
     Frame,
@@ -433,3 +434,37 @@ def test_relative_gamma_is_gamma_in_units_of_the_mean_cost():
     assert value == pytest.approx(estimate_wd(x, y, gamma=0.1 * mean_cost, steps=100), rel=1e-9)
     again = WassersteinRegularizer(6, gamma=0.1, steps=100, relative_gamma=True)
     assert again.update(x / 300.0, y / 300.0) == pytest.approx(value / 9e4, rel=1e-9)
+
+
+def test_fit_points_fits_the_dual_on_a_subsample_and_scores_every_point():
+    """``fit_points`` = K: a side of more than K points is replaced by K of them drawn from
+    the update's stream (so the update is the full fit on that subsample), a side of at most K
+    is used whole without a draw (the full fit, bit for bit), and every x is scored."""
+    rng = np.random.default_rng(11)
+    updates = [
+        (rng.standard_normal((120, 4)) + 0.4 * k, rng.standard_normal((200, 4))) for k in range(2)
+    ]
+    kw = {"gamma": 0.5, "num_features": 100, "steps": 40, "seed": 3}
+    whole, capped = WassersteinRegularizer(4, **kw), WassersteinRegularizer(4, fit_points=200, **kw)
+    for x, y in updates:
+        assert capped.update(x, y) == whole.update(x, y)  # K = m = 200: nothing drawn
+        np.testing.assert_array_equal(capped.scores(x), whole.scores(x))
+
+    x, y = updates[0]
+    sub = WassersteinRegularizer(4, fit_points=50, **kw)
+    draws = np.random.default_rng([3, 0])  # the first update's stream
+    rows, cols = sample_indices(draws, 120, 50), sample_indices(draws, 200, 50)
+    on_subsample = WassersteinRegularizer(4, **kw)
+    assert sub.update(x, y) == on_subsample.update(x[rows], y[cols])
+    np.testing.assert_array_equal(sub.p_mu, on_subsample.p_mu)
+    scores = sub.scores(x)
+    assert scores.shape == (120,)
+    np.testing.assert_allclose(scores[[0, 5]], sub.scores(x[[0, 5]]), rtol=1e-12)
+    state = sub.state_dict()
+    assert state["fit_points"] == 50
+    del state["fit_points"]  # a state saved before the key existed: every point
+    restored = WassersteinRegularizer(4, fit_points=50, **kw)
+    restored.load_state_dict(state)
+    assert restored.fit_points == 0
+    with pytest.raises(ValueError, match="fit_points"):
+        WassersteinRegularizer(4, fit_points=-1)

@@ -104,6 +104,11 @@ def _warm_start_mode(value: str | bool | int) -> str:
     return str(value)
 
 
+def _subsample(z: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
+    """``z`` itself when it has at most ``k`` rows (no draw), else ``k`` of its rows."""
+    return z if z.shape[0] <= k else z[sample_indices(rng, z.shape[0], k)]
+
+
 class WassersteinRegularizer:
     """Behavioural test functions λ1 = p_μᵀφ, λ2 = p_νᵀφ kept by the BGES master (Alg. 7).
 
@@ -131,6 +136,10 @@ class WassersteinRegularizer:
         relative_gamma: if True, ``gamma`` is in standardised units, i.e. a fraction of each
             update's mean pairwise cost a (WD_{γ·a} is estimated); scale-free, e.g. for
             reward-to-go embeddings in the hundreds, where γ = 1 in cost units is ≈ 1e-6 a.
+        fit_points: if positive, the most points of each side an update fits the dual on:
+            a larger x or y is replaced by a uniform subsample without replacement of that
+            many (drawn from the update's seeded stream), so the fit's cost stops growing
+            with the batch; :meth:`scores` still scores every perturbed policy. 0: all.
 
     State (see :meth:`state_dict`): p_mu (D,), p_nu (D,) (coefficients of λ/a, i.e. in
     standardised units), the update count (it seeds the minibatch sampler), the
@@ -156,6 +165,7 @@ class WassersteinRegularizer:
         batch_size: int = BATCH_SIZE,
         warm_start: str | bool = "relative",
         relative_gamma: bool = False,
+        fit_points: int = 0,
     ) -> None:
         if int(input_dim) != input_dim or input_dim < 1:
             raise ValueError(f"input_dim must be a positive integer, got {input_dim!r}")
@@ -170,6 +180,8 @@ class WassersteinRegularizer:
             raise ValueError("Adam constants need 0 <= beta1, beta2 < 1 and eps > 0")
         if max_pairs < 1 or batch_size < 1:
             raise ValueError("max_pairs and batch_size must be positive")
+        if int(fit_points) != fit_points or fit_points < 0:
+            raise ValueError(f"fit_points must be a non-negative integer, got {fit_points!r}")
         self.input_dim = int(input_dim)
         self.gamma = check_gamma(gamma)
         self.cost = check_cost(cost)
@@ -182,6 +194,7 @@ class WassersteinRegularizer:
         self.batch_size = int(batch_size)
         self.warm_start = _warm_start_mode(warm_start)
         self.relative_gamma = bool(relative_gamma)
+        self.fit_points = int(fit_points)
         self._features = unit_features(self.input_dim, self.num_features, self.seed)
         self._params = np.zeros(2 * self.num_features)  # (p_μ, p_ν)
         self._adam = Adam(2 * self.num_features, lr, float(beta1), float(beta2), float(eps))
@@ -207,6 +220,7 @@ class WassersteinRegularizer:
             steps=cfg.dual_steps,
             seed=cfg.seed,
             warm_start=cfg.dual_warm_start,
+            fit_points=cfg.dual_fit_points,
         )
 
     # -- parameters ------------------------------------------------------------------------
@@ -228,6 +242,9 @@ class WassersteinRegularizer:
             x: (n, d) embeddings of the perturbed policies (μ).
             y: (m, d) reference embeddings (ν), e.g. of the previous policies.
 
+        With ``fit_points`` = K > 0, a side of more than K points is subsampled to K first
+        (the dual, the estimate and the score offset are then those of the subsample).
+
         Returns:
             ``a · (E_μ λ1 − E_ν λ2ᶜ)`` at the final p (see the module docstring): a lower
             bound on WD_γ(μ, ν) in cost units, tight up to the optimisation's progress.
@@ -236,6 +253,8 @@ class WassersteinRegularizer:
         if x.shape[1] != self.input_dim:
             raise ValueError(f"expected embeddings of dimension {self.input_dim}, got {x.shape[1]}")
         rng = np.random.default_rng([self.seed, self.num_updates])
+        if self.fit_points:
+            x, y = (_subsample(z, self.fit_points, rng) for z in (x, y))
         center, scale = pooled_standardization(x, y)
         frame = self.frame
         relative = self.warm_start == "relative"
@@ -376,6 +395,7 @@ class WassersteinRegularizer:
             "batch_size": self.batch_size,
             "warm_start": self.warm_start,
             "relative_gamma": int(self.relative_gamma),
+            "fit_points": self.fit_points,
             "p_mu": self.p_mu.copy(),
             "p_nu": self.p_nu.copy(),
             "num_updates": self.num_updates,
@@ -391,7 +411,8 @@ class WassersteinRegularizer:
 
     def load_state_dict(self, state: dict) -> None:
         """Restore a :meth:`state_dict`; the feature-defining keys must match this instance."""
-        missing = [k for k in self.state_dict() if k not in state]
+        # a state saved before `fit_points` existed fitted on every point
+        missing = [k for k in self.state_dict() if k not in state and k != "fit_points"]
         if missing:
             raise ValueError(f"state dict lacks keys {missing}")
         if state["kind"] != "wd":
@@ -426,6 +447,7 @@ class WassersteinRegularizer:
         )
         self.warm_start = _warm_start_mode(state["warm_start"])
         self.relative_gamma = bool(state["relative_gamma"])
+        self.fit_points = int(state.get("fit_points", 0))
         self._params[:size] = arrays["p_mu"]
         self._params[size:] = arrays["p_nu"]
         self.num_updates = int(state["num_updates"])

@@ -110,6 +110,11 @@ class Config:
         "refitted to the new data: λ moves with the data), `function` (the previous λ1, λ2 "
         "as the same functions of the embedding), `none` (from 0)",
     )
+    dual_fit_points: int = _key(
+        0,
+        "most embeddings of each side (μ, ν) Alg. 1 is fitted on: a larger side is "
+        "subsampled uniformly each iteration, every perturbation still scored; 0 = all",
+    )
     num_prev: int = _key(2, "reference set: embeddings of the previous k policies (B.2: 2)")
     expert: str = _key(
         "", "imitation (β < 0): `.npz` path or shipped name whose `embeddings` (m, k) are ν"

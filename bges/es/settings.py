@@ -30,7 +30,7 @@ ES_KEYS = (
 BEHAVIOUR_KEYS = (
     "beta", "beta_schedule", "beta_decay_iters", "beta_patience", "beta_step", "embedding",
     "regularizer", "gamma", "relative_gamma", "cost", "num_features", "dual_steps",
-    "dual_warm_start", "num_prev", "expert", "embedding_norm",
+    "dual_warm_start", "dual_fit_points", "num_prev", "expert", "embedding_norm",
 )  # fmt: skip
 
 EMBEDDING_NORMS = ("none", "expert", "obs")
