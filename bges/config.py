@@ -138,9 +138,7 @@ def _check_shared(cfg: Config, keys: frozenset[str]) -> None:
         _check(cfg.num_features >= 1, f"num_features must be >= 1, got {cfg.num_features}")
         _check(cfg.dual_steps >= 0, f"dual_steps must be >= 0, got {cfg.dual_steps}")
     if "dual_fit_points" in keys:
-        _check(
-            cfg.dual_fit_points >= 0, f"dual_fit_points must be >= 0, got {cfg.dual_fit_points}"
-        )
+        _check(cfg.dual_fit_points >= 0, f"dual_fit_points must be >= 0, got {cfg.dual_fit_points}")
     if "num_prev" in keys:
         _check(cfg.num_prev >= 1, f"num_prev must be >= 1, got {cfg.num_prev}")
     if "policy" in keys:
@@ -190,6 +188,7 @@ ADDED_SINCE = {
     "beta_target": 0.0,
     "beta_target_on": "kl",
     "bgpg_fresh": 0,
+    "dual_fit_points": 0,
 }
 
 

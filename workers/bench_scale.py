@@ -52,9 +52,52 @@ def _sleep_kwargs(step_s: float) -> str:
     return f"env_kwargs={{obs_dim = {OBS_DIM_ES}, step_s = {step_s!r}, sleep_every = {every}}}"
 
 
-def es_config(workers: int, perturbations: int, worker_ms: float, cores: float) -> Config:
+def scale_grid(
+    workers: list[int] | None = None,
+    perturbations: list[int] | None = None,
+    steps: list[int] | None = None,
+) -> dict:
+    """:func:`bench_scale`'s grid arguments for a part of the grid: ``workers`` W for both
+    families, ``perturbations`` for ES, ``steps`` for PG (None: the default values). Naming
+    only ``perturbations`` runs no PG setting, only ``steps`` no ES setting."""
+    es_only, pg_only = perturbations and not steps, steps and not perturbations
+    return {
+        "es_workers": () if pg_only else tuple(workers or ES_WORKERS),
+        "es_perturbations": tuple(perturbations or ES_PERTURBATIONS),
+        "pg_workers": () if es_only else tuple(workers or PG_WORKERS),
+        "pg_steps": tuple(steps or PG_STEPS),
+    }
+
+
+def split_overrides(overrides: list[str]) -> tuple[list[str], list[str]]:
+    """``--set KEY=VALUE`` items for the ES settings and for the PG ones: each goes to the
+    families whose algorithm (``bges``, ``trpo``) reads its key.
+
+    Raises:
+        ConfigError: an item that is not KEY=VALUE, or a key neither family reads.
+    """
+    from bges.common.config import parse_set
+    from bges.config import ConfigError, settings_of
+
+    es_keys, pg_keys = settings_of("bges").accepts, settings_of("trpo").accepts
+    es, pg = [], []
+    for item in overrides:
+        (key,) = parse_set([item])
+        if key not in es_keys and key not in pg_keys:
+            raise ConfigError(f"--set {key}: neither the ES (bges) nor the PG (trpo) runs read it")
+        if key in es_keys:
+            es.append(item)
+        if key in pg_keys:
+            pg.append(item)
+    return es, pg
+
+
+def es_config(
+    workers: int, perturbations: int, worker_ms: float, cores: float, overrides=()
+) -> Config:
     """The BGES run of one ES setting: WD-guided (the master's fit included), 1 000-d
-    behavioural embeddings, D = 1 000 features, 100 dual steps (the paper's App. B.2)."""
+    behavioural embeddings, D = 1 000 features, 100 dual steps (the paper's App. B.2),
+    then ``overrides`` (``--set`` items)."""
     step_s = workers * worker_ms * 1e-3 / HORIZON_ES
     return build_config(
         None,
@@ -70,12 +113,13 @@ def es_config(workers: int, perturbations: int, worker_ms: float, cores: float) 
             f"cpus_per_worker={cores / workers}",
             f"num_perturbations={perturbations}",
             "eval_episodes=1",
+            *overrides,
         ],
     )
 
 
-def pg_config(workers: int, steps: int, worker_us: float, cores: float) -> Config:
-    """The KL-TRPO run of one PG setting, ``max(workers, 8)`` streams."""
+def pg_config(workers: int, steps: int, worker_us: float, cores: float, overrides=()) -> Config:
+    """The KL-TRPO run of one PG setting, ``max(workers, 8)`` streams, then ``overrides``."""
     step_s = workers * worker_us * 1e-6
     streams = max(workers, 8)
     return build_config(
@@ -92,6 +136,7 @@ def pg_config(workers: int, steps: int, worker_us: float, cores: float) -> Confi
             f"cpus_per_worker={cores / workers}",
             "eval_every=1000000",
             "eval_episodes=1",
+            *overrides,
         ],
     )
 
@@ -138,14 +183,18 @@ def bench_scale(
     worker_ms: float = 1.0,
     worker_us: float = 200.0,
     cores: float | None = None,
+    overrides: list[str] | None = None,
 ) -> dict:
     """Every ES (workers × perturbations) and PG (workers × steps per iteration) setting,
-    each W on a fresh local Ray of ``cores`` CPUs (default: this machine's)."""
+    each W on a fresh local Ray of ``cores`` CPUs (default: this machine's); ``overrides``
+    (``--set`` items) go to the settings whose algorithm reads the key."""
+    es_sets, pg_sets = split_overrides(list(overrides or []))
     joined = ray.is_initialized()  # a live session (a test's): its CPUs, kept running
     if joined:
         cores = float(ray.cluster_resources().get("CPU", 1.0))
     cores = float(cores or len(os.sched_getaffinity(0)))
-    out: dict = {"cores": cores, "worker_ms": worker_ms, "worker_us": worker_us, "es": [], "pg": []}
+    out: dict = {"cores": cores, "worker_ms": worker_ms, "worker_us": worker_us}
+    out.update(overrides=list(overrides or []), es=[], pg=[])
     for w in sorted(set(es_workers) | set(pg_workers)):
         if not joined:
             ray.init(
@@ -157,12 +206,12 @@ def bench_scale(
             )
         try:
             for p in es_perturbations if w in es_workers else ():
-                cfg = es_config(w, p, worker_ms, cores)
+                cfg = es_config(w, p, worker_ms, cores, es_sets)
                 episodes = p + cfg.eval_episodes  # p perturbations: p/2 antithetic pairs
                 row = _time_master(cfg, iterations, episodes * w * worker_ms * 1e-3)
                 out["es"].append({"num_perturbations": p, **row})
             for s in pg_steps if w in pg_workers else ():
-                cfg = pg_config(w, s, worker_us, cores)
+                cfg = pg_config(w, s, worker_us, cores, pg_sets)
                 row = _time_master(cfg, iterations, s * w * worker_us * 1e-6)
                 out["pg"].append({"steps_per_iteration": s, **row})
         finally:

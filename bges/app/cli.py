@@ -29,6 +29,13 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(message)
 
 
+def _positive_int(text: str) -> int:
+    """An argparse type: a positive integer."""
+    if not text.strip().isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return int(text)
+
+
 def _fail(prog: str, message: str, code: int = 2) -> int:
     print(f"{prog}: error: {message}", file=sys.stderr)
     return code
@@ -261,8 +268,18 @@ def bench_main(argv: list[str] | None = None) -> int:
         metavar="FILE.json",
         help="write the JSON to this new file (Ray's own warnings may share stdout)",
     )
+    scale = parser.add_argument_group(
+        "scale", "a part of the grid (default: all of it); --set goes to the ES (bges) and PG "
+        "(trpo) settings whose algorithm reads the key"
+    )  # fmt: skip
+    scale.add_argument("--workers", type=_positive_int, nargs="+", metavar="W")
+    scale.add_argument("--perturbations", type=_positive_int, nargs="+", metavar="N")
+    scale.add_argument("--steps", type=_positive_int, nargs="+", metavar="S")
     try:
         args = parser.parse_args(argv)
+        grid = {k: getattr(args, k) for k in ("workers", "perturbations", "steps")}
+        if args.what != "scale" and any(grid.values()):
+            raise UsageError("--workers, --perturbations and --steps go with `scale`")
         if args.out:
             out_path = Path(args.out)
             if out_path.exists():
@@ -276,6 +293,11 @@ def bench_main(argv: list[str] | None = None) -> int:
             service_cfg = build_config(None, [*SERVICE_SETTINGS, *args.set])
         if args.what in ("pg", "all"):
             pg_cfg = build_config("hopper-trpo", args.set)
+        if args.what == "scale":
+            from workers.bench_scale import scale_grid, split_overrides
+
+            split_overrides(args.set)  # a key neither family reads: one line, before Ray
+            scale_args = scale_grid(**grid)
     except (UsageError, ConfigError) as err:
         return _fail("bges-bench", str(err))
     out = {}
@@ -296,7 +318,7 @@ def bench_main(argv: list[str] | None = None) -> int:
     if args.what == "scale":
         from workers.bench_scale import bench_scale
 
-        out["scale"] = bench_scale(iterations=args.iterations)
+        out["scale"] = bench_scale(iterations=args.iterations, overrides=args.set, **scale_args)
     text = json.dumps(out, indent=1)
     if args.out:
         tmp = out_path.with_name(out_path.name + ".tmp")

@@ -111,9 +111,10 @@ class Config:
         "as the same functions of the embedding), `none` (from 0)",
     )
     dual_fit_points: int = _key(
-        0,
+        1000,
         "most embeddings of each side (μ, ν) Alg. 1 is fitted on: a larger side is "
-        "subsampled uniformly each iteration, every perturbation still scored; 0 = all",
+        "subsampled uniformly each iteration (so the fit stays on the full product of pairs "
+        "up to 1000 × 1000), every perturbation still scored; 0 = all",
     )
     num_prev: int = _key(2, "reference set: embeddings of the previous k policies (B.2: 2)")
     expert: str = _key(

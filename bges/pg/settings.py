@@ -357,6 +357,7 @@ REPULSION_SETTINGS = AlgorithmSettings(
         "num_features",
         "dual_steps",
         "dual_warm_start",
+        "dual_fit_points",
         "action_noise",
         "activation",
     ),
