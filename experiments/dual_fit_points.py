@@ -16,6 +16,9 @@ is part of the fit), and the last iteration is measured:
 
 Usage: python experiments/dual_fit_points.py [--pairs 500 2000 5000]
        [--caps 0 1000 2048] [--seeds 0 1 2] [--out results/dual_fit_points.json]
+       python experiments/dual_fit_points.py --table results/dual_fit_points.json
+       (the markdown table of results/performance.md from that file: per setting the seeds'
+       step_cos, how many were flat, the median update time)
 """
 
 from __future__ import annotations
@@ -84,6 +87,25 @@ def compare(pairs: int, caps: list[int], iterations: int, seed: int) -> list[dic
     return rows
 
 
+def table(rows: list[dict]) -> str:
+    """Markdown: one line per (perturbations, fit_points), the seeds' values side by side."""
+    lines = [
+        "| perturbations | reference | fit_points | step_cos per seed | flat | median update s |",
+        "|---|---|---|---|---|---|",
+    ]
+    keys = sorted({(r["perturbations"], r["fit_points"]) for r in rows})
+    for perturbations, cap in keys:
+        group = [r for r in rows if (r["perturbations"], r["fit_points"]) == (perturbations, cap)]
+        cos = " / ".join("flat" if r["flat"] else f"{r['step_cos']:.2f}" for r in group)
+        flat = sum(r["flat"] for r in group)
+        update = float(np.median([r["update_s"] for r in group]))
+        lines.append(
+            f"| {perturbations} | {group[0]['reference']} | {cap or 'all'} | {cos} | "
+            f"{flat}/{len(group)} | {update:.2f} |"
+        )
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--pairs", type=int, nargs="+", default=[500, 2000, 5000])
@@ -91,7 +113,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--iterations", type=int, default=2)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--out", type=Path, default=Path("results/dual_fit_points.json"))
+    parser.add_argument("--table", type=Path, metavar="FILE.json", help="print the table only")
     args = parser.parse_args(argv)
+    if args.table:
+        print(table(json.loads(args.table.read_text())["rows"]))
+        return 0
     rows = []
     with threadpool_limits(1):
         for pairs in args.pairs:

@@ -142,6 +142,31 @@ def test_killed_worker_is_restarted_and_its_work_redispatched(ray_session):
         ray.kill(master)
 
 
+def test_the_pool_asks_for_fewer_larger_tasks_and_the_run_does_not_change(ray_session):
+    """After the first iteration the pool sizes the tasks from what it measured
+    (``tasks_per_worker``): short Swimmer episodes cost less than a task's dispatch, so it asks
+    for fewer tasks than the default 16 a worker (at most one a pair) — and θ is the one a run
+    with one pair per task reaches, bit for bit."""
+    import ray
+
+    from workers.master import Master
+
+    cfg = Config(**{**SWIMMER, "num_perturbations": 40})
+    thetas, tasks = [], []
+    for chunk in (0, 1):
+        master = Master.remote(Config(**{**SWIMMER, "num_perturbations": 40, "chunk_pairs": chunk}))
+        try:
+            outs = [ray.get(master.run_iteration.remote()) for _ in range(cfg.iterations)]
+            thetas.append(ray.get(master.theta.remote()))
+            tasks.append([o.tasks for o in outs])
+        finally:
+            ray.kill(master)
+    default = cfg.num_pairs + 1  # 20 pairs on 2 workers: one pair a task, and the eval task
+    assert tasks[1] == [default] * cfg.iterations  # chunk_pairs = 1 is fixed
+    assert tasks[0][0] == default and max(tasks[0][1:]) < default, tasks
+    np.testing.assert_array_equal(thetas[0], thetas[1])
+
+
 def test_nan_returns_drop_pairs_and_training_goes_on(ray_session, tmp_path):
     summary = _train(
         ray_session,

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from bges.algorithms import make_algorithm, worker_kit
-from bges.common.tasks import EVAL, TaskResult, Work, WorkerKit, run_task
+from bges.common.tasks import EVAL, TaskResult, Work, WorkerKit, run_task, tasks_per_worker
 from bges.config import Config, build_config
 from bges.envs import MULTIGOAL_ID
 from bges.es.rollout import CenterTask, EvalRollouts, PairRollouts, PairsTask, rollout_ask
@@ -105,6 +105,31 @@ def test_es_tasks_cover_every_pair_once_and_assemble_in_pair_order(pairs, worker
         np.testing.assert_array_equal(res.embeddings[:, 0, 0], np.arange(pairs))
         assert res.eval_returns.tolist() == [-1.0, -1.0]
         assert res.rewards is res.returns and res.eval_rewards is res.eval_returns  # 0.2 names
+
+
+def test_per_worker_asks_for_fewer_tasks_never_more_than_the_default():
+    ask = _es_ask(1024)
+    pairs = lambda tasks: [t for t in tasks if isinstance(t, PairsTask)]  # noqa: E731
+    assert len(pairs(ask.tasks(8))) == 8 * 16 == len(pairs(ask.tasks(8, 100)))
+    assert len(pairs(ask.tasks(8, 2))) == 16 and len(pairs(ask.tasks(8, 1))) == 8
+    assert len(pairs(_es_ask(1000, chunk_pairs=10).tasks(8, 1))) == 100  # chunk_pairs wins
+    streams = _pg_ask(64, evaluate=False)
+    assert len(streams.tasks(4)) == 8 and len(streams.tasks(4, 1)) == 4
+    assert len(streams.tasks(4, 50)) == 8
+
+
+def test_tasks_per_worker_balances_the_dispatch_against_the_tail():
+    """k* = √(T / (2·W·c)): the dispatcher's W·k·c against half a task's wait, T/(2k)."""
+    # 64 workers, 1.15 s busy each, 501 tasks for 0.95 s of dispatch: 2 a worker
+    assert tasks_per_worker(1.15, 64, 0.95, 501) == 2
+    k = tasks_per_worker(2.4, 2, 0.032, 32)  # 2 workers, 1 ms a task: 24 (the ask caps it)
+    assert k == 24
+    cost = lambda k, busy, w, c: w * k * c + busy / (2 * k)  # noqa: E731
+    for busy, w, c in [(1.15, 64, 0.0019), (10.0, 256, 0.0005), (0.3, 8, 0.002)]:
+        k = tasks_per_worker(busy, w, c * 100, 100)
+        assert cost(k, busy, w, c) <= min(cost(j, busy, w, c) for j in range(1, 64)) * 1.2
+    assert tasks_per_worker(0.001, 64, 1.0, 10) == 1  # at least one
+    assert tasks_per_worker(0.0, 2, 0.0, 0) > 16  # nothing measured: no cap
 
 
 def _fake_chunk(member: int, stream: int) -> Chunk:

@@ -3,7 +3,9 @@
 :meth:`WorkerPool.rollout` is the whole distributed part of an iteration, the same for every
 algorithm: the ask splits itself into tasks (:mod:`bges.common.tasks`), the pool inlines the
 ask in every task or puts it in the object store once, keeps ``INFLIGHT`` tasks queued on
-every worker so none waits for the slowest (no static split), and when a worker process dies
+every worker so none waits for the slowest (no static split), asks for fewer, larger tasks
+when its own cost per task outweighs the imbalance small ones save
+(:func:`bges.common.tasks.tasks_per_worker`, measured each rollout), and when a worker process dies
 (Ray restarts it, ``max_restarts=-1``) puts that worker's unfinished tasks back in the queue.
 The ask assembles the results by task id, so the outcome does not depend on which worker ran
 what or in which order results arrived.
@@ -24,7 +26,7 @@ from ray.util.placement_group import get_current_placement_group
 from ray.util.scheduling_strategies import PlacementGroupSchedulingStrategy
 
 from bges.common.config import Config
-from bges.common.tasks import Ask, Task, TaskResult
+from bges.common.tasks import Ask, Task, TaskResult, tasks_per_worker
 from workers.rollout_worker import RolloutWorker
 
 log = logging.getLogger("bges.pool")
@@ -48,6 +50,7 @@ class PoolStats:
     episodes: int = 0  # episodes the tasks finished (training and eval)
     episodes_per_node: dict[str, int] = field(default_factory=dict)
     tasks: int = 0  # tasks the ask split into (re-dispatches not counted)
+    dispatch_cpu_s: float = 0.0  # this process's CPU seconds while the tasks ran
 
     def merged(self, other: PoolStats) -> PoolStats:
         """Both dispatches of one iteration together (an ask and the asks that followed it)."""
@@ -64,6 +67,7 @@ class PoolStats:
             episodes=self.episodes + other.episodes,
             episodes_per_node=nodes,
             tasks=self.tasks + other.tasks,
+            dispatch_cpu_s=self.dispatch_cpu_s + other.dispatch_cpu_s,
         )
 
 
@@ -89,6 +93,9 @@ class WorkerPool:
         ]
         self.failures_total = 0
         self.locations = ray.get([w.where.remote() for w in self.workers])
+        # tasks per worker for the next ask (tasks_per_worker: from the last rollout's busy
+        # time and this process's CPU time per task); None until one is measured
+        self.per_worker: int | None = None
 
     def rollout(self, ask: Ask) -> tuple[Any, PoolStats]:
         """Run every task of an iteration's ask (ES: θ_t ± σε_k for every pair and θ_t itself;
@@ -100,7 +107,8 @@ class WorkerPool:
         # costs a task ≈ 5 ms on a local node, deserialising an inlined one ≈ 50 µs
         small = _nbytes(ask) <= INLINE_ASK_BYTES
         ask_ref = ask if small else ray.put(ask)
-        tasks = ask.tasks(len(self.workers))
+        tasks = ask.tasks(len(self.workers), self.per_worker)
+        cpu_start = time.process_time()
         queue: deque[Task] = deque(tasks)
         attempts = {t.id: 0 for t in tasks}
         pending: dict[ray.ObjectRef, tuple[int, Task]] = {}
@@ -122,6 +130,11 @@ class WorkerPool:
             more, _ = ray.wait(list(pending), num_returns=len(pending), timeout=0)
             for ref in dict.fromkeys([*ready, *more]):
                 self._take(ref, pending, attempts, queue, done, stats, submit)
+        stats.dispatch_cpu_s = time.process_time() - cpu_start
+        busy = sum(stats.busy_s) / len(self.workers)
+        self.per_worker = tasks_per_worker(
+            busy, len(self.workers), stats.dispatch_cpu_s, len(tasks)
+        )
         if stats.failures:
             self.failures_total += stats.failures
             self.locations = ray.get([w.where.remote() for w in self.workers])

@@ -257,7 +257,11 @@ class Config:
         "auto", "rollout worker actors; `auto`: the CPUs Ray reports ÷ `cpus_per_worker`"
     )
     cpus_per_worker: float = _key(1.0, "CPUs each rollout worker reserves")
-    chunk_pairs: int = _key(0, "antithetic pairs per worker task; 0 = automatic")
+    chunk_pairs: int = _key(
+        0,
+        "antithetic pairs per worker task; 0 = automatic (up to 16 tasks per worker, fewer "
+        "when the pool measures that a task's dispatch costs more than the imbalance it saves)",
+    )
     learner_threads: int = _key(
         1,
         "CPU threads of the policy-gradient learner's XLA runtime (0: one per core); its "
@@ -269,7 +273,9 @@ class Config:
         "`$XDG_CACHE_HOME/bges/jax` (default `~/.cache/bges/jax`): a later run skips compiling",
     )
     chunk_streams: int = _key(
-        0, "policy-gradient streams per worker task; 0 = automatic (two tasks per worker)"
+        0,
+        "policy-gradient streams per worker task; 0 = automatic (two tasks per worker, or one "
+        "when the pool measures that dispatch outweighs the imbalance)",
     )
     seed: int = _key(0, "seed of every random draw of the run")
     noise_size: int = _key(25_000_000, "float32 entries of the shared noise table")

@@ -4,9 +4,12 @@ a typed result, the ask assembles the results (docs/vocabulary.md names the word
 Every ask (:class:`bges.es.strategy.Ask`, :class:`bges.pg.streams.PGAsk`,
 :class:`bges.pg.streams.PairAsk`) has
 
-- ``tasks(num_workers) -> list[Task]``: small task dataclasses that cover the iteration's work
-  exactly once. A task's ``id`` is the index of its first pair or stream (member k's streams
-  counted from k·num_streams); the eval task of member k has id ``−1 − k``;
+- ``tasks(num_workers, per_worker=None) -> list[Task]``: small task dataclasses that cover
+  the iteration's work exactly once, about ``per_worker`` per worker (None, or more than the
+  family's default: the default; :func:`tasks_per_worker` chooses fewer when the dispatch
+  would cost more than the imbalance it saves). A task's ``id`` is the index of its first pair
+  or stream (member k's streams counted from k·num_streams); the eval task of member k has id
+  ``−1 − k``;
 - ``assemble(done: Mapping[int, TaskResult]) -> results``: the iteration's results, put
   together by task id, so they do not depend on which worker ran what or when;
 - ``policy_snapshot() -> dict``: what a checkpoint of the policy it rolled out keeps.
@@ -19,6 +22,7 @@ finished. :func:`run_task` is what a worker runs (on Ray, or in this process:
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -26,7 +30,7 @@ from typing import Any, Generic, Protocol, TypeVar
 
 __all__ = [
     "EVAL", "Ask", "Task", "TaskResult", "Work", "WorkerKit", "iterate", "run_in_process",
-    "run_task",
+    "run_task", "tasks_per_worker",
 ]  # fmt: skip
 
 EVAL = -1  # the id of the (first member's) eval task
@@ -60,7 +64,7 @@ class Task(Protocol):
 
 
 class Ask(Protocol):
-    def tasks(self, num_workers: int) -> list[Task]: ...
+    def tasks(self, num_workers: int, per_worker: int | None = None) -> list[Task]: ...
 
     def assemble(self, done: Mapping[int, TaskResult]) -> Any: ...
 
@@ -82,6 +86,26 @@ class TaskResult(Generic[T]):
     task_id: int
     work: Work
     output: T
+
+
+def tasks_per_worker(busy_s: float, num_workers: int, dispatch_s: float, tasks: int) -> int:
+    """Tasks per worker for the next iteration, from what this one cost.
+
+    With k tasks per worker an iteration pays the dispatcher's serial cost ``W·k·c`` (c: its
+    seconds per task) and waits, at the end, about half a task for the slowest worker,
+    ``T/(2k)`` (T: a worker's busy seconds). Their sum is least at ``k* = √(T / (2·W·c))``,
+    returned rounded down, at least 1 (the ask caps it at its own default).
+
+    Args:
+        busy_s: a worker's busy seconds this iteration (their mean), T.
+        num_workers: W.
+        dispatch_s: the dispatcher's own seconds over the iteration's tasks (its CPU time).
+        tasks: how many tasks the iteration had.
+    """
+    if busy_s <= 0 or dispatch_s <= 0 or tasks <= 0:
+        return 1 << 30  # nothing measured: no cap (the ask's default)
+    cost = dispatch_s / tasks
+    return max(1, int(math.sqrt(busy_s / (2.0 * num_workers * cost))))
 
 
 def run_task(ask: Ask, task: Task, kit: WorkerKit) -> TaskResult:

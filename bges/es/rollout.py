@@ -233,16 +233,20 @@ class Ask:
     eval_seeds: np.ndarray  # (eval_episodes,) int64 env seeds for rolling out θ_t itself
     obs_mean: np.ndarray  # (obs_dim,) normalisation frozen for this iteration
     obs_std: np.ndarray  # (obs_dim,)
-    chunk_pairs: int = 0  # pairs per task; 0: enough for 16 tasks per worker
+    chunk_pairs: int = 0  # pairs per task; 0: enough for 16 (or per_worker) tasks per worker
 
     @property
     def num_pairs(self) -> int:
         return int(self.indices.shape[0])
 
-    def tasks(self, num_workers: int) -> list[CenterTask | PairsTask]:
-        """The eval task first, then the pair tasks in pair order."""
+    def tasks(
+        self, num_workers: int, per_worker: int | None = None
+    ) -> list[CenterTask | PairsTask]:
+        """The eval task first, then the pair tasks in pair order: ``chunk_pairs`` pairs a
+        task, or (0) enough for ``min(per_worker, 16)`` tasks per worker."""
         n = self.num_pairs
-        size = self.chunk_pairs or math.ceil(n / (num_workers * TASKS_PER_WORKER))
+        k = min(per_worker or TASKS_PER_WORKER, TASKS_PER_WORKER)
+        size = self.chunk_pairs or math.ceil(n / (num_workers * k))
         pairs = [PairsTask(s, s, min(s + size, n)) for s in range(0, n, size)]
         return [CenterTask(), *pairs]
 

@@ -409,12 +409,15 @@ class EvalTask:
         return run_eval(kit.env, ask.members[self.member], kit.horizon)
 
 
-def stream_tasks(members: tuple[PGAsk, ...], num_workers: int) -> list[StreamsTask | EvalTask]:
+def stream_tasks(
+    members: tuple[PGAsk, ...], num_workers: int, per_worker: int | None = None
+) -> list[StreamsTask | EvalTask]:
     """The tasks of an iteration of one or two policies: the eval tasks first (only in
     iterations that evaluate), then each member's streams in groups of ``chunk_streams``
-    (by default as many as give every worker ``TASKS_PER_WORKER`` tasks)."""
+    (by default as many as give every worker ``min(per_worker, TASKS_PER_WORKER)`` tasks)."""
     n = members[0].num_streams
-    size = members[0].chunk_streams or math.ceil(n / (num_workers * TASKS_PER_WORKER))
+    k = min(per_worker or TASKS_PER_WORKER, TASKS_PER_WORKER)
+    size = members[0].chunk_streams or math.ceil(n / (num_workers * k))
     evals = [EvalTask(EVAL - k, k) for k, m in enumerate(members) if len(m.eval_seeds)]
     streams = [
         StreamsTask(k * n + s, k, tuple(range(s, min(s + size, n))))
@@ -474,8 +477,10 @@ class PGAsk:
         """The policies rolled out: this one (a :class:`PairAsk` has two)."""
         return (self,)
 
-    def tasks(self, num_workers: int) -> list[StreamsTask | EvalTask]:
-        return stream_tasks(self.members, num_workers)
+    def tasks(
+        self, num_workers: int, per_worker: int | None = None
+    ) -> list[StreamsTask | EvalTask]:
+        return stream_tasks(self.members, num_workers, per_worker)
 
     def assemble(self, done: Mapping[int, TaskResult]) -> PGResults:
         return assemble_streams(self.members, done)[0]
@@ -517,8 +522,10 @@ class PairAsk:
     iteration: int
     members: tuple  # (PGAsk of π^a, PGAsk of π^b)
 
-    def tasks(self, num_workers: int) -> list[StreamsTask | EvalTask]:
-        return stream_tasks(self.members, num_workers)
+    def tasks(
+        self, num_workers: int, per_worker: int | None = None
+    ) -> list[StreamsTask | EvalTask]:
+        return stream_tasks(self.members, num_workers, per_worker)
 
     def assemble(self, done: Mapping[int, TaskResult]) -> PairResults:
         return PairResults(assemble_streams(self.members, done))
