@@ -10,7 +10,9 @@ then prints a Markdown table of every setting and the cost model fitted to it:
 the master's update (it does not depend on W), and the rest — the dispatch, serial on the
 master — is fitted by least squares as a constant and a cost per task. The prediction for
 ``W`` real workers then takes a real episode's cost (``--episode-ms``, ES; ``--step-us``, PG)
-for the rollouts and the measured update at that batch size.
+for the rollouts, the measured update at that batch size, and the tasks the pool would ask
+for at that cost per task (``bges.common.tasks.tasks_per_worker``: √(T / (2·W·c_task)) a
+worker, at most the default).
 
 Usage::
 
@@ -27,21 +29,24 @@ from pathlib import Path
 
 import numpy as np
 
+from bges.common.tasks import tasks_per_worker
+
 ES_TASKS_PER_WORKER = 16  # bges/es/rollout.py: pair tasks per worker by default
 PG_TASKS_PER_WORKER = 2  # bges/pg/streams.py: stream tasks per worker by default
 
 
-def es_tasks(workers: int, perturbations: int) -> int:
-    """Tasks of one ES iteration with the default chunking (the eval task and pair tasks)."""
+def es_tasks(workers: int, perturbations: int, per_worker: int = ES_TASKS_PER_WORKER) -> int:
+    """Tasks of one ES iteration (the eval task and the pair tasks), ``per_worker`` at most
+    16 a worker as the pool asks."""
     pairs = perturbations // 2
-    size = math.ceil(pairs / (workers * ES_TASKS_PER_WORKER))
+    size = math.ceil(pairs / (workers * min(per_worker, ES_TASKS_PER_WORKER)))
     return 1 + math.ceil(pairs / size)
 
 
-def pg_tasks(workers: int) -> int:
+def pg_tasks(workers: int, per_worker: int = PG_TASKS_PER_WORKER) -> int:
     """Tasks of one PG iteration (max(W, 8) streams, the bench's setting), eval aside."""
     streams = max(workers, 8)
-    size = math.ceil(streams / (workers * PG_TASKS_PER_WORKER))
+    size = math.ceil(streams / (workers * min(per_worker, PG_TASKS_PER_WORKER)))
     return math.ceil(streams / size)
 
 
@@ -115,10 +120,11 @@ def predictions(doc: dict, episode_ms: float, step_us: float, workers=(256, 1024
             for w in workers:
                 if family == "es":
                     ideal = (size + 1) * episode_ms * 1e-3 / w
-                    tasks = es_tasks(w, size)
                 else:
                     ideal = size * step_us * 1e-6 / w
-                    tasks = pg_tasks(w)
+                # the pool's choice (bges.common.tasks.tasks_per_worker) at c = c_task
+                k = tasks_per_worker(ideal, w, max(ct, 1e-6), 1)
+                tasks = es_tasks(w, size, k) if family == "es" else pg_tasks(w, k)
                 cells.append(f"{ideal / (ideal + update + c0 + ct * tasks):.3f}")
             lines.append(
                 f"| {family} | {size} | {c0:.3f} | {ct * 1e3:.2f} | " + " | ".join(cells) + " |"
