@@ -66,3 +66,17 @@ def test_the_command_checks_and_exits_1_on_a_stale_table(tmp_path):
     script = ROOT / "experiments" / "results_tables.py"
     ok = subprocess.run([sys.executable, str(script), "--check"], capture_output=True, text=True)
     assert ok.returncode == 0, ok.stdout + ok.stderr
+
+
+def test_the_performance_page_s_fit_table_is_what_its_json_gives():
+    """results/performance.md's ``dual_fit_points`` table is made from
+    results/dual_fit_points.json by ``experiments/dual_fit_points.py --table``."""
+    import json
+
+    import dual_fit_points
+
+    page = (ROOT / "results" / "performance.md").read_text()
+    start = page.index("<!-- table dual_fit_points -->\n") + len("<!-- table dual_fit_points -->\n")
+    block = page[start : page.index("<!-- /table -->", start)]
+    rows = json.loads((ROOT / "results" / "dual_fit_points.json").read_text())["rows"]
+    assert block.strip() == dual_fit_points.table(rows).strip()
