@@ -41,10 +41,10 @@ def pytest_configure(config):
     use_compilation_cache(True)
 
 
-# modules whose tests share a module-scoped fixture (a cluster, a README user's folder, a run
-# that later tests read): pytest-xdist keeps each on one worker (``--dist loadgroup``); every
-# other test goes to whichever worker is free
-ONE_WORKER = {"test_cluster", "test_pg_service", "test_readme"}
+# modules whose tests share a module-scoped fixture (a cluster, a run that later tests
+# read): pytest-xdist keeps each on one worker (``--dist loadgroup``); every other test goes
+# to whichever worker is free
+ONE_WORKER = {"test_cluster", "test_pg_service"}
 
 
 @pytest.hookimpl(tryfirst=True)  # before ``-m`` selects by the marks

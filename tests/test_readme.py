@@ -88,7 +88,8 @@ def test_the_bash_commands_run_as_written(user_dir):
 
 
 @pytest.mark.e2e
-def test_the_python_examples_run_as_written(user_dir):
+def test_the_python_examples_run_as_written(tmp_path):
+    user_dir = tmp_path  # a user's folder of its own: the examples read nothing the others wrote
     blocks = _blocks("python")
     assert len(blocks) == 2
     for i, code in enumerate(blocks):
@@ -100,12 +101,12 @@ def test_the_python_examples_run_as_written(user_dir):
 
 
 @pytest.mark.e2e
-def test_the_default_job_starts(user_dir):
+def test_the_default_job_starts(tmp_path):
     """The prose's `bges-train --out runs/swimmer` (≈ 6 min) for one iteration: the defaults
     build, start and complete an iteration of the Swimmer recipe."""
     proc = _run(
         [str(BIN / "bges-train"), "--out", "runs/swimmer", "--set", "iterations=1"],
-        user_dir,
+        tmp_path,
         timeout=300,
     )
     assert json.loads(proc.stdout.strip().splitlines()[-1])["iteration"] == 1
