@@ -81,7 +81,7 @@ def test_the_lean_loop_returns_what_the_plain_loop_returns_bit_for_bit(
 def test_the_lean_step_is_direct_or_unwrapped_only_under_gymnasium_s_own_wrappers():
     env = make_env("Swimmer-v5", 10)
     step, copies = lean_step(env)
-    assert step.__qualname__.startswith("_swimmer") and copies
+    assert step.__module__ == "bges.envs.mujoco_steps" and copies  # the direct step
     ant = make_env("Ant-v5", 10)  # observes contact forces: gymnasium's own step
     step, copies = lean_step(ant)
     assert step == ant.unwrapped.step and copies

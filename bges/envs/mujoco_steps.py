@@ -43,9 +43,10 @@ def direct_step(env) -> Step | None:
         return None
     if env.render_mode is not None:
         return None
-    if kind is SwimmerEnv:
-        return _swimmer(env)
-    return _planar(env, health=kind is not HalfCheetahEnv, state_range=kind is HopperEnv)
+    # the observation leaves out the root's (x, y) on Swimmer, its x on the others
+    positions = 2 if kind is SwimmerEnv else 1
+    health = kind in (HopperEnv, Walker2dEnv)
+    return _planar(env, positions, health=health, state_range=kind is HopperEnv)
 
 
 def _simulate(env) -> Callable[[np.ndarray], None]:
@@ -66,30 +67,15 @@ def _simulate(env) -> Callable[[np.ndarray], None]:
     return simulate
 
 
-def _swimmer(env) -> Step:
-    """Swimmer-v5: reward w_f·ẋ − w_c·‖a‖², observation (qpos[2:], qvel), never terminates."""
+def _planar(env, positions: int, health: bool, state_range: bool) -> Step:
+    """Swimmer-v5 and HalfCheetah-v5 (no health), Hopper-v5 (``state_range``: also every
+    state entry after the first two within the healthy state range) and Walker2d-v5: reward
+    w_f·ẋ (+ the healthy reward) − w_c·‖a‖², observation (qpos without its first
+    ``positions`` entries when the env excludes them, qvel clipped to ±10 for Hopper and
+    Walker2d), terminated when unhealthy if the env terminates then."""
     simulate, qpos, qvel, dt = _simulate(env), env.data.qpos, env.data.qvel, env.dt
     w_forward, w_ctrl = env._forward_reward_weight, env._ctrl_cost_weight
-    skip = 2 if env._exclude_current_positions_from_observation else 0
-
-    def step(action: np.ndarray) -> tuple:
-        x_before = qpos[0]
-        simulate(action)
-        x_velocity = (qpos[0] - x_before) / dt
-        reward = w_forward * x_velocity - w_ctrl * np.sum(np.square(action))
-        return np.concatenate([qpos[skip:], qvel]), reward, False, False, {}
-
-    return step
-
-
-def _planar(env, health: bool, state_range: bool) -> Step:
-    """HalfCheetah-v5 (no health), Hopper-v5 (``state_range``: also every state entry after
-    the first two within the healthy state range) and Walker2d-v5: reward
-    w_f·ẋ (+ the healthy reward) − w_c·‖a‖², observation (qpos[1:], qvel clipped to ±10 for
-    Hopper and Walker2d), terminated when unhealthy if the env terminates then."""
-    simulate, qpos, qvel, dt = _simulate(env), env.data.qpos, env.data.qvel, env.dt
-    w_forward, w_ctrl = env._forward_reward_weight, env._ctrl_cost_weight
-    skip = 1 if env._exclude_current_positions_from_observation else 0
+    skip = positions if env._exclude_current_positions_from_observation else 0
     if not health:
 
         def step(action: np.ndarray) -> tuple:
@@ -114,7 +100,7 @@ def _planar(env, health: bool, state_range: bool) -> Step:
                 np.all(np.logical_and(min_state < qpos[2:], qpos[2:] < max_state))
                 and np.all(np.logical_and(min_state < qvel, qvel < max_state))
             )
-        return bool(healthy)
+        return healthy
 
     def step(action: np.ndarray) -> tuple:
         x_before = qpos[0]
