@@ -57,6 +57,13 @@ RUNS = {
             "eval_every=1", "wd_states=32", "dual_steps=10", "num_workers=2",
         ],
     ),
+    "trpo-kl": (
+        "hopper-trpo",
+        [
+            "iterations=2", "trust_region=kl", "steps_per_iteration=256", "num_streams=4",
+            "eval_every=1", "num_workers=2",
+        ],
+    ),
     "trpo-w2": (
         "hopper-trpo",
         [
