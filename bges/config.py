@@ -188,6 +188,8 @@ ADDED_SINCE = {
     "beta_target": 0.0,
     "beta_target_on": "kl",
     "bgpg_fresh": 0,
+    "beta_measure": "line_searched",
+    "policy_opt_carry": True,
     "dual_fit_points": 0,
 }
 

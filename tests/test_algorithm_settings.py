@@ -28,10 +28,11 @@ REFERENCE = json.loads((TESTS / "reference_configs.json").read_text())
 #: keys added since 0.2: its stored configs lack them, and they load at their defaults
 SINCE_02 = frozenset(
     {"jax_cache", "wd_dual", "wd_debias", "wd_whiten", "beta_target", "beta_target_on",
-     "bgpg_fresh", "dual_fit_points"}
+     "bgpg_fresh", "dual_fit_points", "beta_measure", "wd_step", "policy_opt_carry"}
 )  # fmt: skip
-# defaults changed on purpose since (issue 30: the WD trust region's line search is on)
-CHANGED = {"trpo": {"max_wd": 0.03}}
+# defaults changed on purpose since (issue 30: the WD trust region's line search is on;
+# issue 36: its cap above the β rule's doubling threshold)
+CHANGED = {"trpo": {"max_wd": 0.04}}
 
 # -- the declaration against the code ------------------------------------------------------
 

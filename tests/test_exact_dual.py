@@ -18,6 +18,7 @@ from bges.config import build_config
 from bges.pg.learner import to_jax
 from bges.pg.settings import BGPG_SETTINGS, TRPO_SETTINGS
 from bges.pg.trpo import TRPO
+from bges.pg.trust_regions import Sample
 
 # POT's ε-scaling warns when an inner loop stops at its cap; _exact checks the marginals itself
 pytestmark = [pytest.mark.unit, pytest.mark.filterwarnings("ignore:Sinkhorn did not converge")]
@@ -151,7 +152,7 @@ def _divergence(learner: TRPO, old: dict, batch: dict, new: dict) -> float:
     scale = jnp.exp(old["log_std"]) if learner.cfg.wd_whiten else 1.0
     lw = jnp.full((10,), -np.log(10.0))
     f_xx = sinkhorn_potential(f_xx, sqeuclidean_cost(x / scale, x / scale), lw, lw, GAMMA, 200)
-    return float(learner._exact_wd(new, batch, eps, states, duals, f_xx)[0])
+    return float(learner._estimate(new, Sample(batch, states, eps), (duals, f_xx)))
 
 
 @pytest.mark.parametrize("change", ["mean", "log_std"])

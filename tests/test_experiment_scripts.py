@@ -174,6 +174,25 @@ def test_trpo_exact_variants_map_to_their_settings(tmp_path, stub_path):
             assert values["algo"] == "trpo"
 
 
+def test_trpo_fair_variants_map_to_their_settings(tmp_path, stub_path):
+    runs = _sweep_runs(tmp_path, stub_path, "trpo_fair.sh", "w2n w2n-raw wdn klp w2p wdp", "4")
+    keys = {
+        "w2n": {"trust_region": "w2_natural", "wd_whiten": True, "wd_step": 0.02},
+        "w2n-raw": {"trust_region": "w2_natural", "wd_whiten": False, "wd_step": 0.02},
+        "wdn": {"trust_region": "wd_natural", "wd_step": 0.02},
+        "klp": {"trust_region": "kl_penalty", "beta_target": 0.01, "max_wd": 0.02},
+        "w2p": {"trust_region": "w2_gaussian", "beta_target": 0.02, "max_wd": 0.04},
+        "wdp": {"trust_region": "wd", "beta_target": 0.02, "max_wd": 0.04},
+    }
+    names = [f"runs/trpo/{e}-{v}-s4" for e in ("hopper", "halfcheetah", "walker2d") for v in keys]
+    assert list(runs) == names
+    for env in ENV_IDS:
+        for v, expected in keys.items():
+            values = runs[f"runs/trpo/{env}-{v}-s4"]
+            assert _keys(values, expected) == expected, (env, v)
+            assert values["env"] == ENV_IDS[env] and values["algo"] == "trpo"
+
+
 def test_bgpg_exact_variants_map_to_their_settings(tmp_path, stub_path):
     runs = _sweep_runs(tmp_path, stub_path, "bgpg_exact.sh", "off on onrw", "1", "--", "sigma=1")
     keys = {
@@ -208,6 +227,7 @@ def test_fig9_runs_both_methods_at_one_budget(tmp_path, stub_path):
         ("bgpg.sh", "off-b-10"),
         ("bgpg_exact.sh", "onrw"),
         ("trpo_exact.sh", "wdnew"),
+        ("trpo_fair.sh", "wdn"),
         ("imitation.sh", "states"),
         ("multigoal.sh", "repel"),
         ("point.sh", "cold"),

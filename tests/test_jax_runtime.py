@@ -73,9 +73,10 @@ def test_learners_of_one_setting_share_their_compiled_functions():
         return TRPO(build_config("hopper-trpo", ["trust_region=wd", *sets]), 11, 3)
 
     first = learner()
-    assert learner()._wd_update is first._wd_update
-    assert learner("num_workers=7", "max_wd=0.5", "wd_states=8")._wd_update is first._wd_update
-    assert learner("beta=2")._wd_update is not first._wd_update  # β is compiled in
-    assert learner("policy_lr=1e-3")._natural_step is not first._natural_step
+    assert learner()._penalised_update is first._penalised_update
+    same = learner("num_workers=7", "max_wd=0.5", "wd_states=8", "beta_measure=line_searched")
+    assert same._penalised_update is first._penalised_update
+    assert learner("beta=2")._penalised_update is not first._penalised_update  # β is compiled in
+    assert learner("policy_lr=1e-3")._penalised_update is not first._penalised_update
     assert TRPO(first.cfg, 11, 2)._value is not first._value  # another env's sizes
     assert NOT_COMPILED <= set(FIELDS)

@@ -128,11 +128,14 @@ class Config:
     )
     trust_region: str = _key(
         "kl",
-        "`trpo`: `kl` (natural gradient, KL ≤ `max_kl`), `wd` (surrogate − β·WD_γ by "
-        "`dual_steps` alternating steps, `ao_steps` test-function steps each), `wd_particles` "
-        "(the same with WD_γ by Sinkhorn on `wd_action_samples` particles per state, Fig. 9), "
-        "`w2_gaussian` (surrogate − β·W2² between the diagonal Gaussians, closed form), "
-        "`none` (surrogate ascent)",
+        "`trpo`, constrained (the natural step: CG on the divergence's Hessian at θ_old, a "
+        "line search): `kl` (KL ≤ `max_kl`), `w2_natural` (the Gaussians' closed-form W2² ≤ "
+        "`wd_step`, Gauss–Newton metric), `wd_natural` (the sampled actions' S_γ or WD_γ ≤ "
+        "`wd_step`); penalties (surrogate − β·D by `dual_steps` Adam steps): `wd` (WD_γ of the "
+        "sampled actions, `ao_steps` test-function steps each), `w2_gaussian` (closed-form "
+        "W2²), `kl_penalty` (the KL, PPO's adaptive-KL form), `wd_particles` (WD_γ by "
+        "Sinkhorn on `wd_action_samples` particles per state, Fig. 9), `none` (surrogate "
+        "ascent)",
     )
     steps_per_iteration: int = _key(1024, "policy gradients: timesteps per iteration (all streams)")
     num_streams: int = _key(
@@ -174,8 +177,15 @@ class Config:
     )
     max_wd: float = _key(
         0.0,
-        "`trpo` `wd`, `wd_particles`: if > 0, a backtracking line search halves the update "
-        "until WD_γ(π_old, π_new) − WD_γ(π_old, π_old) ≤ `max_wd` and the surrogate improves",
+        "`trpo` penalties: if > 0, a backtracking line search halves the update until "
+        "D(π_old, π_new) − D(π_old, π_old) ≤ `max_wd` and the surrogate improves (for "
+        "`kl_penalty` D is the KL)",
+    )
+    wd_step: float = _key(
+        0.02,
+        "`trpo` `w2_natural`, `wd_natural`: the natural step's size, ½ sᵀHs = `wd_step`; the "
+        "line search rejects D above 1.5 · `wd_step` (whitened, W2² 0.02 is a mean move of KL "
+        "0.01)",
     )
     wd_dual: str = _key(
         "exp",
@@ -197,10 +207,26 @@ class Config:
     )
     beta_target: float = _key(
         0.0,
-        "`trpo` `wd`, `w2_gaussian`: if > 0, β adapts as PPO's KL penalty: ×2 after an update "
-        "whose `beta_target_on` exceeds 1.5 · target, ÷2 below target / 1.5",
+        "`trpo` penalties: if > 0, β adapts as PPO's KL penalty: ×2 after an update whose "
+        "divergence (`beta_target_on`, read as `beta_measure` says) exceeds 1.5 · target, ÷2 "
+        "below target / 1.5",
     )
-    beta_target_on: str = _key("kl", "what `beta_target` bounds: `kl` or `wd` of π_new from π_old")
+    beta_target_on: str = _key(
+        "kl",
+        "what `beta_target` bounds: `kl` or `wd` (the penalty's D) of π_new from π_old "
+        "(`kl_penalty`: the KL either way)",
+    )
+    beta_measure: str = _key(
+        "update",
+        "`trpo` penalties: the update β's rule reads: `update` (the penalised update, before "
+        "the line search) or `line_searched` (after it, as 0.3 did: `max_wd` at or below 1.5 · "
+        "`beta_target` then lets β only fall)",
+    )
+    policy_opt_carry: bool = _key(
+        True,
+        "`trpo` penalties: the policy's Adam state carries across iterations (true) or starts "
+        "fresh at every update (false)",
+    )
     wd_kernel_width: float = _key(
         0.1, "`trpo` `wd`, `bgpg`: σ of the RBF kernel exp(−‖x − y‖²/σ²) of the test functions"
     )

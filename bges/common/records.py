@@ -61,9 +61,14 @@ class IterationResult:
     )
     kl: float | None = _optional("policy gradients: mean KL(π_old ‖ π_new) over the batch's states")
     wd: float | None = _optional(
-        "`trust_region = wd`, `wd_particles`: the WD_γ estimate between π_old and π_new, "
+        "`trust_region = wd`, `wd_particles`, `w2_gaussian`, `w2_natural`, `wd_natural`: the "
+        "divergence between π_old and π_new (WD_γ, S_γ or W2²), "
         "averaged over states; `bgpg`: the dual's WD_γ lower bound between the reference "
         "policies' behaviour and the new policy's at the last alternating step"
+    )
+    update_divergence: float | None = _optional(
+        "`trpo` penalties: D(π_old, π_θ) of the penalised update before the line search, what "
+        "β's rule reads (`beta_measure = update`); `wd` is D after the line search"
     )
     policy_loss: float | None = _optional("policy gradients: −surrogate at the new policy")
     value_loss: float | None = _optional("policy gradients: value network's MSE after its fit")
@@ -78,7 +83,7 @@ class IterationResult:
     )
     right_b: float | None = _optional("`repulsion`: the same for π^b")
     line_search_step: int | None = _optional(
-        "`trust_region = kl`: halvings the accepted step needed; −1 when every step was "
+        "`trpo` with a line search: halvings the accepted step needed; −1 when every step was "
         "rejected (θ unchanged)"
     )
 

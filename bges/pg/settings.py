@@ -20,11 +20,16 @@ from bges.common.config import AlgorithmSettings, Config, ConfigError
 from bges.pg.gaussian import ACTIVATIONS
 
 __all__ = [
-    "BGPG_EMBEDDINGS", "BGPG_SETTINGS", "PG_KEYS", "PPO_SETTINGS", "REPULSION_SETTINGS",
-    "TRPO_SETTINGS", "TRUST_REGIONS", "check_pg",
+    "BGPG_EMBEDDINGS", "BGPG_SETTINGS", "CONSTRAINED_REGIONS", "PENALTY_REGIONS", "PG_KEYS",
+    "PPO_SETTINGS", "REPULSION_SETTINGS", "TRPO_SETTINGS", "TRUST_REGIONS", "check_pg",
 ]  # fmt: skip
 
-TRUST_REGIONS = ("kl", "wd", "wd_particles", "w2_gaussian", "none")
+#: trust regions by their kind (:mod:`bges.pg.trust_regions`): a natural step under a
+#: constraint, or a penalty on the surrogate's Adam steps
+CONSTRAINED_REGIONS = ("kl", "w2_natural", "wd_natural")
+PENALTY_REGIONS = ("wd", "w2_gaussian", "kl_penalty", "wd_particles", "none")
+TRUST_REGIONS = CONSTRAINED_REGIONS + PENALTY_REGIONS
+BETA_MEASURES = ("update", "line_searched")
 WD_DUALS = ("log_partition", "exp")
 BGPG_EMBEDDINGS = ("off_policy", "on_policy")
 POLICY_INITS = ("glorot", "orthogonal")
@@ -124,8 +129,13 @@ def check_trpo(cfg: Config) -> None:
         f"trust_region must be one of {TRUST_REGIONS}, got {cfg.trust_region!r}",
     )
     _check(
-        cfg.trust_region in ("kl", "none") or cfg.beta > 0,
+        cfg.trust_region in (*CONSTRAINED_REGIONS, "none") or cfg.beta > 0,
         f"trust_region = {cfg.trust_region!r} needs beta > 0 (B.1: 0.1, 1 or 10), got {cfg.beta}",
+    )
+    _positive(cfg, "wd_step")
+    _check(
+        cfg.beta_measure in BETA_MEASURES,
+        f"beta_measure must be one of {BETA_MEASURES}, got {cfg.beta_measure!r}",
     )
     _check(cfg.beta_target >= 0, f"beta_target must be >= 0, got {cfg.beta_target}")
     _check(
@@ -243,14 +253,19 @@ TRPO_SETTINGS = AlgorithmSettings(
         "wd_whiten",
         "beta_target",
         "beta_target_on",
+        "beta_measure",
+        "wd_step",
+        "policy_opt_carry",
     ),
     # wd_states = 64: the WD term compares the policies on 64 of the 1024 states (an
     # unbiased estimate of the all-state average, ≈ 10 × faster; results/performance.md)
     # the WD trust region (issue 30): the exact WD_γ of the samples (log-partition dual by
-    # warm-started Sinkhorn), debiased (S_γ), in π_old's standard deviations, β adapted to
-    # S_γ ≈ 0.02 per iteration (≈ KL 0.01 for a mean move) and the appendix's line search
-    # at 0.03; wd_dual = "exp", wd_debias = wd_whiten = false, beta_target = max_wd = 0:
-    # B.1's estimator as in 0.2 (results/trpo)
+    # warm-started Sinkhorn), debiased (S_γ), in π_old's standard deviations; β adapted to
+    # the penalised update's S_γ ≈ 0.02 (a mean move of W2² 0.02 has KL 0.01, KL-TRPO's
+    # max_kl), the appendix's line search a safety net at 0.04, above the rule's doubling
+    # threshold 1.5 × 0.02 so that the cap cannot decide the rule (issue 36); the natural
+    # Wasserstein steps bounded by the same 0.02; wd_dual = "exp", wd_debias = wd_whiten =
+    # false, beta_target = max_wd = 0: B.1's estimator as in 0.2 (results/trpo)
     defaults={
         **_TRPO_BATCH,
         "beta": 1.0,
@@ -260,7 +275,7 @@ TRPO_SETTINGS = AlgorithmSettings(
         "wd_whiten": True,
         "beta_target": 0.02,
         "beta_target_on": "wd",
-        "max_wd": 0.03,
+        "max_wd": 0.04,
     },  # fmt: skip
     check=check_trpo,
 )

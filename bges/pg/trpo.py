@@ -1,4 +1,5 @@
-"""TRPO with no, KL and Wasserstein trust regions (App. B.1, Fig. 8): an ask/tell learner.
+"""TRPO with no, KL and Wasserstein trust regions (App. B.1, Fig. 8, Fig. 9): an ask/tell
+learner.
 
 Gradients by JAX, optimisers by optax, on the master only; rollout workers run the policy in
 NumPy (:mod:`bges.pg.gaussian`, :mod:`bges.pg.streams`). One iteration::
@@ -13,55 +14,40 @@ advantages normalised), updates the policy by the trust region, then fits the va
 (``vf_epochs`` epochs of minibatch Adam at ``vf_lr``). The surrogate is
 L(θ) = E[A · π_θ(a|s) / π_old(a|s)] over the batch.
 
-- ``trust_region = "kl"`` — TRPO as in the reference implementation the appendix used: the
-  natural gradient by ``cg_iters`` conjugate-gradient steps on Fisher-vector products (the
-  Hessian of the mean KL(π_old ‖ π_θ), plus ``cg_damping``), scaled to KL = ``max_kl``, and a
-  backtracking line search of ``line_search_steps`` halvings that rejects a step whose KL
-  exceeds 1.5 · ``max_kl`` or that does not improve the surrogate (then θ stays).
-- ``trust_region = "wd"`` — the appendix's dual form: maximise L(θ) − β·D(π_old, π_θ) by
-  T = ``dual_steps`` Adam steps of θ (``policy_lr``). The behaviour of a policy at a state s
-  is its action distribution there, embedded by ``wd_action_samples`` actions (a = μ_old(s)
-  + σ_old·ε for the old policy and a = μ_θ(s) + σ_θ·ε for π_θ, with the same ε drawn once per
-  iteration — common random numbers, so the two embeddings coincide at θ = θ_old — and the
-  term differentiated through these reparameterised actions), and D averages the per-state
-  distances over the batch's states: D = (1/K) Σ_s D_s. The estimator (``wd_dual``):
+The trust region (``trust_region``) is an object of :mod:`bges.pg.trust_regions`, and the
+update is one of two paths, each written once here:
 
-  - ``"log_partition"`` (the default): each state's WD_γ (cost ‖x − y‖²) by the
-    log-partition dual with λ1 on π_old's samples and λ2 its soft c-transform
-    (:func:`~bges.behavior.jax_dual.semi_dual`), λ1 solved by Sinkhorn — an exact block
-    ascent of the same dual — from 0 at θ_old (``sinkhorn_iters``) and refined by
-    ``ao_steps`` iterations before every policy step (warm-started across steps). This is
-    the exact WD_γ of the samples and, at fixed λ1, the envelope gradient; within 2 % and
-    5 % of POT's at the shipped settings (``tests/test_exact_dual.py``).
-    ``wd_debias``: the Sinkhorn divergence S_γ = WD_γ(π_old, π_θ) − ½ WD_γ(π_old, π_old) −
-    ½ WD_γ(π_θ, π_θ), the self terms by the same estimator, which is 0 at θ_old and does not
-    pay a narrower policy (WD_γ does: results/trpo). ``wd_whiten``: actions in π_old's
-    standard deviations, so β means the same at every policy width;
-  - ``"exp"``: B.1 as 0.2 shipped it — test functions linear in D = ``num_features``
-    random features of the RBF kernel exp(−‖x − y‖²/σ²) (σ = ``wd_kernel_width``), one per
-    state, on the exp form (Eq. 12), ``ao_steps`` Adam steps (``dual_lr``) before each
-    policy step, from 0 every iteration.
+- a *constrained* region (``kl``, ``w2_natural``, ``wd_natural``): the natural step — the
+  direction H⁻¹g by ``cg_iters`` conjugate-gradient steps on the region's Hessian-vector
+  products at θ_old (plus ``cg_damping``), scaled to ½ sᵀHs = bound (``max_kl`` for the KL,
+  ``wd_step`` for the Wasserstein ones), and a backtracking line search of
+  ``line_search_steps`` halvings that rejects a step whose divergence exceeds 1.5 · bound or
+  that does not improve the surrogate (then θ stays). ``kl`` is TRPO as in the reference
+  implementation the appendix used;
+- a *penalty* region (``wd``, ``w2_gaussian``, ``kl_penalty``, ``wd_particles``, ``none``):
+  the appendix's dual form, maximise L(θ) − β·D(π_old, π_θ) by T = ``dual_steps`` Adam
+  steps of θ (``policy_lr``; the Adam state carried across iterations or fresh at every
+  update, ``policy_opt_carry``), the region's estimator refined before each step. With
+  ``max_wd`` > 0 the update is then halved until D(π_old, π_new) − D(π_old, π_old) ≤
+  ``max_wd`` and the surrogate improves (the appendix's line search, a safety net). With
+  ``beta_target`` > 0, β adapts after every update as PPO's KL penalty does (×2 if the
+  update's divergence exceeds 1.5 · target, ÷2 below target / 1.5;
+  :class:`~bges.common.schedules.TargetBeta`), reading D of the penalised update *before*
+  the line search (``beta_measure = "update"``; ``"line_searched"`` reads it after, as 0.3
+  did — a rule the cap can clip so that β only falls) or its KL (``beta_target_on``).
 
-  With ``wd_states = K`` > 0 the term compares the policies on K states drawn from the
-  batch each iteration (an unbiased estimate of the average; the surrogate keeps every
-  state). ``beta_target`` > 0 adapts β after every update as PPO's KL penalty does (×2 if
-  the update's ``beta_target_on`` — its KL or D — exceeds 1.5 · target, ÷2 below target /
-  1.5; :class:`~bges.common.schedules.TargetBeta`), and ``max_wd`` > 0 is the appendix's
-  line search: the update is halved until D(π_old, π_new) − D(π_old, π_old) ≤ ``max_wd``.
-- ``trust_region = "w2_gaussian"`` — the control with no estimator: the same steps on
-  L(θ) − β·W2²(π_old(·|s), π_θ(·|s)) averaged over the K states, W2² between the diagonal
-  Gaussians in closed form (whitened with ``wd_whiten``), with the same β adaptation and
-  line search.
-- ``trust_region = "wd_particles"`` — Fig. 9's particle method (below).
-- ``trust_region = "none"`` — the same T Adam steps on L(θ) alone.
+The sampled regions compare the policies on ``wd_states`` = K states drawn from the batch
+each iteration (0: all), embedding each state's behaviour by ``wd_action_samples`` actions
+with noise ε drawn once per iteration and shared by π_old and π_θ.
 
 Metrics (:class:`bges.common.records.IterationResult`): ``kl`` (mean KL(π_old ‖ π_new) over the
-batch), ``wd`` (D(π_old, π_new) at the policy the update ended at), ``beta`` (the β of the
-update),
-``policy_loss`` (−L at the new θ), ``value_loss`` (mean squared error of the value network
-after its fit), ``entropy`` (of the new policy, per state), ``reward_mean`` (mean return of the
-episodes that ended in the batch), ``eval_return`` (the mean-action policy's return, every
-``eval_every`` iterations).
+batch), ``wd`` (the Wasserstein regions' D(π_old, π_new) at the policy the update ended at),
+``update_divergence`` (a penalty region's D of the penalised update before the line search:
+what β's rule reads), ``beta`` (the β of the update), ``line_search_step``, ``policy_loss``
+(−L at the new θ), ``value_loss`` (mean squared error of the value network after its fit),
+``entropy`` (of the new policy, per state), ``reward_mean`` (mean return of the episodes that
+ended in the batch), ``eval_return`` (the mean-action policy's return, every ``eval_every``
+iterations).
 """
 
 from __future__ import annotations
@@ -72,20 +58,10 @@ import numpy as np
 import optax
 from jax.flatten_util import ravel_pytree
 
-from bges.behavior.jax_dual import (
-    dual_from_features,
-    dual_per_state,
-    gaussian_w2,
-    phi,
-    semi_dual,
-    sinkhorn,
-    sinkhorn_potential,
-    sqeuclidean_cost,
-    wd_features,
-)
+from bges.behavior.jax_dual import dual_per_state, sinkhorn, wd_features
 from bges.common.schedules import TargetBeta
-from bges.pg.learner import PGLearner, mlp, to_jax
-from bges.pg.settings import TRUST_REGIONS
+from bges.pg.learner import PGLearner, to_jax
+from bges.pg.trust_regions import TRUST_REGIONS, Sample, make_region, rkhs_smooth
 
 # dual_per_state, sinkhorn, wd_features: re-exported (docs/api.md); they live in jax_dual
 __all__ = ["TRPO", "TRUST_REGIONS", "dual_per_state", "rkhs_smooth", "sinkhorn", "wd_features"]
@@ -103,40 +79,30 @@ class TRPO(PGLearner):
 
     def __init__(self, cfg, obs_dim: int, act_dim: int):
         super().__init__(cfg, obs_dim, act_dim)
-        self.wd_w, self.wd_b = wd_features(
-            np.random.default_rng([cfg.seed, 0xD0A1]),
-            act_dim,
-            cfg.num_features,
+        features = wd_features(
+            np.random.default_rng([cfg.seed, 0xD0A1]), act_dim, cfg.num_features,
             cfg.wd_kernel_width,
-        )
-        self._dual_opt = optax.adam(cfg.dual_lr)
+        )  # fmt: skip
+        self.region = make_region(cfg, self.mean_kl_fn, features)
         self.penalty = TargetBeta(cfg.beta, cfg.beta_target)  # β, adapted if beta_target > 0
         self._compile()
 
     def _compile(self) -> None:
-        cfg = self.cfg
-        surrogate, mean_kl = self.surrogate_fn, self.mean_kl_fn
-
-        # the natural-gradient step works on the flat parameter vector
-        _, unravel = ravel_pytree(to_jax(self.policy))
+        cfg, region, surrogate = self.cfg, self.region, self.surrogate_fn
+        _, unravel = ravel_pytree(to_jax(self.policy))  # the natural step's flat vectors
         self._unravel = unravel
 
         def flat_surrogate(flat, batch):
             return surrogate(unravel(flat), batch)
 
-        def flat_kl(flat, old_log_std, batch):
-            return mean_kl(unravel(flat), old_log_std, batch)
-
-        def natural_step(flat0, old_log_std, batch):
-            """TRPO's step, compiled whole: the natural gradient F⁻¹g by CG on Fisher-vector
-            products (F = ∇² KL(π_old ‖ π_θ) at θ_old, plus damping), scaled to KL =
-            max_kl, then every halving of the line search at once; the first that keeps KL
-            within 1.5 · max_kl and improves the surrogate wins. Returns (θ (flat), its
-            halving k, or −1 and θ_old when none passes)."""
-            g = jax.grad(flat_surrogate)(flat0, batch)
-            _, hessian_vector = jax.linearize(
-                jax.grad(lambda f: flat_kl(f, old_log_std, batch)), flat0
-            )
+        def natural_step(flat0, s):
+            """The natural step, compiled whole: H⁻¹g by CG on the region's HVPs at θ_old
+            (plus damping), scaled to ½ sᵀHs = bound, then every halving of the line search
+            at once; the first that keeps D within 1.5 · bound and improves the surrogate
+            wins. Returns (θ (flat), its halving k or −1 and θ_old when none passes, D there)."""
+            aux = region.prepare(unravel(flat0), s)
+            g = jax.grad(flat_surrogate)(flat0, s.batch)
+            hessian_vector = region.hvp(unravel, flat0, s, aux)
 
             def fisher_vector(v):
                 return hessian_vector(v) + cfg.cg_damping * v
@@ -145,244 +111,100 @@ class TRPO(PGLearner):
                 fisher_vector, g, tol=0.0, atol=_CG_RESIDUAL, maxiter=cfg.cg_iters
             )
             shs = 0.5 * step @ fisher_vector(step)
-            full = step * jnp.sqrt(cfg.max_kl / jnp.where(shs > 0, shs, 1.0))
+            full = step * jnp.sqrt(region.bound / jnp.where(shs > 0, shs, 1.0))
             halvings = 0.5 ** jnp.arange(cfg.line_search_steps, dtype=flat0.dtype)
             candidates = flat0 + halvings[:, None] * full
-            kls = jax.vmap(flat_kl, (0, None, None))(candidates, old_log_std, batch)
-            gains = jax.vmap(flat_surrogate, (0, None))(candidates, batch)
-            passes = (kls <= 1.5 * cfg.max_kl) & (gains > flat_surrogate(flat0, batch))
+            divergences = jax.vmap(lambda c: region.divergence(unravel(c), s, aux))(candidates)
+            gains = jax.vmap(flat_surrogate, (0, None))(candidates, s.batch)
+            passes = (divergences <= 1.5 * region.bound) & (gains > flat_surrogate(flat0, s.batch))
             passes = passes & (shs > 0)  # a NaN or non-positive curvature: no step
             k = jnp.argmax(passes)
             found = jnp.any(passes)
-            return jnp.where(found, candidates[k], flat0), jnp.where(found, k, -1)
+            return (
+                jnp.where(found, candidates[k], flat0),
+                jnp.where(found, k, -1),
+                jnp.where(found, divergences[k], 0.0),
+            )
 
-        self._flat_surrogate = self._jit("flat_surrogate", flat_surrogate)
-        self._natural_step = self._jit("natural_step", natural_step)
-
-        w, b = jnp.asarray(self.wd_w, jnp.float32), jnp.asarray(self.wd_b, jnp.float32)
-        gamma, steps = cfg.gamma, cfg.dual_steps
-
-        def wd_update(params, opt_state, batch, eps, states, beta):
-            """T alternating steps (Alg. 1 / B.1): the test functions up by Adam on the
-            per-state duals (their gradient is Lemma C.2's), then θ by its own Adam step.
-            ``states`` (K,) are the rows whose behaviour the WD term compares."""
-            obs_k = batch["obs"][states]
-            x = batch["mean_old"][states][:, None, :] + jnp.exp(batch["log_std_old"]) * eps
-            phi_x = phi(x, w, b)  # the old policy's samples are fixed within the iteration
-
-            def wd_of(theta, duals):
-                y = mlp(theta, obs_k)[:, None, :] + jnp.exp(theta["log_std"]) * eps
-                return dual_from_features(duals[0], duals[1], phi_x, x, y, w, b, gamma)
+        def penalised_update(params, opt_state, s, beta):
+            """``dual_steps`` Adam steps of θ on −(L − β·D), the region's estimator refined
+            before each. Returns θ, the optimiser state and the estimator's state."""
 
             def step(carry, _):
-                params, opt_state, duals, dual_state = carry
-                for _ in range(cfg.ao_steps):  # T test-function steps per policy step
-                    grads = jax.grad(lambda d: -jnp.sum(wd_of(params, d)))(duals)
-                    updates, dual_state = self._dual_opt.update(grads, dual_state, duals)
-                    duals = optax.apply_updates(duals, updates)
+                params, opt_state, state = carry
+                state = region.refine(state, params, s)
 
                 def loss(theta):
-                    wd = jnp.mean(wd_of(theta, duals))
-                    return -(surrogate(theta, batch) - beta * wd), wd
-
-                (_, wd), grads = jax.value_and_grad(loss, has_aux=True)(params)
-                updates, opt_state = self._pi_opt.update(grads, opt_state, params)
-                return (optax.apply_updates(params, updates), opt_state, duals, dual_state), wd
-
-            zeros = jnp.zeros((x.shape[0], w.shape[1]), x.dtype)
-            duals = (zeros, zeros)  # (p1, p2) per state, from 0 every iteration
-            init = (params, opt_state, duals, self._dual_opt.init(duals))
-            (params, opt_state, duals, _), _ = jax.lax.scan(step, init, None, length=steps)
-            return params, opt_state, duals
-
-        # -- the log-partition dual on the samples (wd_dual = "log_partition") -------------
-        m = cfg.wd_action_samples
-        log_w = jnp.full((m,), -jnp.log(m))
-        uniform = jnp.exp(log_w)
-
-        def scale_of(batch):
-            """Action units of the cost: π_old's standard deviations (whitened) or raw."""
-            std = jnp.exp(batch["log_std_old"])
-            return std if cfg.wd_whiten else jnp.ones_like(std)
-
-        def samples(theta, batch, eps, states):
-            """π_old's and π_θ's actions at the K states, in cost units: (K, M, a) each."""
-            scale = scale_of(batch)
-            x = batch["mean_old"][states][:, None, :] + jnp.exp(batch["log_std_old"]) * eps
-            y = mlp(theta, batch["obs"][states])[:, None, :] + jnp.exp(theta["log_std"]) * eps
-            return x / scale, y / scale
-
-        def solve(f, a, c, iters):
-            return sinkhorn_potential(f, sqeuclidean_cost(a, c), log_w, log_w, gamma, iters)
-
-        def value(f, a, c):
-            return semi_dual(f, sqeuclidean_cost(a, c), log_w, uniform, uniform, gamma)
-
-        def refine(duals, x, y, iters):
-            """The potentials (λ1 of WD_γ(π_old, π_θ), and of WD_γ(π_θ, π_θ) when debiased)
-            after ``iters`` more Sinkhorn iterations at the current samples."""
-            f_xy, f_yy = duals
-            return solve(f_xy, x, y, iters), (solve(f_yy, y, y, iters) if cfg.wd_debias else f_yy)
-
-        def divergence(duals, f_xx, x, y):
-            """Mean over states of WD_γ(π_old, π_θ), or of S_γ when debiased (K,) → ()."""
-            f_xy, f_yy = duals
-            d = value(f_xy, x, y)
-            if cfg.wd_debias:
-                d = d - 0.5 * value(f_xx, x, x) - 0.5 * value(f_yy, y, y)
-            return jnp.mean(d)
-
-        def start_duals(theta, batch, eps, states):
-            """λ1 of each term solved from 0 at θ (``sinkhorn_iters`` iterations)."""
-            x, y = samples(theta, batch, eps, states)
-            zeros = jnp.zeros(x.shape[:2], x.dtype)
-            f_xx = solve(zeros, x, x, cfg.sinkhorn_iters)
-            return refine((zeros, zeros), x, y, cfg.sinkhorn_iters), f_xx
-
-        def exact_wd(theta, batch, eps, states, duals, f_xx):
-            """The estimate at θ after ``sinkhorn_iters`` iterations warm-started from
-            ``duals``: the reported WD and the line search's."""
-            x, y = samples(theta, batch, eps, states)
-            duals = refine(duals, x, y, cfg.sinkhorn_iters)
-            return divergence(duals, f_xx, x, y), duals
-
-        def w2_of(theta, batch, states):
-            """Mean over the K states of W2²(π_old(·|s), π_θ(·|s)), closed form."""
-            obs = batch["obs"][states]
-            return jnp.mean(gaussian_w2(batch["mean_old"][states], batch["log_std_old"],
-                                        mlp(theta, obs), theta["log_std"],
-                                        scale_of(batch)))  # fmt: skip
-
-        def penalised_update(params, opt_state, batch, eps, states, beta):
-            """``dual_steps`` Adam steps of θ on −(L − β·D), D the log-partition WD_γ (or
-            S_γ) with its potentials refined by ``ao_steps`` Sinkhorn iterations before each
-            step, or the closed-form W2² (``w2_gaussian``). Returns θ, the optimiser state,
-            the potentials (warm start of the final estimate) and λ1 of WD_γ(π_old, π_old)."""
-            gaussian = cfg.trust_region == "w2_gaussian"
-            if gaussian:
-                duals, f_xx = (jnp.zeros(()), jnp.zeros(())), jnp.zeros(())
-            else:
-                duals, f_xx = start_duals(params, batch, eps, states)
-
-            def step(carry, _):
-                params, opt_state, duals = carry
-                if not gaussian:
-                    x, y = samples(params, batch, eps, states)
-                    duals = refine(duals, x, y, cfg.ao_steps)
-
-                def loss(theta):
-                    if gaussian:
-                        d = w2_of(theta, batch, states)
-                    else:
-                        x, y = samples(theta, batch, eps, states)
-                        d = divergence(duals, f_xx, x, y)
-                    return -(surrogate(theta, batch) - beta * d)
+                    return -(surrogate(theta, s.batch) - beta * region.penalty(theta, s, state))
 
                 grads = jax.grad(loss)(params)
                 updates, opt_state = self._pi_opt.update(grads, opt_state, params)
-                return (optax.apply_updates(params, updates), opt_state, duals), None
+                return (optax.apply_updates(params, updates), opt_state, state), None
 
-            init = (params, opt_state, duals)
-            (params, opt_state, duals), _ = jax.lax.scan(step, init, None, length=steps)
-            return params, opt_state, duals, f_xx
+            init = (params, opt_state, region.start(params, s))
+            (params, opt_state, state), _ = jax.lax.scan(step, init, None, length=cfg.dual_steps)
+            return params, opt_state, state
 
-        def particles_of(theta, batch, eps, states):
-            return mlp(theta, batch["obs"][states])[:, None, :] + jnp.exp(theta["log_std"]) * eps
+        self._flat_surrogate = self._jit("flat_surrogate", flat_surrogate)
+        if region.kind == "constrained":
+            self._natural_step = self._jit("natural_step", natural_step)
+            self._divergence = self._jit("divergence", region.divergence)
+        else:
+            self._penalised_update = self._jit("penalised_update", penalised_update)
+            self._estimate = self._jit("estimate", region.estimate)
 
-        def particle_wd(theta, batch, eps, states):
-            """Mean over states of WD_γ(π_old, π_θ) by Sinkhorn on the particles."""
-            x = batch["mean_old"][states][:, None, :] + jnp.exp(batch["log_std_old"]) * eps
-            return jnp.mean(sinkhorn(x, particles_of(theta, batch, eps, states), gamma,
-                                     cfg.sinkhorn_iters)[1])  # fmt: skip
-
-        def particle_update(params, opt_state, batch, eps, states, beta):
-            """``dual_steps`` policy steps on L − β·WD_γ, the WD's gradient by the particle
-            approximation (Zhang et al. 2018): M particles per state, the transport plan of
-            each state's entropic OT by Sinkhorn, the envelope gradient ∂WD/∂y_j =
-            2 Σ_i π_ij (y_j − x_i) smoothed by an RBF kernel whose width is the particles'
-            mean distance, pulled back to θ through the reparameterised particles."""
-            x = batch["mean_old"][states][:, None, :] + jnp.exp(batch["log_std_old"]) * eps
-
-            def step(carry, _):
-                params, opt_state = carry
-                y, pullback = jax.vjp(lambda t: particles_of(t, batch, eps, states), params)
-                plan, wd = sinkhorn(x, y, gamma, cfg.sinkhorn_iters)
-                force = 2.0 * (y * plan.sum(1)[..., None] - jnp.einsum("kij,kia->kja", plan, x))
-                (g_wd,) = pullback(rkhs_smooth(y, force) / y.shape[0])
-                g_sur = jax.grad(surrogate)(params, batch)
-                grads = jax.tree_util.tree_map(lambda s_, w_: -(s_ - beta * w_), g_sur, g_wd)
-                updates, opt_state = self._pi_opt.update(grads, opt_state, params)
-                return (optax.apply_updates(params, updates), opt_state), jnp.mean(wd)
-
-            (params, opt_state), _ = jax.lax.scan(step, (params, opt_state), None, length=steps)
-            return params, opt_state
-
-        def adam_update(params, opt_state, batch):
-            def step(carry, _):
-                params, opt_state = carry
-                grads = jax.grad(lambda t: -surrogate(t, batch))(params)
-                updates, opt_state = self._pi_opt.update(grads, opt_state, params)
-                return (optax.apply_updates(params, updates), opt_state), None
-
-            (params, opt_state), _ = jax.lax.scan(step, (params, opt_state), None, length=steps)
-            return params, opt_state
-
-        self._wd_update = self._jit("wd_update", wd_update)
-        self._penalised_update = self._jit("penalised_update", penalised_update)
-        self._exact_wd = self._jit("exact_wd", exact_wd)
-        self._w2 = self._jit("w2", w2_of)
-        self._adam_update = self._jit("adam_update", adam_update)
-        self._particle_update = self._jit("particle_update", particle_update)
-        self._particle_wd = self._jit("particle_wd", particle_wd)
-
-    def update_policy(self, old: dict, batch: dict) -> tuple[dict, dict]:
+    def _sample(self, batch: dict) -> Sample:
+        """The update's :class:`Sample`: K of the n states and the embedding's ε (K, M, a),
+        drawn from the learner's stream when the region compares sampled actions."""
         cfg = self.cfg
-        if cfg.trust_region == "kl":
-            flat, k = self._natural_step(ravel_pytree(old)[0], old["log_std"], batch)
-            return self._unravel(flat), {"line_search_step": int(k)}
-        if cfg.trust_region == "none":
-            params, self.pi_state = self._adam_update(old, self.pi_state, batch)
-            return params, {}
-        batch = {**batch, "log_std_old": old["log_std"]}
         n = batch["obs"].shape[0]
+        if not self.region.samples:
+            return Sample(batch, jnp.arange(n), jnp.zeros((0,), jnp.float32))
         k = n if cfg.wd_states in (0, n) else min(cfg.wd_states, n)
         states = np.arange(n) if k == n else np.sort(self.rng.choice(n, size=k, replace=False))
-        # the embedding's actions: one draw of ε per iteration, shared by π_old and π_θ
         shape = (k, cfg.wd_action_samples, batch["act"].shape[1])
         eps = jnp.asarray(self.rng.standard_normal(shape), jnp.float32)
-        states = jnp.asarray(states)
-        beta = self.penalty.beta
-        args = (old, self.pi_state, batch, eps, states, jnp.float32(beta))
-        if cfg.trust_region == "wd_particles":
-            params, self.pi_state = self._particle_update(*args)
+        return Sample(batch, jnp.asarray(states), eps)
 
-            def wd_at(theta):
-                return float(self._particle_wd(theta, batch, eps, states))
-        elif cfg.trust_region == "w2_gaussian":
-            params, self.pi_state, _, _ = self._penalised_update(*args)
+    def update_policy(self, old: dict, batch: dict) -> tuple[dict, dict]:
+        s = self._sample({**batch, "log_std_old": old["log_std"]})
+        if self.region.kind == "constrained":
+            return self._constrained_update(old, s)
+        return self._penalised(old, s)
 
-            def wd_at(theta):
-                return float(self._w2(theta, batch, states))
-        elif cfg.wd_dual == "log_partition":
-            params, self.pi_state, duals, f_xx = self._penalised_update(*args)
+    def _constrained_update(self, old: dict, s: Sample) -> tuple[dict, dict]:
+        flat, k, d = self._natural_step(ravel_pytree(old)[0], s)
+        info = {"line_search_step": int(k)}
+        if self.cfg.trust_region != "kl":
+            info["wd"] = float(d)
+        return self._unravel(flat), info
 
-            def wd_at(theta):
-                return float(self._exact_wd(theta, batch, eps, states, duals, f_xx)[0])
-        else:  # B.1's estimator for the gradient; its values are the exact ones of the samples
-            params, self.pi_state, _ = self._wd_update(*args)
-            zeros = jnp.zeros((k, cfg.wd_action_samples), jnp.float32)
+    def _penalised(self, old: dict, s: Sample) -> tuple[dict, dict]:
+        cfg, region = self.cfg, self.region
+        beta = self.penalty.beta if region.measures else 0.0
+        opt_state = self.pi_state if cfg.policy_opt_carry else self._pi_opt.init(old)
+        params, self.pi_state, state = self._penalised_update(old, opt_state, s, jnp.float32(beta))
+        if not region.measures:
+            return params, {}
 
-            def wd_at(theta):
-                return float(self._exact_wd(theta, batch, eps, states, (zeros, zeros), zeros)[0])
+        def divergence_at(theta):
+            return float(self._estimate(theta, s, state))
 
-        info = {"beta": beta}
+        update = params  # the penalised update, before the line search
+        info = {"beta": beta, "update_divergence": divergence_at(update)}
         if cfg.max_wd > 0:
-            params, info["line_search_step"] = self._wd_line_search(old, params, batch, wd_at)
-        info["wd"] = wd_at(params)  # the estimate at the policy the update ended at
+            params, info["line_search_step"] = self._line_search(old, update, s, divergence_at)
+            info["wd"] = divergence_at(params)
+        else:
+            info["wd"] = info["update_divergence"]
+        if cfg.trust_region == "kl_penalty":
+            info.pop("wd")  # its D is the KL, reported as ``kl``
         if cfg.beta_target > 0:
-            measured = info["wd"]
-            if cfg.beta_target_on == "kl":
-                measured = float(self._mean_kl(params, old["log_std"], batch))
+            read = update if cfg.beta_measure == "update" else params
+            if cfg.beta_target_on == "kl" or cfg.trust_region == "kl_penalty":
+                measured = float(self._mean_kl(read, old["log_std"], s.batch))
+            else:
+                measured = info["update_divergence"] if read is update else info["wd"]
             self.penalty.update(measured)
         return params, info
 
@@ -393,32 +215,22 @@ class TRPO(PGLearner):
     def load_extra_state(self, state: dict) -> None:
         self.penalty.beta = float(state.get("beta", self.cfg.beta))
 
-    def _wd_line_search(self, old: dict, new: dict, batch: dict, wd_at) -> tuple[dict, int]:
+    def _line_search(self, old: dict, new: dict, s: Sample, divergence_at) -> tuple[dict, int]:
         """Halve θ_new − θ_old until the surrogate improves on θ_old and D(π_old, π_θ) −
-        D(π_old, π_old) ≤ ``max_wd``; θ_old if no halving passes (step −1). D is the exact
-        WD_γ of the samples (or S_γ, or W2²) whatever estimator the update's gradient used
-        (for ``wd_particles`` its Sinkhorn value), so one ``max_wd`` is one budget for AO
-        and the particles (Fig. 9). With ``wd_debias`` the floor is S_γ(π_old, π_old) = 0 up to
-        the estimator's rounding."""
+        D(π_old, π_old) ≤ ``max_wd``; θ_old if no halving passes (step −1). D is the
+        region's estimate (the exact WD_γ of the samples, S_γ, W2², the KL, or for
+        ``wd_particles`` its Sinkhorn value) whatever its gradient used, so one ``max_wd`` is
+        one budget for AO and the particles (Fig. 9). With ``wd_debias`` the floor is
+        S_γ(π_old, π_old) = 0 up to the estimator's rounding."""
         cfg = self.cfg
         flat0, _ = ravel_pytree(old)
         delta = ravel_pytree(new)[0] - flat0
-        base, floor = float(self._flat_surrogate(flat0, batch)), wd_at(old)
+        base, floor = float(self._flat_surrogate(flat0, s.batch)), divergence_at(old)
         for k in range(cfg.line_search_steps):
             candidate = self._unravel(flat0 + (0.5**k) * delta)
             if (
-                float(self._surrogate(candidate, batch)) > base
-                and wd_at(candidate) - floor <= cfg.max_wd
+                float(self._surrogate(candidate, s.batch)) > base
+                and divergence_at(candidate) - floor <= cfg.max_wd
             ):
                 return candidate, k
         return old, -1
-
-
-def rkhs_smooth(y: jnp.ndarray, force: jnp.ndarray) -> jnp.ndarray:
-    """Kernel-average each state's per-particle gradients (S, M, a) with the RBF kernel
-    exp(−‖y_j − y_k‖²/h²), h = the mean distance between that state's particles."""
-    d2 = jnp.sum((y[:, :, None, :] - y[:, None, :, :]) ** 2, axis=-1)
-    m = y.shape[1]
-    h2 = (jnp.sum(jnp.sqrt(d2 + 1e-12), axis=(1, 2)) / (m * (m - 1))) ** 2 + 1e-12
-    kernel = jnp.exp(-d2 / h2[:, None, None])
-    return jnp.einsum("sjk,ska->sja", kernel, force) / jnp.sum(kernel, axis=2)[..., None]
