@@ -8,7 +8,11 @@ directories under ``results/<experiment>/runs/``, each holding a run's ``config.
 
 - ``seeds``: :func:`experiments.seed_table.table` (one row per variant, a column per seed;
   ``rewards = N``: the mean training return of the last N iterations);
-- ``pg_stats``: :func:`experiments.pg_stats.row` per run (returns, KL, entropy, timings).
+- ``pg_stats``: :func:`experiments.pg_stats.row` per run (returns, KL, entropy, timings);
+- ``intervals``: :func:`experiments.intervals.table` (IQM with a bootstrap interval, the
+  ratio to ``reference``'s IQM and the probability of improvement over it, per env and
+  variant); its runs are every ``<env>-<variant>-s<seed>`` of ``envs`` × ``variants`` ×
+  ``seeds`` that is committed (a sweep still under way gives rows of fewer runs, and says so).
 
 Usage::
 
@@ -29,6 +33,7 @@ import tomllib
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from intervals import table as interval_table  # noqa: E402
 from pg_stats import HEAD as PG_HEAD  # noqa: E402
 from pg_stats import row as pg_row  # noqa: E402
 from seed_table import table as seed_table  # noqa: E402
@@ -47,6 +52,13 @@ def _pg_stats(runs: list[Path], rewards: int) -> str:
 
 def render(experiment: Path, spec: dict) -> str:
     """The Markdown of one table of ``experiment`` (a results folder)."""
+    if spec["kind"] == "intervals":
+        names = [f"{e}-{v}-s{s}" for e in spec["envs"] for v in spec["variants"]
+                 for s in spec["seeds"]]  # fmt: skip
+        found = [str(experiment / "runs" / n) for n in names
+                 if (experiment / "runs" / n / "metrics.parquet").is_file()]  # fmt: skip
+        return interval_table(found, spec["reference"], spec.get("rewards", 50),
+                              spec.get("labels"))  # fmt: skip
     runs = [experiment / "runs" / name for name in spec["runs"]]
     missing = [str(r) for r in runs if not (r / "metrics.parquet").is_file()]
     if missing:

@@ -190,15 +190,21 @@ def test_a_ppo_run_through_the_service_and_its_resume(ray_session, tmp_path):
     assert a["line_search_step"] == [None] * 3 and all(v > 0 for v in a["value_loss"])
 
 
-def test_the_pg_benchmark_reports_both_trust_regions_against_the_bare_loop(ray_session):
+def test_the_pg_benchmark_reports_each_trust_region_against_the_bare_loop_and_kl(ray_session):
     """bges-bench pg on the live session: steps/s, the learner's share and the ratio to two
-    bare loops for KL and WD, each from measured times (positive, shares below 1)."""
+    bare loops and the update against KL's for the regions asked, each from measured times
+    (positive, shares below 1)."""
     from workers.bench import bench_pg
 
-    out = bench_pg(build_config("hopper-trpo", [*TINY, "num_workers=2"]), iterations=1)
+    cfg = build_config("hopper-trpo", [*TINY, "num_workers=2"])
+    out = bench_pg(cfg, iterations=1, trust_regions=("kl", "wd", "w2_natural"))
     assert out["bare_steps_per_s"] > 0 and out["steps_per_iteration"] == 256
-    for trust_region in ("kl", "wd"):
+    for trust_region in ("kl", "wd", "w2_natural"):
         r = out[trust_region]
         assert r["steps_per_s"] > 0 and 0 < r["learner_frac"] < 1
         assert r["efficiency"] == pytest.approx(r["steps_per_s"] / (2 * out["bare_steps_per_s"]))
     assert out["wd"]["wd_states"] == 32 and out["kl"]["wd_states"] is None
+    assert out["w2_natural"]["wd_states"] is None and out["kl"]["update_over_kl"] == 1.0
+    assert out["wd"]["update_over_kl"] == pytest.approx(
+        out["wd"]["update_s_mean"] / out["kl"]["update_s_mean"]
+    )

@@ -3,7 +3,9 @@ before the layout and protocol changes of issue 29 (reference rows in ``referenc
 Issue 30 rewrote the rows: ``wd`` is now the estimate at the policy an update ended at
 (before: at the policy of its last step; for B.1's estimator the exact WD_γ of the samples),
 and the runs of the new default estimators (``*-exact``, ``trpo-w2``) were added; every
-other column of the 0.2 estimators' runs stayed as it was.
+other column of the 0.2 estimators' runs stayed as it was. Issue 36 (trust regions as
+objects) added the ``trpo-kl`` rows, taken before that change, and the column
+``update_divergence``; every other column stayed as it was.
 
 Every column of the algorithm's record (:class:`bges.common.records.IterationResult`) is compared;
 the service's timings are not. Integers and strings must be equal; floats equal to a relative

@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
@@ -80,3 +81,39 @@ def test_the_performance_page_s_fit_table_is_what_its_json_gives():
     block = page[start : page.index("<!-- /table -->", start)]
     rows = json.loads((ROOT / "results" / "dual_fit_points.json").read_text())["rows"]
     assert block.strip() == dual_fit_points.table(rows).strip()
+
+
+def test_the_interval_statistics_are_the_rliable_ones():
+    """IQM = the mean of the middle half; P(X > Y) counts ties as ½; each bootstrap interval
+    holds its statistic, is the same at every call and narrows when the runs agree."""
+    import intervals
+
+    x = np.array([1.0, 2.0, 3.0, 4.0, 100.0])
+    assert intervals.iqm(x) == pytest.approx(3.0)  # 1 and 100 trimmed
+    assert intervals.prob_improvement(np.array([2.0, 3.0]), np.array([1.0, 3.0])) == 0.625
+    lo, hi = intervals.iqm_interval(x)
+    assert lo <= intervals.iqm(x) <= hi and (lo, hi) == intervals.iqm_interval(x)
+    tight = intervals.iqm_interval(np.array([2.9, 3.0, 3.0, 3.1, 3.0]))
+    assert tight[1] - tight[0] < 0.1 * (hi - lo)
+    p_lo, p_hi = intervals.prob_interval(x + 0.5, x)
+    assert p_lo <= intervals.prob_improvement(x + 0.5, x) <= p_hi < 1.0
+
+
+def test_the_interval_table_compares_each_variant_with_the_reference(tmp_path):
+    """Rows per (env, variant) with their run count; the reference's row has no ratio; a
+    variant better on every seed has P(> reference) = 1 and a ratio above 1."""
+    import intervals
+
+    dirs = []
+    for variant, level in (("kl", 100.0), ("better", 200.0)):
+        for seed in range(3):
+            run = tmp_path / f"hopper-{variant}-s{seed}"
+            run.mkdir()
+            rewards = [level + seed] * 60
+            pq.write_table(pa.table({"reward_mean": rewards, "eval_return": rewards}),
+                           run / "metrics.parquet")  # fmt: skip
+            dirs.append(str(run))
+    rows = intervals.table(dirs, "kl", rewards=50).splitlines()[2:]
+    assert rows[0].startswith("| hopper | kl | 3 | 101 [") and rows[0].endswith("|  |  |")
+    assert rows[1].startswith("| hopper | better | 3 | 201 [")
+    assert "| 1.99 | 1.00 [1.00, 1.00] |" in rows[1]

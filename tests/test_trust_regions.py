@@ -13,7 +13,7 @@ from jax.flatten_util import ravel_pytree
 
 from bges.config import build_config
 from bges.pg.learner import mlp, to_jax
-from bges.pg.settings import CONSTRAINED_REGIONS, PENALTY_REGIONS, TRUST_REGIONS
+from bges.pg.settings import CONSTRAINED_REGIONS, PENALTY_REGIONS, SAMPLED_REGIONS, TRUST_REGIONS
 from bges.pg.streams import collect_ask
 from bges.pg.trpo import TRPO
 from bges.pg.trust_regions import REGIONS, Sample, W2Natural, WDNatural
@@ -31,6 +31,7 @@ def test_every_trust_region_name_has_an_object_of_its_declared_kind():
         learner = _learner(f"trust_region={name}", "wd_dual=log_partition")
         kind = "constrained" if name in CONSTRAINED_REGIONS else "penalty"
         assert learner.region.kind == kind, name
+        assert learner.region.samples == (name in SAMPLED_REGIONS), name
     assert not set(CONSTRAINED_REGIONS) & set(PENALTY_REGIONS)
 
 

@@ -26,6 +26,7 @@ import ray
 from bges.config import Config
 from bges.envs.make import run_env
 from bges.es.rollout import build_policy
+from bges.pg.settings import SAMPLED_REGIONS, TRUST_REGIONS
 from workers.driver import connect
 from workers.master import Master
 
@@ -167,10 +168,10 @@ def bare_pg_steps_per_s(cfg: Config, seconds: float = 2.0) -> float:
     return steps / elapsed
 
 
-def bench_pg(cfg: Config, iterations: int = 4) -> dict:
+def bench_pg(cfg: Config, iterations: int = 4, trust_regions: tuple = TRUST_REGIONS) -> dict:
     """Timed TRPO iterations on Ray (after one warm-up, which compiles the JAX learner) for
-    the KL and the WD trust region: steps/s against 2 × the bare loop, and the learner's
-    share of the iteration."""
+    each trust region (every one by default): steps/s against 2 × the bare loop, the
+    learner's share of the iteration and its update's time against KL-TRPO's."""
     workers = cfg.worker_count()
     bare = [bare_pg_steps_per_s(cfg)]
     started = connect(None, cfg)
@@ -180,7 +181,7 @@ def bench_pg(cfg: Config, iterations: int = 4) -> dict:
         "steps_per_iteration": cfg.steps_per_iteration,
     }
     try:
-        for trust_region in ("kl", "wd"):
+        for trust_region in trust_regions:
             run_cfg = dataclasses.replace(
                 cfg,
                 trust_region=trust_region,
@@ -204,7 +205,7 @@ def bench_pg(cfg: Config, iterations: int = 4) -> dict:
                 "rollout_s_mean": float(rollout.mean()),
                 "update_s_mean": float(update.mean()),
                 "learner_frac": float(np.mean(update / np.array([o.iteration_s for o in outs]))),
-                "wd_states": run_cfg.wd_states if trust_region == "wd" else None,
+                "wd_states": run_cfg.wd_states if trust_region in SAMPLED_REGIONS else None,
             }
     finally:
         if started:
@@ -212,7 +213,11 @@ def bench_pg(cfg: Config, iterations: int = 4) -> dict:
     bare.append(bare_pg_steps_per_s(cfg))
     bare_sps = float(np.mean(bare))
     out["bare_steps_per_s"] = bare_sps
-    for trust_region in ("kl", "wd"):
+    for trust_region in trust_regions:
+        if "kl" in out:
+            out[trust_region]["update_over_kl"] = (
+                out[trust_region]["update_s_mean"] / out["kl"]["update_s_mean"]
+            )
         out[trust_region]["efficiency"] = out[trust_region]["steps_per_s"] / (workers * bare_sps)
         # rollouts alone against the bare loop: the service's own efficiency
         per_iteration = cfg.steps_per_iteration / out[trust_region]["rollout_s_mean"]

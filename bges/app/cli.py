@@ -226,8 +226,8 @@ BENCHMARKS = {
     "on one core at the paper's settings (App. B.2), in milliseconds",
     "service": "whole BGES iterations on a local Ray: parallel efficiency against a bare env "
     "loop, the master's overhead and the bytes per rollout (--set changes the run's config)",
-    "pg": "TRPO iterations on a local Ray with the KL and the WD trust region (hopper-trpo; "
-    "--set changes it): steps/s against the bare loop and the learner's share",
+    "pg": "TRPO iterations on a local Ray with every trust region (hopper-trpo; --set changes "
+    "it): steps/s against the bare loop, the learner's share, its update against KL's",
     "wd-trust": "seconds per policy step of the WD trust region by alternating optimisation "
     "(T = 1, 5, 10) and by particles (Fig. 9), on one core",
     "scale": "the service by simulation (bges/Sleep-v0: steps that sleep) at 2–64 workers: "

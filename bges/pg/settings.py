@@ -21,7 +21,8 @@ from bges.pg.gaussian import ACTIVATIONS
 
 __all__ = [
     "BGPG_EMBEDDINGS", "BGPG_SETTINGS", "CONSTRAINED_REGIONS", "PENALTY_REGIONS", "PG_KEYS",
-    "PPO_SETTINGS", "REPULSION_SETTINGS", "TRPO_SETTINGS", "TRUST_REGIONS", "check_pg",
+    "PPO_SETTINGS", "REPULSION_SETTINGS", "SAMPLED_REGIONS", "TRPO_SETTINGS", "TRUST_REGIONS",
+    "check_pg",
 ]  # fmt: skip
 
 #: trust regions by their kind (:mod:`bges.pg.trust_regions`): a natural step under a
@@ -29,6 +30,8 @@ __all__ = [
 CONSTRAINED_REGIONS = ("kl", "w2_natural", "wd_natural")
 PENALTY_REGIONS = ("wd", "w2_gaussian", "kl_penalty", "wd_particles", "none")
 TRUST_REGIONS = CONSTRAINED_REGIONS + PENALTY_REGIONS
+#: the regions that compare sampled actions on ``wd_states`` of the batch's states
+SAMPLED_REGIONS = ("wd_natural", "wd", "w2_gaussian", "wd_particles")
 BETA_MEASURES = ("update", "line_searched")
 WD_DUALS = ("log_partition", "exp")
 BGPG_EMBEDDINGS = ("off_policy", "on_policy")
