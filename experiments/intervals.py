@@ -73,8 +73,9 @@ def table(run_dirs: list[str], reference: str, rewards: int = 50, labels=None) -
     """One row per (env, variant), in the order the runs come; ``labels`` {variant: text}."""
     data = returns(run_dirs, rewards)
     labels = labels or {}
-    head = ["env", "variant", "runs", "IQM [95 % CI]", f"IQM / {reference}'s",
-            f"P(> {reference}) [95 % CI]"]  # fmt: skip
+    ref_label = labels.get(reference, reference)
+    head = ["env", "variant", "runs", "IQM [95 % CI]", f"IQM / {ref_label}'s",
+            f"P(> {ref_label}) [95 % CI]"]  # fmt: skip
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for (env, variant), runs in data.items():
         x = np.array([runs[s] for s in sorted(runs)])

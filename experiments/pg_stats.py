@@ -5,7 +5,12 @@ the last N iterations, the mean of the last 10 mean-action evals, the median KL(
 π_new) per iteration, the final policy entropy, and the median seconds per iteration of
 the rollouts and of the learner's update.
 
-Usage: ``python experiments/pg_stats.py RUN_DIR ... [--rewards 50]``
+:func:`beta_row` is what a penalty trust region's adaptive β read and did: how often it
+doubled and halved, the share of iterations it spent at its floor (10⁻⁴ β₀), its final
+value, the median divergence of the penalised update (what the rule reads) and after the
+line search, and how often the line search cut a step or rejected it.
+
+Usage: ``python experiments/pg_stats.py RUN_DIR ... [--rewards 50] [--beta]``
 """
 
 from __future__ import annotations
@@ -42,14 +47,43 @@ def row(run: Path, rewards: int = 50) -> list[str]:
     return cells
 
 
+#: the columns of :func:`beta_row`
+BETA_HEAD = ["run", "β ×2", "β ÷2", "at floor", "final β", "median D, update",
+             "median D, line-searched", "cut", "rejected"]  # fmt: skip
+
+
+def beta_row(run: Path) -> list[str]:
+    m = read_metrics(run)
+    beta = _values(m, "beta")
+    if beta.size < 2:
+        raise ValueError(f"{run}: no β per iteration (not a penalty trust region)")
+    moves = np.diff(np.log2(beta))
+    floor = np.isclose(beta, beta[0] * 1e-4, rtol=1e-6)  # TargetBeta's floor: 1e-4 β₀
+    steps = np.array([v for v in m.get("line_search_step", []) if v is not None], int)
+    update, searched = _values(m, "update_divergence"), _values(m, "wd")
+    if not searched.size:  # kl_penalty: its D is the KL
+        searched = _values(m, "kl")
+    median_update = f"{np.median(update):.4f}" if update.size else ""
+    cells = [run.name, str(int((moves > 0).sum())), str(int((moves < 0).sum())),
+             f"{floor.mean():.0%}", f"{beta[-1]:.3g}", median_update,
+             f"{np.median(searched):.4f}"]  # fmt: skip
+    if steps.size:
+        cells += [f"{(steps > 0).mean():.0%}", f"{(steps < 0).mean():.0%}"]
+    else:
+        cells += ["", ""]
+    return cells
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run_dirs", nargs="+")
     parser.add_argument("--rewards", type=int, default=50, metavar="N")
+    parser.add_argument("--beta", action="store_true", help="what the adaptive β did instead")
     args = parser.parse_args()
-    head = [h.format(rewards=args.rewards) for h in HEAD]
+    head = BETA_HEAD if args.beta else [h.format(rewards=args.rewards) for h in HEAD]
     try:
-        rows = [row(Path(d), args.rewards) for d in args.run_dirs]
+        rows = [beta_row(Path(d)) if args.beta else row(Path(d), args.rewards)
+                for d in args.run_dirs]  # fmt: skip
     except (OSError, ValueError) as err:
         parser.error(str(err))
     print("| " + " | ".join(head) + " |")

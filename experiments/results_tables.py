@@ -9,6 +9,7 @@ directories under ``results/<experiment>/runs/``, each holding a run's ``config.
 - ``seeds``: :func:`experiments.seed_table.table` (one row per variant, a column per seed;
   ``rewards = N``: the mean training return of the last N iterations);
 - ``pg_stats``: :func:`experiments.pg_stats.row` per run (returns, KL, entropy, timings);
+- ``beta``: :func:`experiments.pg_stats.beta_row` per run (what an adaptive β read and did);
 - ``intervals``: :func:`experiments.intervals.table` (IQM with a bootstrap interval, the
   ratio to ``reference``'s IQM and the probability of improvement over it, per env and
   variant); its runs are every ``<env>-<variant>-s<seed>`` of ``envs`` × ``variants`` ×
@@ -34,6 +35,10 @@ import tomllib
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from intervals import table as interval_table  # noqa: E402
+from pg_stats import (
+    BETA_HEAD,  # noqa: E402
+    beta_row,  # noqa: E402
+)
 from pg_stats import HEAD as PG_HEAD  # noqa: E402
 from pg_stats import row as pg_row  # noqa: E402
 from seed_table import table as seed_table  # noqa: E402
@@ -67,6 +72,10 @@ def render(experiment: Path, spec: dict) -> str:
         return seed_table([str(r) for r in runs], spec.get("threshold"), spec.get("rewards"))
     if spec["kind"] == "pg_stats":
         return _pg_stats(runs, spec.get("rewards", 50))
+    if spec["kind"] == "beta":
+        lines = ["| " + " | ".join(BETA_HEAD) + " |", "|" + "---|" * len(BETA_HEAD)]
+        lines += ["| " + " | ".join(beta_row(r)) + " |" for r in runs]
+        return "\n".join(lines) + "\n"
     raise ValueError(f"{spec['output']}: unknown kind {spec['kind']!r}")
 
 
