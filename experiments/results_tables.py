@@ -55,19 +55,24 @@ def _pg_stats(runs: list[Path], rewards: int) -> str:
     return "\n".join(lines) + "\n"
 
 
+def run_names(experiment: Path, spec: dict) -> list[str]:
+    """The names of the runs a table reads: its ``runs``, or for ``intervals`` every
+    committed ``<env>-<variant>-s<seed>`` of its grid."""
+    if spec["kind"] != "intervals":
+        return list(spec["runs"])
+    names = [f"{e}-{v}-s{s}" for e in spec["envs"] for v in spec["variants"] for s in spec["seeds"]]
+    return [n for n in names if (experiment / "runs" / n / "metrics.parquet").is_file()]
+
+
 def render(experiment: Path, spec: dict) -> str:
     """The Markdown of one table of ``experiment`` (a results folder)."""
-    if spec["kind"] == "intervals":
-        names = [f"{e}-{v}-s{s}" for e in spec["envs"] for v in spec["variants"]
-                 for s in spec["seeds"]]  # fmt: skip
-        found = [str(experiment / "runs" / n) for n in names
-                 if (experiment / "runs" / n / "metrics.parquet").is_file()]  # fmt: skip
-        return interval_table(found, spec["reference"], spec.get("rewards", 50),
-                              spec.get("labels"))  # fmt: skip
-    runs = [experiment / "runs" / name for name in spec["runs"]]
+    runs = [experiment / "runs" / name for name in run_names(experiment, spec)]
     missing = [str(r) for r in runs if not (r / "metrics.parquet").is_file()]
     if missing:
         raise FileNotFoundError(f"{spec['output']}: no committed run {missing[0]}")
+    if spec["kind"] == "intervals":
+        return interval_table([str(r) for r in runs], spec["reference"],
+                              spec.get("rewards", 50), spec.get("labels"))  # fmt: skip
     if spec["kind"] == "seeds":
         return seed_table([str(r) for r in runs], spec.get("threshold"), spec.get("rewards"))
     if spec["kind"] == "pg_stats":

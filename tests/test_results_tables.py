@@ -29,7 +29,7 @@ def test_every_committed_table_is_what_its_committed_runs_give():
 
 def test_a_committed_run_keeps_its_config_summary_and_metrics_and_no_checkpoint():
     for experiment, spec in results_tables.tables():
-        for name in spec["runs"]:
+        for name in results_tables.run_names(experiment, spec):
             kept = sorted(p.name for p in (experiment / "runs" / name).iterdir())
             assert kept == sorted(results_tables.DATA), (experiment, name)
 
