@@ -10,7 +10,9 @@
 #   klp      kl_penalty: D the KL, target 0.01, cap 0.02 (PPO's adaptive KL);
 #   w2p      w2_gaussian: D the whitened W2², target 0.02, cap 0.04;
 #   wdp      wd: D the whitened S_γ of the sampled actions, target 0.02, cap 0.04.
-# (A whitened W2² of 0.02 is a mean move of KL 0.01, KL-TRPO's max_kl.)
+# (A whitened W2² of 0.02 is a mean move of KL 0.01, KL-TRPO's max_kl.) The step-size control:
+#   kl3      KL-TRPO at max_kl = 0.03, the KL per iteration that wd_natural's S_γ ≤ 0.02 and
+#            wd's target give (the entropic S_γ of a move is below its W2²).
 # One bges-sweep into runs/trpo/<env>-<variant>-s<seed> (skipped when finished, resumed
 # when interrupted), then the runs' data go to results/trpo/runs and the tables are made anew.
 # Usage: [ENVS="hopper halfcheetah walker2d"] [VARIANTS="w2n wdn klp w2p wdp"] \
@@ -21,7 +23,7 @@ source experiments/common.sh
 parse_args "0 1 2 3 4" "$@"
 read -r -a envs <<< "${ENVS:-hopper halfcheetah walker2d}"
 read -r -a variants <<< "${VARIANTS:-w2n wdn klp w2p wdp}"
-check_variants "w2n w2n-raw wdn klp w2p wdp" "${variants[@]}"
+check_variants "w2n w2n-raw wdn klp w2p wdp kl3" "${variants[@]}"
 declare -A args=(
     [w2n]="--set trust_region=w2_natural --set wd_whiten=true --set wd_step=0.02"
     [w2n-raw]="--set trust_region=w2_natural --set wd_whiten=false --set wd_step=0.02"
@@ -29,6 +31,7 @@ declare -A args=(
     [klp]="--set trust_region=kl_penalty --set beta_target=0.01 --set max_wd=0.02"
     [w2p]="--set trust_region=w2_gaussian --set beta_target=0.02 --set max_wd=0.04"
     [wdp]="--set trust_region=wd --set beta_target=0.02 --set max_wd=0.04"
+    [kl3]="--set trust_region=kl --set max_kl=0.03"
 )
 for env in "${envs[@]}"; do
     for variant in "${variants[@]}"; do

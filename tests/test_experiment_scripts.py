@@ -175,7 +175,8 @@ def test_trpo_exact_variants_map_to_their_settings(tmp_path, stub_path):
 
 
 def test_trpo_fair_variants_map_to_their_settings(tmp_path, stub_path):
-    runs = _sweep_runs(tmp_path, stub_path, "trpo_fair.sh", "w2n w2n-raw wdn klp w2p wdp", "4")
+    variants = "w2n w2n-raw wdn klp w2p wdp kl3"
+    runs = _sweep_runs(tmp_path, stub_path, "trpo_fair.sh", variants, "4")
     keys = {
         "w2n": {"trust_region": "w2_natural", "wd_whiten": True, "wd_step": 0.02},
         "w2n-raw": {"trust_region": "w2_natural", "wd_whiten": False, "wd_step": 0.02},
@@ -183,6 +184,7 @@ def test_trpo_fair_variants_map_to_their_settings(tmp_path, stub_path):
         "klp": {"trust_region": "kl_penalty", "beta_target": 0.01, "max_wd": 0.02},
         "w2p": {"trust_region": "w2_gaussian", "beta_target": 0.02, "max_wd": 0.04},
         "wdp": {"trust_region": "wd", "beta_target": 0.02, "max_wd": 0.04},
+        "kl3": {"trust_region": "kl", "max_kl": 0.03},
     }
     names = [f"runs/trpo/{e}-{v}-s4" for e in ("hopper", "halfcheetah", "walker2d") for v in keys]
     assert list(runs) == names
