@@ -1,7 +1,9 @@
 """Markdown table of a comparison across seeds with intervals (the rliable protocol, Agarwal
 et al. 2021): per env and variant the interquartile mean of the runs' returns with a 95 %
 percentile-bootstrap interval, the ratio of IQMs to the reference variant's, and the
-probability of improvement P(X > Y) over the reference with its own 95 % interval.
+probability of improvement P(X > Y) over the reference with its own 95 % interval; for
+policy-gradient runs also the step each variant took (the median over its runs of the median
+KL(π_old ‖ π_new) per iteration) and the range of the final entropies.
 
 A run's return is the mean ``reward_mean`` (training episodes) of its last ``rewards``
 iterations (:func:`seed_table.final`). Runs are named ``<env>-<variant>-s<seed>``; a seed
@@ -20,6 +22,8 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 from seed_table import final
+
+from bges.common.metrics import read_metrics
 
 RESAMPLES = 10_000
 
@@ -57,16 +61,37 @@ def prob_interval(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     return float(res.confidence_interval.low), float(res.confidence_interval.high)
 
 
-def returns(run_dirs: list[str], rewards: int) -> dict[tuple[str, str], dict[int, float]]:
-    """{(env, variant): {seed: return}} of the runs."""
-    out: dict[tuple[str, str], dict[int, float]] = {}
+def _group(run_dirs: list[str]) -> dict[tuple[str, str], dict[int, Path]]:
+    """{(env, variant): {seed: run directory}}, in the order the runs come."""
+    out: dict[tuple[str, str], dict[int, Path]] = {}
     for d in run_dirs:
         match = re.fullmatch(r"([^-]+)-(.+)-s(\d+)", Path(d).name)
         if not match:
             raise ValueError(f"{d}: not named <env>-<variant>-s<seed>")
-        env, variant, seed = match.group(1), match.group(2), int(match.group(3))
-        out.setdefault((env, variant), {})[seed] = final(Path(d), rewards)[0]
+        out.setdefault((match.group(1), match.group(2)), {})[int(match.group(3))] = Path(d)
     return out
+
+
+def returns(run_dirs: list[str], rewards: int) -> dict[tuple[str, str], dict[int, float]]:
+    """{(env, variant): {seed: return}} of the runs."""
+    return {k: {s: final(d, rewards)[0] for s, d in runs.items()}
+            for k, runs in _group(run_dirs).items()}  # fmt: skip
+
+
+def _steps(runs: dict[int, Path]) -> list[str]:
+    """The median KL per iteration (median over runs) and the final entropies' range, or
+    blanks for runs without those columns."""
+    kls, entropies = [], []
+    for d in runs.values():
+        m = read_metrics(d)
+        kl = [v for v in m.get("kl", []) if v is not None]
+        entropy = [v for v in m.get("entropy", []) if v is not None]
+        if kl and entropy:
+            kls.append(np.median(kl))
+            entropies.append(entropy[-1])
+    if not kls:
+        return ["", ""]
+    return [f"{np.median(kls):.4f}", f"{min(entropies):.1f} to {max(entropies):.1f}"]
 
 
 def table(run_dirs: list[str], reference: str, rewards: int = 50, labels=None) -> str:
@@ -75,8 +100,9 @@ def table(run_dirs: list[str], reference: str, rewards: int = 50, labels=None) -
     labels = labels or {}
     ref_label = labels.get(reference, reference)
     head = ["env", "variant", "runs", "IQM [95 % CI]", f"IQM / {ref_label}'s",
-            f"P(> {ref_label}) [95 % CI]"]  # fmt: skip
+            f"P(> {ref_label}) [95 % CI]", "KL per iteration", "final entropy"]  # fmt: skip
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    dirs = _group(run_dirs)
     for (env, variant), runs in data.items():
         x = np.array([runs[s] for s in sorted(runs)])
         lo, hi = iqm_interval(x)
@@ -92,6 +118,7 @@ def table(run_dirs: list[str], reference: str, rewards: int = 50, labels=None) -
                 f"{iqm(x) / iqm(y):.2f}",
                 f"{prob_improvement(x, y):.2f} [{p_lo:.2f}, {p_hi:.2f}]",
             ]
+        cells += _steps(dirs[(env, variant)])
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

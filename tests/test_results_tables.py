@@ -114,6 +114,6 @@ def test_the_interval_table_compares_each_variant_with_the_reference(tmp_path):
                            run / "metrics.parquet")  # fmt: skip
             dirs.append(str(run))
     rows = intervals.table(dirs, "kl", rewards=50).splitlines()[2:]
-    assert rows[0].startswith("| hopper | kl | 3 | 101 [") and rows[0].endswith("|  |  |")
+    assert rows[0].startswith("| hopper | kl | 3 | 101 [") and "] |  |  |" in rows[0]
     assert rows[1].startswith("| hopper | better | 3 | 201 [")
     assert "| 1.99 | 1.00 [1.00, 1.00] |" in rows[1]
