@@ -3,6 +3,7 @@ ask/tell loop without Ray reproducing a service run."""
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -72,3 +73,38 @@ def test_the_ask_tell_loop_without_ray_reproduces_a_service_run(ray_session, tmp
         strategy.tell(ask, rollout_ask(env, policy, noise, ask, cfg.horizon, embedding))
     np.testing.assert_array_equal(strategy.theta, state["theta"])
     np.testing.assert_array_equal(strategy.obs_stat.to_array(), state["obs_stat"])
+
+
+README_LOOP = """
+import hashlib, sys
+from bges.config import build_config
+from bges.behavior.embeddings import get_embedding
+from bges.es.noise import NoiseTable
+from bges.es.rollout import build_policy, initial_theta, rollout_ask, run_env
+from bges.es.strategy import BGES
+
+cfg = build_config("point", ["iterations=20"])
+policy = build_policy(cfg)
+noise = NoiseTable.from_seed(policy.num_params, cfg.noise_size, cfg.seed)
+strategy = BGES(cfg, policy.num_params, policy.obs_dim, noise, initial_theta(policy, cfg.seed))
+env, embedding = run_env(cfg), get_embedding(cfg.embedding)
+for _ in range(cfg.iterations):
+    ask = strategy.ask()
+    strategy.tell(ask, rollout_ask(env, policy, noise, ask, cfg.horizon, embedding))
+    print(hashlib.sha256(strategy.theta.tobytes()).hexdigest())
+"""
+
+
+@pytest.mark.service
+def test_the_ask_tell_loop_gives_the_same_theta_at_one_and_two_blas_threads():
+    """The README's loop (Point's shipped config, 20 iterations: a 2-thread BLAS changed θ
+    from iteration 18 on before tell pinned it) in two processes whose BLAS may use 1 and 2
+    threads: θ is bit for bit the same at every iteration."""
+    hashes = []
+    for threads in ("1", "2"):
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": threads, "OMP_NUM_THREADS": threads,
+               "MKL_NUM_THREADS": threads}  # fmt: skip
+        out = subprocess.run([sys.executable, "-c", README_LOOP], capture_output=True,
+                             text=True, timeout=300, env=env, check=True)  # fmt: skip
+        hashes.append(out.stdout.split())
+    assert len(hashes[0]) == 20 and hashes[0] == hashes[1]

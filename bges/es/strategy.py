@@ -45,6 +45,7 @@ from collections import deque
 from collections.abc import Callable
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from bges.behavior.embeddings import Standardizer
 from bges.behavior.regularizers import Regularizer, regularizer_for
@@ -164,7 +165,16 @@ class BGES:
             self.regularizer = regularizer_for(self.cfg, embed_dim)
 
     def tell(self, ask: Ask, res: Results) -> IterationResult:
-        """Steps 4–6 of Alg. 7 for the results of ``ask``; returns the iteration's metrics."""
+        """Steps 4–6 of Alg. 7 for the results of ``ask``; returns the iteration's metrics.
+
+        BLAS runs on one thread here, whatever the process was given: a multi-threaded BLAS
+        splits some sums (the dual's matrix–vector products) by its thread count, so θ
+        would depend on it. One thread is also what the service's master has (a 0-CPU Ray
+        actor), so this loop in a library and the service give θ bit for bit."""
+        with threadpool_limits(limits=1, user_api="blas"):
+            return self._tell(ask, res)
+
+    def _tell(self, ask: Ask, res: Results) -> IterationResult:
         cfg = self.cfg
         if ask.iteration != self.iteration:
             raise ValueError(f"results are for iteration {ask.iteration}, not {self.iteration}")
