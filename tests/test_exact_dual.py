@@ -109,10 +109,13 @@ def test_the_pair_dual_is_the_exact_wd_and_its_policy_gradient():
     w = np.full(n, 1.0 / n)
     want_v, want_gy = _exact(x, y, w, w, GAMMA)
     got_v, got_gy = _estimate(x, y, w, w, _setting(BGPG_SETTINGS, "sinkhorn_iters"))
-    pad = np.zeros((n, s_dim))
     want_g = _policy_gradient(want_gy[:, s_dim:], eps, 1.0)
     got_g = _policy_gradient(got_gy[:, s_dim:], eps, 1.0)
-    assert np.abs(np.concatenate([pad, pad])).sum() == 0
+    # the state block: each y is coupled to the x of its own state (the states are far apart
+    # at γ), so POT's ∂WD/∂y_state ≈ 0; the estimate's must be as small
+    scale = np.linalg.norm(want_gy[:, s_dim:])
+    assert np.linalg.norm(want_gy[:, :s_dim]) <= 1e-3 * scale
+    assert np.linalg.norm(got_gy[:, :s_dim] - want_gy[:, :s_dim]) <= 1e-3 * scale
     assert got_v <= want_v * (1 + 1e-4)
     assert got_v == pytest.approx(want_v, rel=0.02)
     assert np.linalg.norm(got_g - want_g) <= 0.05 * np.linalg.norm(want_g)
@@ -222,6 +225,13 @@ def test_beta_follows_its_target_as_ppo_s_adaptive_penalty():
     assert beta.update(0.01) == 2.0  # within the band: stays
     assert beta.update(0.001) == 1.0  # below target / 1.5: halves
     assert TargetBeta(1.0).update(10.0) == 1.0  # no target: fixed
+    assert beta.update(float("nan")) == 1.0 and beta.update(float("inf")) == 1.0  # unread
+    for _ in range(20):
+        beta.update(1.0)
+    assert beta.beta == 1e4  # clamped at 10⁴ β₀
+    for _ in range(40):
+        beta.update(0.0)
+    assert beta.beta == 1e-4  # and at 10⁻⁴ β₀
 
 
 def test_the_adaptive_beta_is_in_the_metrics_and_the_learner_state():

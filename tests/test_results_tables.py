@@ -64,9 +64,21 @@ def test_the_check_names_a_table_whose_run_changed(tmp_path):
 
 
 def test_the_command_checks_and_exits_1_on_a_stale_table(tmp_path):
+    """``--check`` exits 0 on the committed tree, and 1 naming the table on a copy of the
+    project whose table was edited by hand."""
     script = ROOT / "experiments" / "results_tables.py"
     ok = subprocess.run([sys.executable, str(script), "--check"], capture_output=True, text=True)
     assert ok.returncode == 0, ok.stdout + ok.stderr
+    copy = tmp_path / "project"
+    shutil.copytree(ROOT / "experiments", copy / "experiments")
+    shutil.copytree(ROOT / "results", copy / "results")
+    experiment, spec = next(iter(results_tables.tables()))
+    page, _ = results_tables._place(copy / "results" / experiment.name, spec["output"])
+    page.write_text(page.read_text().replace("|---|", "|--|", 1))
+    stale = subprocess.run([sys.executable, str(copy / "experiments" / "results_tables.py"),
+                            "--check"], capture_output=True, text=True)  # fmt: skip
+    assert stale.returncode == 1, stale.stdout + stale.stderr
+    assert "differs from its runs" in stale.stdout
 
 
 def test_the_performance_page_s_fit_table_is_what_its_json_gives():

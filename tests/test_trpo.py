@@ -250,17 +250,33 @@ def test_the_particle_gradient_points_where_the_exact_one_does():
 @pytest.mark.parametrize("trust_region", ["wd", "wd_particles"])
 def test_the_wd_line_search_keeps_the_step_inside_max_wd(trust_region):
     """With max_wd > 0 the accepted step's WD excess over WD_γ(π_old, π_old) is at most
-    max_wd (by the update's own estimator), and a tighter bound halves more."""
-    steps = {}
+    max_wd (by the update's own estimator), the loose bound accepts a step that the tight
+    one halves more often or rejects, and the penalised update overshot the tight bound."""
+    steps, excess, update = {}, {}, {}
     for bound in (0.05, 0.002):
         learner, env = _learner(
             f"trust_region={trust_region}", "beta=0.1", "wd_states=64", "dual_steps=20",
-            "wd_action_samples=16", f"max_wd={bound}", "ao_steps=5",
+            "wd_action_samples=16", f"max_wd={bound}", "ao_steps=5", "beta_target=0",
         )  # fmt: skip
+        floors = []
+        search = learner._line_search
+
+        def spy(old, new, s, divergence_at, search=search, floors=floors):
+            floors.append(divergence_at(old))  # D(π_old, π_old): the estimator's floor
+            return search(old, new, s, divergence_at)
+
+        learner._line_search = spy
         ask = learner.ask()
         r = learner.tell(ask, collect_ask(env, ask, 1000))
-        steps[bound] = r.line_search_step
-    assert steps[0.002] == -1 or steps[0.002] > steps[0.05] >= 0, steps
+        steps[bound], excess[bound], update[bound] = (
+            r.line_search_step,
+            r.wd - floors[0],
+            r.update_divergence,
+        )
+    assert steps[0.05] >= 0 and excess[0.05] <= 0.05 + 1e-6, (steps, excess)
+    assert steps[0.002] == -1 or steps[0.002] > steps[0.05], steps
+    assert steps[0.002] == -1 or excess[0.002] <= 0.002 + 1e-6, (steps, excess)
+    assert update[0.002] - floors[0] > 0.002, update
 
 
 @pytest.mark.service

@@ -105,6 +105,7 @@ def _hopper_batch(learner: TRPO) -> dict:
     return batch
 
 
+@pytest.mark.service
 def test_beta_doubles_when_the_penalised_update_overshoots_even_if_the_cap_cuts_it():
     """A small β lets the penalised update overshoot the target; the line search cuts it
     back under ``max_wd`` (below the doubling threshold). β's rule reading the update
@@ -148,6 +149,7 @@ def test_in_a_short_real_run_beta_rises_and_falls_and_leaves_its_floor(region):
         assert all(r.wd is not None and r.wd <= r.update_divergence + 1e-6 for r in rows)
 
 
+@pytest.mark.service
 def test_the_natural_wasserstein_steps_keep_their_bound_and_improve_the_surrogate():
     """One natural step of ``w2_natural`` and ``wd_natural`` on a real Hopper batch: D within
     1.5 · ``wd_step``, the surrogate improved, and a smaller ``wd_step`` a smaller move."""
@@ -164,6 +166,7 @@ def test_the_natural_wasserstein_steps_keep_their_bound_and_improve_the_surrogat
         assert kls[1] < 0.5 * kls[0], (region, kls)
 
 
+@pytest.mark.service
 def test_a_fresh_adam_state_ignores_the_one_carried_across_iterations():
     """``policy_opt_carry = false``: the update is the same whatever Adam state the learner
     holds; with ``true`` a different state changes it."""
