@@ -49,6 +49,7 @@ def test_a_part_of_the_scale_grid_and_its_overrides_are_routed_by_family():
         (["scale", "--workers", "0"], "--workers: expected a positive integer, got '0'"),
         (["core", "--steps", "1024"], "go with `scale`"),
         (["scale", "--set", "no_such_key=1"], "--set no_such_key: neither"),
+        (["pg", "--iterations", "0"], "--iterations: expected a positive integer, got '0'"),
     ],
 )
 def test_bad_scale_arguments_are_one_line_and_exit_2(argv, message, capsys):

@@ -183,6 +183,7 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
         (["--set", "algo=trpo", "--set", "sigma=0.1"], "'sigma' is not read by algo = 'trpo'"),
         (["--variant", "a=b"], "--variant expects 'NAME [key=value ...]'"),
         (["--max-concurrent", "0"], "--max-concurrent must be >= 1"),
+        (["--variant", "es algo=es", "--variant", "es beta=1"], "--variant 'es' is given twice"),
         (["--config", "no-such-config"], "is not a file nor a shipped config"),
     ]
     for args, message in cases:

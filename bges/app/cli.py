@@ -253,7 +253,8 @@ def bench_main(argv: list[str] | None = None) -> int:
         help="which benchmark to run (default: all; listed below)",
     )
     parser.add_argument(
-        "--iterations", type=int, default=4, help="timed iterations of service and pg"
+        "--iterations", type=_positive_int, default=4, help="timed iterations of service, pg "
+        "and scale (>= 1)"
     )
     parser.add_argument(
         "--set",

@@ -224,8 +224,12 @@ def load_sweep(
     the_variants = {
         _check_name(k, "variant"): dict(v) for k, v in table.get("variants", {}).items()
     }
+    given: set[str] = set()
     for item in variants:
         name, values = parse_variant(item)
+        if name in given:
+            raise ConfigError(f"--variant {name!r} is given twice (each name is one run family)")
+        given.add(name)
         the_variants[_check_name(name, "variant")] = values
     for key in (*the_grid, *(k for v in the_variants.values() for k in v)):
         if key == "seed":
