@@ -28,7 +28,10 @@ def _fake_run(run, seed: int) -> str:
     [
         ("runs/point.txt", None, "-o {tmp}/runs/point.txt: cannot write a .txt figure; give"),
         ("afile.txt/x.png", None, "-o {tmp}/afile.txt/x.png: {tmp}/afile.txt is a file"),
-        ("adir", None, "-o {tmp}/adir.png is a folder"),  # matplotlib adds .png
+        ("adir.png", None, "-o {tmp}/adir.png is a folder"),
+        ("adir", None, "-o {tmp}/adir: give the figure's file name with its suffix"),
+        ("plotnoext", None, "-o {tmp}/plotnoext: give the figure's file name with its suffix"),
+        ("runs/point.png", None, "-o {tmp}/runs/point.png: no folder {tmp}/runs"),
         ("p.png", "afile.txt/t.md", "--table {tmp}/afile.txt/t.md: {tmp}/afile.txt is a file"),
         ("p.png", "adir.png", "--table {tmp}/adir.png is a folder"),
     ],
@@ -54,11 +57,13 @@ def test_plot_refuses_an_output_it_cannot_write_before_any_work(
 
 
 @pytest.mark.unit
-def test_plot_writes_any_figure_format_matplotlib_knows(tmp_path):
+def test_plot_writes_any_figure_format_matplotlib_knows_and_says_where(tmp_path, capsys):
     run = _fake_run(tmp_path / "run", 0)
+    (tmp_path / "sub").mkdir()
     for name in ("p.svg", "p.PDF", "sub/p.png"):
         assert plot_main([run, "-o", str(tmp_path / name)]) == 0
         assert (tmp_path / name).stat().st_size > 0
+        assert capsys.readouterr().out.splitlines()[-1] == str(tmp_path / name)
 
 
 @pytest.mark.unit

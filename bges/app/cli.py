@@ -253,8 +253,10 @@ def bench_main(argv: list[str] | None = None) -> int:
         help="which benchmark to run (default: all; listed below)",
     )
     parser.add_argument(
-        "--iterations", type=_positive_int, default=4, help="timed iterations of service, pg "
-        "and scale (>= 1)"
+        "--iterations",
+        type=_positive_int,
+        default=4,
+        help="timed iterations of service, pg and scale (>= 1)",
     )
     parser.add_argument(
         "--set",
@@ -392,12 +394,15 @@ def plot_main(argv: list[str] | None = None) -> int:
             from bges.app.plot_multigoal import plot_multigoal
 
             plot_multigoal(run_dirs[0], Path(args.output), at)
+            print(args.output)
             return 0
         from bges.app.plot import plot_runs, results_table
 
         plot_runs(run_dirs, Path(args.output), args.trajectories, args.metric)
+        print(args.output)
         if args.table:
             Path(args.table).write_text(results_table(run_dirs))
+            print(args.table)
     except (UsageError, ConfigError, CheckpointError, OSError) as err:
         return _fail("bges-plot", str(err))
     return 0

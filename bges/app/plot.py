@@ -62,24 +62,29 @@ def ignored_keys(cfg: dict) -> set[str]:
 
 
 def check_output(path: Path, option: str, figure: bool) -> None:
-    """Raise ConfigError (one line) unless ``path`` can be written: no folder there, no file
-    among its parents, and for a figure (``figure``) a suffix matplotlib writes (without
-    one, matplotlib writes ``path.png``). Called before any run is read."""
-    if figure and path.suffix:
+    """Raise ConfigError (one line) unless ``path`` can be written as it is named: its folder
+    exists, it is not a folder, and for a figure (``figure``) its suffix is one matplotlib
+    writes (no suffix is refused, not silently given ``.png``). Called before any run is
+    read; nothing is created."""
+    if figure:
         formats = FigureCanvasBase.get_supported_filetypes()
+        if not path.suffix:
+            raise ConfigError(f"{option} {path}: give the figure's file name with its suffix, "
+                              f"e.g. {path.name}.png")  # fmt: skip
         if path.suffix[1:].lower() not in formats:
             raise ConfigError(
                 f"{option} {path}: cannot write a {path.suffix} figure; "
                 f"give one of {', '.join('.' + f for f in sorted(formats))}"
             )
-    target = path.with_name(path.name + ".png") if figure and not path.suffix else path
-    if target.is_dir():
-        raise ConfigError(f"{option} {target} is a folder; give a file name")
-    for parent in target.parents:
+    if path.is_dir():
+        raise ConfigError(f"{option} {path} is a folder; give a file name")
+    for parent in path.parents:
         if parent.exists():
             if not parent.is_dir():
                 raise ConfigError(f"{option} {path}: {parent} is a file, not a folder")
             break
+    if not path.parent.is_dir():
+        raise ConfigError(f"{option} {path}: no folder {path.parent}")
 
 
 @functools.cache  # one read of each file per process, however many runs name it
@@ -334,7 +339,6 @@ def plot_runs(
         else:
             plot_trajectories(ax, members)
     fig.tight_layout()
-    output.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(output, dpi=110, bbox_inches="tight")
     plt.close(fig)
 

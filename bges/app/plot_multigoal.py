@@ -130,6 +130,5 @@ def plot_multigoal(run_dir: Path, output: Path, iterations: list[int] | None = N
     axes[1, 0].set_ylabel("test function (cost units)")
     fig.suptitle(f"{run_dir.name}: β = {_config(run_dir).beta:g}", fontsize=11)
     fig.tight_layout()
-    output.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(output, dpi=110, bbox_inches="tight")
     plt.close(fig)
