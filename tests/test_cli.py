@@ -50,6 +50,10 @@ def _one_line_error(capsys, code, needle):
         (["--config", "hopper-trpo", "--set", "algo=bges"], "'trust_region' is not read by"),
         (["--set", "algo=nope"], "algo must be one of"),
         (["--algo", "trpo"], "--algo goes with --list-keys"),
+        (
+            ["--set", "env=dm_control/cheetah-run-v0"],
+            "(a DeepMind Control task is env = 'shimmy:dm_control/cheetah-run-v0')",
+        ),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(capsys, tmp_path, args, needle):
@@ -66,6 +70,8 @@ def test_bad_runs_are_refused_before_ray_starts_and_leave_nothing(capsys, tmp_pa
     cases = [
         (["--set", "env=CartPole-v1", "--out", str(tmp_path / "c")], "continuous (Box) action"),
         (["--out", str(afile)], "is a file; give --out a folder"),
+        (["--out", ""], "--out is empty; give a run directory"),
+        (["--resume", " "], "--resume is empty; give a run directory"),
         (["--out", str(afile / "run")], f"{afile} is a file"),
         (["--address", "127.0.0.1:9", *TINY, "--out", str(tmp_path / "a")], "cannot reach"),
     ]

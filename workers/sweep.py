@@ -229,7 +229,10 @@ def run_sweep(
                     a.result = a.driver.run.remote(a.planned, a.group)
                     record(name, "running")
                     verb = "resuming" if a.planned.action == "resume" else "starting"
-                    say(f"[{_done(outcome)}/{total}] {verb} {name} on {a.workers} workers")
+                    say(
+                        f"[{_done(outcome)}/{total}] {verb} {name} on {a.workers} "
+                        f"worker{'' if a.workers == 1 else 's'}"
+                    )
                     continue
                 try:
                     result = ray.get(ref)

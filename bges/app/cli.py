@@ -120,6 +120,9 @@ def train_main(argv: list[str] | None = None) -> int:
             raise UsageError("--config cannot be combined with --resume (the run has one)")
         if args.resume and args.out and Path(args.out) != Path(args.resume):
             raise UsageError("--out cannot differ from the --resume run directory")
+        for option in ("out", "resume"):
+            if getattr(args, option) is not None and not getattr(args, option).strip():
+                raise UsageError(f"--{option} is empty; give a run directory")
         plan = prepare(
             args.config, args.resume or args.out, overrides=args.set, resume=bool(args.resume)
         )
@@ -156,8 +159,10 @@ def train_main(argv: list[str] | None = None) -> int:
 def eval_main(argv: list[str] | None = None) -> int:
     parser = _Parser(prog="bges-eval", description="Roll out a run's latest checkpoint.")
     parser.add_argument("run_dir")
-    parser.add_argument("--episodes", type=int, default=5)
-    parser.add_argument("--seed", type=int, default=10_000)
+    parser.add_argument("--episodes", type=int, default=5, help="episodes to roll out (>= 1)")
+    parser.add_argument(
+        "--seed", type=int, default=10_000, help="the first episode's env seed (then +1 each)"
+    )
     parser.add_argument(
         "--save-expert",
         metavar="FILE.npz",

@@ -76,7 +76,10 @@ def check_env(cfg: Config) -> None:
     except ImportError as err:
         raise ConfigError(f"env id {cfg.env!r}: cannot import {module!r}: {err}") from None
     except gym.error.Error as err:
-        raise ConfigError(f"unknown env id {cfg.env!r}: {err}") from None
+        hint = ""
+        if not module and "dm_control/" in name:  # shimmy registers dm_control on import
+            hint = f" (a DeepMind Control task is env = 'shimmy:{name}')"
+        raise ConfigError(f"unknown env id {cfg.env!r}: {err}{hint}") from None
     try:
         env_spaces(cfg.env, cfg.env_kwargs)
     except TypeError as err:
