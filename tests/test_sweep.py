@@ -360,7 +360,7 @@ def test_bges_sweep_in_a_session_that_has_ray_already(ray_session, tmp_path):
     status = bges.sweep(None, tmp_path / "sw", seeds=[0, 1], overrides=sets, say=lines.append)
     assert status == {"s0": "finished", "s1": "finished"}, lines
     assert ray_session.is_initialized()
-    assert any("starting s0 on 1 worker" in line for line in lines), lines
+    assert any(line.endswith("starting s0 on 1 worker") for line in lines), lines
     bges.train(None, tmp_path / "one", overrides=[*sets, "seed=1"])
     thetas = [
         load_checkpoint(latest_checkpoint(d))[1]["theta"]
