@@ -65,6 +65,10 @@ def test_a_signal_mid_run_checkpoints_the_last_iteration_and_resume_goes_on(tmp_
         f"bges-train: interrupted at iteration {done}; continue with bges-train --resume {run}"
     )
     assert (run / "checkpoints" / f"ckpt-{done:06d}" / "meta.json").is_file()
+    assert (
+        f"stopped by {sig.name} at iteration {done}, checkpointed"
+        in (run / "train.log").read_text()
+    )  # the run's own log says how it ended
     if sig != signal.SIGINT:
         return  # the checkpoint is the same whichever signal wrote it: one resume suffices
     again = subprocess.run(

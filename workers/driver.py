@@ -563,6 +563,11 @@ def train(
         if created:
             shutil.rmtree(run_dir, ignore_errors=True)
         raise Interrupted(signals.received or signal.SIGINT, start_iteration, run_dir, False)
+    if signals.received is not None and run.done > start_iteration:
+        log.warning(
+            "stopped by %s at iteration %d, checkpointed; continue with bges-train --resume %s",
+            signal.Signals(signals.received).name, run.done, run_dir,
+        )  # fmt: skip
     run.close(locations)
     if signals.received is not None:
         if run.done == start_iteration and created:  # no iteration completed: no run
