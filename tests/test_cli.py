@@ -195,6 +195,11 @@ def test_train_resume_extend_and_eval(ray_session, capsys, tmp_path):
     # the summary's counters go on from the run it continues (episodes: 2 iterations, then 1)
     after = json.loads((run / "summary.json").read_text())
     assert sum(after["episodes_per_node"].values()) > episodes > 0
+    import numpy
+
+    platform = after["platform"]  # what a bit-for-bit comparison depends on
+    assert platform["packages"]["numpy"] == numpy.__version__ and platform["cpu"]
+    assert {b["library"] for b in platform["blas"]} and platform["python"].count(".") == 2
     assert eval_main([str(run), "--episodes", "2"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert result["checkpoint"].endswith("ckpt-000003") and len(result["returns"]) == 2

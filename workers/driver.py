@@ -51,6 +51,7 @@ from bges.common.checkpoint import (
     save_checkpoint,
 )
 from bges.common.metrics import RunLog, metrics_row
+from bges.common.provenance import platform_summary
 from bges.common.records import ServiceStats
 from bges.config import Config, stored_dict, to_toml
 from workers.master import IterationOutput, Master
@@ -349,6 +350,7 @@ class _Run:
             "dropped_pairs": 0,
             "wd_flat_iterations": 0,
             "episodes_per_node": {},
+            "platform": platform_summary(),  # what bit-for-bit results depend on
         }
         if resumed:
             self._carry_counters(start_iteration)
