@@ -122,9 +122,21 @@ def test_seeded_reset_is_deterministic(env_id):
 
 @pytest.mark.parametrize("env_id", [POINT_ID, QUADRUPED_ID])
 def test_pickles(env_id):
+    """A pickled env is the same env: same spaces, and from the same seed the same
+    observations and rewards under the same actions."""
     env = gym.make(env_id).unwrapped
     clone = pickle.loads(pickle.dumps(env))
     assert clone.observation_space == env.observation_space
+    assert clone.action_space == env.action_space
+    obs, _ = env.reset(seed=5)
+    obs_c, _ = clone.reset(seed=5)
+    np.testing.assert_array_equal(obs, obs_c)
+    actions = np.random.default_rng(0).uniform(-1, 1, (20, *env.action_space.shape))
+    for a in actions:
+        step, step_c = env.step(a), clone.step(a)
+        np.testing.assert_array_equal(step[0], step_c[0])
+        assert step[1] == step_c[1] and step[2] == step_c[2]
+    assert not np.array_equal(obs, step[0])  # the actions moved it
     env.close()
     clone.close()
 

@@ -38,6 +38,18 @@ def test_rewards_are_scaled_by_the_running_std_of_the_discounted_return():
     returns = np.concatenate([c.disc_returns for c in res.chunks])
     for c, r in zip(res.chunks, scaled, strict=True):
         np.testing.assert_allclose(r, np.clip(c.rewards / (returns.std() + 1e-8), -10, 10))
+    # a second batch is scaled by the std of both batches' returns, not its own alone
+    learner, env = _ppo("reward_scaling=true")
+    first_ask = learner.ask()
+    first = collect_ask(env, first_ask, 1000)
+    learner.tell(first_ask, first)
+    second_ask = learner.ask()
+    second = collect_ask(env, second_ask, 1000)
+    both = np.concatenate([c.disc_returns for r in (first, second) for c in r.chunks])
+    alone = np.concatenate([c.disc_returns for c in second.chunks])
+    assert abs(both.std() - alone.std()) > 0.01 * both.std()  # the two differ here
+    for c, r in zip(second.chunks, learner.scaled_rewards(second), strict=True):
+        np.testing.assert_allclose(r, np.clip(c.rewards / (both.std() + 1e-8), -10, 10), rtol=1e-6)
     # G_t = 0.99 G_{t−1} + r_t within an episode
     c = res.chunks[0]
     t = int(np.argmax(~c.terminated[:-1] & ~c.terminated[1:]))
