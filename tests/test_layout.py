@@ -23,7 +23,13 @@ LAYERS = [
 ]
 
 
+#: the package's face, above every layer: the top-level names and the old module paths
+TOP = ("bges", "bges._moved")
+
+
 def _layer(module: str) -> tuple[int, str] | None:
+    if module in TOP:
+        return len(LAYERS), "bges"  # one package: its two modules may import each other
     for level, packages in enumerate(LAYERS):
         for package in packages:
             if module == package or module.startswith(package + "."):
@@ -42,15 +48,37 @@ def _imports(path: Path) -> set[str]:
     return found
 
 
+def _paths() -> list[Path]:
+    return sorted([*ROOT.glob("bges/**/*.py"), *ROOT.glob("workers/*.py")])
+
+
+def _module(path: Path) -> str:
+    return ".".join(path.relative_to(ROOT).with_suffix("").parts).removesuffix(".__init__")
+
+
 def _modules():
-    for path in sorted([*ROOT.glob("bges/**/*.py"), *ROOT.glob("workers/*.py")]):
-        module = ".".join(path.relative_to(ROOT).with_suffix("").parts).removesuffix(".__init__")
-        if _layer(module) is not None:
-            yield module, path
+    for path in _paths():
+        yield _module(path), path
 
 
 def test_every_package_module_is_in_a_layer():
-    assert len(list(_modules())) > 50
+    outside = [_module(p) for p in _paths() if _layer(_module(p)) is None]
+    assert not outside, f"modules in no layer of LAYERS (or TOP): {outside}"
+    assert len(_paths()) > 50
+
+
+def test_the_architecture_page_names_every_module_and_no_other():
+    """docs/architecture.md's "Every module" list: a bullet per package folder, a sub-bullet
+    per module file in it."""
+    text = (ROOT / "docs" / "architecture.md").read_text()
+    listed, folder = set(), None
+    for line in text.split("## Every module", 1)[1].splitlines():
+        if line.startswith("- `"):
+            folder = line[3:].split("`")[0].rstrip("/")
+        elif line.startswith("  - `") and folder:
+            listed.add(f"{folder}/{line[5:].split('`')[0]}")
+    files = {str(p.relative_to(ROOT)) for p in _paths()}
+    assert listed == files, (sorted(files - listed), sorted(listed - files))
 
 
 @pytest.mark.parametrize("module,path", list(_modules()), ids=lambda v: str(v))
