@@ -1,4 +1,7 @@
 import json
+import signal
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -36,12 +39,65 @@ def test_checkpoint_round_trip_without_pickle(tmp_path):
     assert rng.random() == np.random.default_rng(0).random()
 
 
+_KILLED_WRITER = """
+import os, signal, sys
+from pathlib import Path
+import numpy as np
+import bges.common.checkpoint as ck
+
+run, where = Path(sys.argv[1]), sys.argv[2]
+real = os.replace
+calls = []
+
+def replace(src, dst):  # the writer dies at the chosen point of its renames
+    calls.append(dst)
+    if where == "between" and len(calls) == 2:  # best moved aside, the new one not in
+        os.kill(os.getpid(), signal.SIGKILL)
+    real(src, dst)
+
+def fsync(fd):
+    if where == "writing":  # inside the new copy's files: half written
+        os.kill(os.getpid(), signal.SIGKILL)
+
+ck.os.replace = replace
+if where == "writing":
+    ck.os.fsync = fsync
+ck.save_best(run, 9, {"theta": np.full(3, 9.0), "obs_stat": np.zeros(3)}, 9.0, {})
+"""
+
+
+@pytest.mark.parametrize("where", ["writing", "between"])
+def test_a_writer_killed_mid_write_leaves_the_old_best_readable_and_the_next_write_tidies(
+    tmp_path, where
+):
+    """A real process writing ``best/`` is SIGKILLed while it writes the new copy's files,
+    or between renaming the old copy aside and the new one in: a reader still loads the
+    old best, complete; the next write puts things in order and leaves no ``.tmp-*`` or
+    ``.old-*`` behind."""
+    from bges.common.checkpoint import best_checkpoint, save_best
+
+    save_best(tmp_path, 3, {"theta": np.full(3, 3.0), "obs_stat": np.zeros(3)}, 3.0, {})
+    proc = subprocess.run([sys.executable, "-c", _KILLED_WRITER, str(tmp_path), where],
+                          capture_output=True, timeout=120)  # fmt: skip
+    assert proc.returncode == -signal.SIGKILL, proc.stderr
+    folder = tmp_path / "checkpoints"
+    left = sorted(p.name[:5] for p in folder.iterdir() if p.name.startswith("."))
+    assert left == ([".tmp-"] if where == "writing" else [".old-", ".tmp-"]), left
+    iteration, state, _ = load_checkpoint(best_checkpoint(tmp_path))
+    assert iteration == 3 and state["eval_return"] == 3.0
+    save_best(tmp_path, 5, {"theta": np.full(3, 5.0), "obs_stat": np.zeros(3)}, 5.0, {})
+    assert sorted(p.name for p in folder.iterdir()) == ["best"]
+    assert load_checkpoint(best_checkpoint(tmp_path))[0] == 5
+
+
 def test_latest_checkpoint_ignores_unfinished_writes(tmp_path):
     save_checkpoint(tmp_path, 2, _state(), {})
     (tmp_path / "checkpoints" / ".tmp-abc").mkdir()
     (tmp_path / "checkpoints" / "ckpt-000009").mkdir()  # no meta.json: incomplete
     assert latest_checkpoint(tmp_path).name == "ckpt-000002"
-    assert not list((tmp_path / "checkpoints").glob(".tmp-*/*"))
+    save_checkpoint(tmp_path, 4, _state(), {})  # the next write removes the half-written one
+    assert not (tmp_path / "checkpoints" / ".tmp-abc").exists()
+    assert latest_checkpoint(tmp_path).name == "ckpt-000004"
 
 
 def test_corrupt_and_foreign_checkpoints_give_clear_errors(tmp_path):

@@ -16,7 +16,12 @@ import numpy as np
 
 from bges.app.training import prepare
 from bges.behavior.embeddings import get_embedding
-from bges.common.checkpoint import CheckpointError, best_dir, latest_checkpoint, load_checkpoint
+from bges.common.checkpoint import (
+    CheckpointError,
+    best_checkpoint,
+    latest_checkpoint,
+    load_checkpoint,
+)
 from bges.config import ALGORITHMS, ConfigError, build_config, shipped_configs, stored_config
 
 
@@ -179,7 +184,11 @@ def eval_main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv)
         if args.episodes < 1:
             raise UsageError("--episodes must be >= 1")
-        ckpt = best_dir(Path(args.run_dir)) if args.best else latest_checkpoint(Path(args.run_dir))
+        ckpt = (
+            best_checkpoint(Path(args.run_dir))
+            if args.best
+            else latest_checkpoint(Path(args.run_dir))
+        )
         if args.best and not (ckpt / "meta.json").is_file():
             raise UsageError(f"{args.run_dir} has no best checkpoint ({ckpt})")
         _, state, meta = load_checkpoint(ckpt)

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from bges.behavior.embeddings import get_embedding
-from bges.common.checkpoint import best_dir, latest_checkpoint, load_checkpoint
+from bges.common.checkpoint import best_checkpoint, latest_checkpoint, load_checkpoint
 from bges.common.running_stat import RunningStat
 from bges.config import Config, stored_config
 from bges.envs.make import env_spaces, run_env
@@ -114,7 +114,7 @@ def load_policy(
     return (``checkpoints/best``); of a two-policy run (``algo = "repulsion"``) the policy
     ``member`` (``"a"`` or ``"b"``). Raises :class:`~bges.common.checkpoint.CheckpointError`, or
     ValueError for a bad ``member``."""
-    ckpt = best_dir(Path(run_dir)) if best else latest_checkpoint(Path(run_dir))
+    ckpt = best_checkpoint(Path(run_dir)) if best else latest_checkpoint(Path(run_dir))
     iteration, state, meta = load_checkpoint(ckpt)
     cfg = stored_config(meta["config"])
     state = member_state(state, member)

@@ -54,17 +54,61 @@ def checkpoint_dir(run_dir: Path, iteration: int) -> Path:
 
 
 def best_dir(run_dir: Path) -> Path:
-    """Where the policy with the best eval return so far is kept (``bges-eval --best``)."""
+    """Where the policy with the best eval return so far is written."""
     return Path(run_dir) / "checkpoints" / "best"
+
+
+def best_checkpoint(run_dir: Path) -> Path:
+    """The run's best policy as a reader should load it (``bges-eval --best``): its
+    :func:`best_dir`, or the complete copy a writer killed mid-write left aside."""
+    return _resolve(best_dir(run_dir))
+
+
+def _aside(final: Path) -> Path | None:
+    """The complete copy of ``final`` that a writer moved aside (``.old-*/<name>``) and was
+    killed before it renamed the new one into place; the newest, or None."""
+    copies = [p.parent for p in final.parent.glob(f".old-*/{final.name}/meta.json")]
+    return max(copies, key=lambda p: p.stat().st_mtime_ns) if copies else None
+
+
+def _resolve(final: Path) -> Path:
+    """``final`` if complete, else the copy moved aside by a writer killed between its two
+    renames (a reader never sees a checkpoint vanish), else ``final``."""
+    if (final / "meta.json").is_file():
+        return final
+    return _aside(final) or final
+
+
+def _tidy(folder: Path, final: Path) -> None:
+    """Before a write: put back ``final`` if a killed writer left it aside, and remove what
+    killed writers left (``.tmp-*`` half-written, ``.old-*`` superseded). One writer per run
+    directory (the driver), so nothing here is another writer's."""
+    if not (final / "meta.json").is_file() and not final.exists():
+        copy = _aside(final)
+        if copy is not None:
+            os.replace(copy, final)
+    for leftover in [*folder.glob(".tmp-*"), *folder.glob(".old-*")]:
+        shutil.rmtree(leftover, ignore_errors=True)
+
+
+def _fsync_dir(folder: Path) -> None:
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def _write(final: Path, iteration: int, state: dict, meta: dict) -> Path:
     """Write a checkpoint directory into a temporary sibling, then rename it into place.
 
     A reader sees the old directory or the new one: when ``final`` exists it is renamed
-    aside first and removed only once the new one is in place.
+    aside first and removed only once the new one is in place; a writer killed between the
+    two renames leaves the old one aside, where readers find it (:func:`_resolve`) and the
+    next write puts it back. Files and the folder are fsynced before and after the renames.
     """
     final.parent.mkdir(parents=True, exist_ok=True)
+    _tidy(final.parent, final)
     tmp = Path(tempfile.mkdtemp(prefix=".tmp-", dir=final.parent))
     try:
         arrays: dict[str, np.ndarray] = {}
@@ -78,11 +122,13 @@ def _write(final: Path, iteration: int, state: dict, meta: dict) -> Path:
             json.dump(doc, f, indent=1)
             f.flush()
             os.fsync(f.fileno())
+        _fsync_dir(tmp)
         old = None
         if final.exists():  # same iteration written again (e.g. final == periodic), or best
             old = Path(tempfile.mkdtemp(prefix=".old-", dir=final.parent))
             os.replace(final, old / final.name)
         os.replace(tmp, final)
+        _fsync_dir(final.parent)
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
     except BaseException:
