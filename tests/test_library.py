@@ -34,6 +34,22 @@ def test_import_bges_registers_its_environments():
     assert out.stdout.strip() == expected, out.stderr
 
 
+def test_the_top_level_names_load_the_command_layer_only_when_used():
+    """``import bges`` (as a worker's ``import bges.common.tasks`` does) registers the envs
+    but does not import ``bges.app``; ``bges.train`` and ``from bges import load_policy``
+    still work, and ``dir(bges)`` lists them (PEP 562)."""
+    code = (
+        "import sys, bges.common.tasks, gymnasium; "
+        "print(any(m.startswith('bges.app') for m in sys.modules), "
+        "'bges/Point-v0' in gymnasium.registry); "
+        "import bges; from bges import load_policy; "
+        "print(bges.train.__module__, load_policy.__module__, "
+        "{'train', 'sweep', 'load_policy', 'TrainedPolicy'} <= set(dir(bges)))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.stdout.split() == ["False", "True", "bges.app.training", "bges.app.trained", "True"]
+
+
 def test_train_and_load_policy(ray_session, tmp_path, capsys):
     run = tmp_path / "run"
     summary = bges.train("point", run, overrides=POINT)
