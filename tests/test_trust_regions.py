@@ -78,9 +78,10 @@ def test_the_w2_natural_hvp_is_the_gauss_newton_product_and_the_hessian(whiten):
         j_mu = j_mu.reshape(-1, flat0.size)
         direct = 2.0 * (j_mu.T @ (j_mu @ v) / n + j_sigma.T @ (j_sigma @ v))
         fd = _fd_hvp(lambda f: region.divergence(unravel(f), s, None), flat0, v)
+        got, direct, fd, v = (np.asarray(a) for a in (got, direct, fd, v))
     np.testing.assert_allclose(got, direct, rtol=1e-4, atol=1e-10)
-    np.testing.assert_allclose(got, fd, rtol=1e-4, atol=1e-6 * float(jnp.abs(got).max()))
-    assert float(v @ got) > 0  # a metric: positive along any direction that moves π
+    np.testing.assert_allclose(got, fd, rtol=1e-4, atol=1e-6 * np.abs(got).max())
+    assert v @ got > 0  # a metric: positive along any direction that moves π
 
 
 def test_the_wd_natural_hvp_matches_finite_differences_through_the_sinkhorn_iterations():
@@ -94,8 +95,9 @@ def test_the_wd_natural_hvp_matches_finite_differences_through_the_sinkhorn_iter
         got = region.hvp(unravel, flat0, s, aux)(v)
         fd = _fd_hvp(d, flat0, v, h=1e-4)
         assert abs(float(d(flat0))) < 1e-6  # S_γ(π_old, π_old) = 0 up to Sinkhorn's tolerance
-    np.testing.assert_allclose(got, fd, rtol=1e-4, atol=1e-5 * float(jnp.abs(got).max()))
-    assert float(v @ got) > 0
+        got, fd, v = (np.asarray(a) for a in (got, fd, v))
+    np.testing.assert_allclose(got, fd, rtol=1e-4, atol=1e-5 * np.abs(got).max())
+    assert v @ got > 0
 
 
 def _hopper_batch(learner: TRPO) -> dict:
