@@ -5,10 +5,11 @@ the last N iterations, the mean of the last 10 mean-action evals, the median KL(
 π_new) per iteration, the final policy entropy, and the median seconds per iteration of
 the rollouts and of the learner's update.
 
-:func:`beta_row` is what a penalty trust region's adaptive β read and did: how often it
-doubled and halved, the share of iterations it spent at its floor (10⁻⁴ β₀), its final
-value, the median divergence of the penalised update (what the rule reads) and after the
-line search, and how often the line search cut a step or rejected it.
+:func:`beta_row` is what a trust region read and did: for a penalty, how often its
+adaptive β doubled and halved, the share of iterations it spent at its floor (10⁻⁴ β₀) and
+its final value, and the median divergence of the penalised update (what the rule reads);
+for every region the median divergence of the accepted step, and how often the line search
+cut a step (a halving or more) or rejected it.
 
 Usage: ``python experiments/pg_stats.py RUN_DIR ... [--rewards 50] [--beta]``
 """
@@ -49,24 +50,25 @@ def row(run: Path, rewards: int = 50) -> list[str]:
 
 #: the columns of :func:`beta_row`
 BETA_HEAD = ["run", "β ×2", "β ÷2", "at floor", "final β", "median D, update",
-             "median D, line-searched", "cut", "rejected"]  # fmt: skip
+             "median D, accepted", "cut", "rejected"]  # fmt: skip
 
 
 def beta_row(run: Path) -> list[str]:
+    """What the run's trust region read and did (β's columns blank for a natural step)."""
     m = read_metrics(run)
     beta = _values(m, "beta")
-    if beta.size < 2:
-        raise ValueError(f"{run}: no β per iteration (not a penalty trust region)")
-    moves = np.diff(np.log2(beta))
-    floor = np.isclose(beta, beta[0] * 1e-4, rtol=1e-6)  # TargetBeta's floor: 1e-4 β₀
+    if beta.size >= 2:
+        moves = np.diff(np.log2(beta))
+        floor = np.isclose(beta, beta[0] * 1e-4, rtol=1e-6)  # TargetBeta's floor: 1e-4 β₀
+        cells = [run.name, str(int((moves > 0).sum())), str(int((moves < 0).sum())),
+                 f"{floor.mean():.0%}", f"{beta[-1]:.3g}"]  # fmt: skip
+    else:
+        cells = [run.name, "", "", "", ""]
     steps = np.array([v for v in m.get("line_search_step", []) if v is not None], int)
     update, searched = _values(m, "update_divergence"), _values(m, "wd")
-    if not searched.size:  # kl_penalty: its D is the KL
+    if not searched.size:  # kl, kl_penalty: the divergence is the KL
         searched = _values(m, "kl")
-    median_update = f"{np.median(update):.4f}" if update.size else ""
-    cells = [run.name, str(int((moves > 0).sum())), str(int((moves < 0).sum())),
-             f"{floor.mean():.0%}", f"{beta[-1]:.3g}", median_update,
-             f"{np.median(searched):.4f}"]  # fmt: skip
+    cells += [f"{np.median(update):.4f}" if update.size else "", f"{np.median(searched):.4f}"]
     if steps.size:
         cells += [f"{(steps > 0).mean():.0%}", f"{(steps < 0).mean():.0%}"]
     else:
