@@ -291,7 +291,8 @@ def test_a_sweep_survives_a_killed_worker_and_driver_then_ctrl_c_and_reruns(tmp_
     sweep exits 1. A rerun skips the finished run and resumes the failed one; Ctrl-C
     checkpoints it (exit 130); a third run finishes it, bit for bit the other's θ."""
     out = tmp_path / "sw"
-    sets = [*SMALL, "horizon=200", "iterations=32", "checkpoint_every=2"]
+    total = 36  # the resumed run must still be running when Ctrl-C arrives, under load too
+    sets = [*SMALL, "horizon=200", f"iterations={total}", "checkpoint_every=2"]
     cmd = [str(BIN / "bges-sweep"), "--seeds", "0", "--grid", "chunk_pairs=1,2", "--out", str(out)]
     cmd += [a for s in sets for a in ("--set", s)]
     env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
@@ -319,7 +320,7 @@ def test_a_sweep_survives_a_killed_worker_and_driver_then_ctrl_c_and_reruns(tmp_
     assert "its driver died" in stdout and "1 run(s) failed" in stderr, report
     failed = next(r for r in runs if f"FAILED {r.name}" in stdout)
     done = next(r for r in runs if r is not failed)
-    assert _iterations(done) == 32 and 0 < _iterations(failed) < 32, report
+    assert _iterations(done) == total and 0 < _iterations(failed) < total, report
     status = json.loads((out / "sweep.json").read_text())["runs"]
     assert status[failed.name]["status"] == "failed" and status[done.name]["status"] == "finished"
     done_mtime = (done / "metrics.parquet").stat().st_mtime_ns
@@ -328,7 +329,8 @@ def test_a_sweep_survives_a_killed_worker_and_driver_then_ctrl_c_and_reruns(tmp_
     before = _iterations(failed)
     proc = start()
     try:
-        _wait(lambda: _iterations(failed) >= before + 4, 120, proc, "the resumed run going on")
+        # Ctrl-C as soon as the resumed run has gone on: the state, not a time
+        _wait(lambda: _iterations(failed) > before, 120, proc, "the resumed run going on")
         proc.send_signal(signal.SIGINT)
         stdout, stderr = proc.communicate(timeout=60)
     finally:
@@ -338,7 +340,7 @@ def test_a_sweep_survives_a_killed_worker_and_driver_then_ctrl_c_and_reruns(tmp_
     assert proc.returncode == 130, report
     assert f"resuming {failed.name}" in stdout and done.name not in stdout, report
     summary = json.loads((failed / "summary.json").read_text())
-    assert 0 < summary["iteration"] == _iterations(failed) < 32, (summary, report)
+    assert 0 < summary["iteration"] == _iterations(failed) < total, (summary, report)
     assert json.loads(stdout.strip().splitlines()[-1])["skipped"] == 1, report
 
     final = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=180)
@@ -347,7 +349,7 @@ def test_a_sweep_survives_a_killed_worker_and_driver_then_ctrl_c_and_reruns(tmp_
     assert json.loads(final.stdout.strip().splitlines()[-1])["finished"] == 1, report
     assert (done / "metrics.parquet").stat().st_mtime_ns == done_mtime  # never touched
     thetas = [load_checkpoint(latest_checkpoint(r))[1]["theta"] for r in runs]
-    assert _iterations(failed) == 32 and np.array_equal(thetas[0], thetas[1])
+    assert _iterations(failed) == total and np.array_equal(thetas[0], thetas[1])
 
 
 def test_bges_sweep_in_a_session_that_has_ray_already(ray_session, tmp_path):
