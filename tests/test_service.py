@@ -13,6 +13,7 @@ import pytest
 from bges.common.checkpoint import latest_checkpoint, load_checkpoint
 from bges.common.metrics import METRIC_COLUMNS
 from bges.config import Config
+from processes import proc_state
 
 SWIMMER = dict(
     env="Swimmer-v5",
@@ -125,7 +126,11 @@ def test_killed_worker_is_restarted_and_its_work_redispatched(ray_session):
     try:
         victim = ray.get(master.worker_locations.remote())[0]["pid"]
         ref = master.run_iteration.remote()
-        time.sleep(0.8)  # mid-iteration: 40 rollouts of 1000 steps take a few seconds
+        # mid-iteration: the victim is on a CPU (40 rollouts of 1000 steps take seconds), a
+        # state to wait for rather than a time a loaded machine can stretch
+        deadline = time.monotonic() + 60
+        while proc_state(victim) != "R" and time.monotonic() < deadline:
+            time.sleep(0.01)
         os.kill(victim, signal.SIGKILL)
         out = ray.get(ref, timeout=120)
         assert out.worker_failures >= 1 and out.episodes == first.episodes  # counted once
