@@ -9,11 +9,11 @@ import time
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from processes import proc_state
 
 from bges.common.checkpoint import latest_checkpoint, load_checkpoint
 from bges.common.metrics import METRIC_COLUMNS
 from bges.config import Config
-from processes import proc_state
 
 SWIMMER = dict(
     env="Swimmer-v5",
