@@ -100,6 +100,7 @@ def _check_common(cfg: Config) -> None:
     _check(cfg.cpus_per_worker > 0, f"cpus_per_worker must be > 0, got {cfg.cpus_per_worker}")
     _check(cfg.checkpoint_every >= 1, "checkpoint_every must be >= 1")
     _check(cfg.eval_episodes >= 1, "eval_episodes must be >= 1")
+    _check(cfg.video_every >= 0, f"video_every must be >= 0, got {cfg.video_every}")
     _check(cfg.seed >= 0, f"seed must be >= 0, got {cfg.seed}")
 
 

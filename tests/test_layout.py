@@ -17,7 +17,7 @@ LAYERS = [
     ("bges.behavior",),
     ("bges.es", "bges.pg"),
     ("bges.config",),
-    ("bges.algorithms",),
+    ("bges.algorithms", "bges.policy"),
     ("workers",),
     ("bges.app",),
 ]

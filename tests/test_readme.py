@@ -85,6 +85,15 @@ def test_the_bash_commands_run_as_written(user_dir):
     assert (user_dir / "runs" / "point.png").stat().st_size > 10_000
     returns = json.loads(outputs[2].stdout)["returns"]
     assert len(returns) == 3
+    video = json.loads(outputs[3].stdout)  # the quick start's video: 1 episode of 51 frames
+    assert video["video"] == "runs/point.mp4" and video["frames"] == 51
+    assert (user_dir / "runs" / "point.mp4").stat().st_size > 10_000
+    import imageio.v3 as iio
+    from test_video import _agent_x, _wall_columns
+
+    frames = iio.imread(user_dir / "runs" / "point.mp4")  # the trained policy went around:
+    left, right = _wall_columns(frames[0])
+    assert _agent_x(frames[0]) < left and _agent_x(frames[-1]) > right  # its video shows it
 
 
 @pytest.mark.e2e

@@ -66,6 +66,7 @@ LOOPBACK_NODE_IP = "127.0.0.2" if sys.platform.startswith("linux") else "127.0.0
 CONNECT_TIMEOUT_S = 10.0  # probe of a cluster address before ray.init
 START_TIMEOUT_S = 120.0  # the master and its workers must be up within this
 MAX_MASTER_DEATHS = 3  # in a row, without a completed iteration between them
+VIDEO_SEED = 10_000  # the env seed of the training videos' episode (bges-eval's default)
 MASTER_DIED = (RayActorError, ActorDiedError, ActorUnavailableError)
 
 
@@ -417,11 +418,31 @@ class _Run:
             meta = checkpoint_meta(self.cfg)
             save_best(self.run_dir, r.iteration, out.policy, r.eval_return, meta)
             s["best_eval_return"] = r.eval_return
+        if self.cfg.video_every and r.iteration % self.cfg.video_every == 0:
+            self.video(r.iteration, r.timesteps_total, out.policy)
         self.done = r.iteration
         s["iteration"] = r.iteration
         if r.eval_return is not None:
             s["eval_return"] = r.eval_return
         return row
+
+    def video(self, iteration: int, step: int, policy: dict) -> None:
+        """``videos/iter-NNNNNN.mp4`` and a TensorBoard GIF of one episode of the policy the
+        iteration evaluated (``policy``: its θ or Gaussian(s) and observation statistics;
+        both members in turn for a pair), rendered here: nothing the run computes reads it."""
+        from bges.envs.video import SIZE, encode_gif, record, write_video
+        from bges.policy import MEMBERS, member_state, policy_of
+
+        frames, fps = [], 30.0
+        for member in MEMBERS if "policies" in policy else (None,):
+            act = policy_of(member_state(policy, member), self.cfg)
+            label = f"{member}: " if member else ""
+            shot, _, fps = record(act, self.cfg, 1, VIDEO_SEED, f"iter {iteration}  {label}")
+            frames += shot
+        folder = self.run_dir / "videos"
+        folder.mkdir(exist_ok=True)
+        write_video(folder / f"iter-{iteration:06d}.mp4", frames, fps)
+        self.runlog.video(step, encode_gif(frames[::2], fps / 2), SIZE)
 
     def checkpoint(self, state: dict) -> None:
         save_checkpoint(self.run_dir, self.done, state, checkpoint_meta(self.cfg))

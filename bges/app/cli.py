@@ -23,6 +23,7 @@ from bges.common.checkpoint import (
     load_checkpoint,
 )
 from bges.config import ALGORITHMS, ConfigError, build_config, shipped_configs, stored_config
+from bges.envs.render import RenderError
 
 
 class UsageError(Exception):
@@ -180,6 +181,12 @@ def eval_main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--member", choices=["a", "b"], help="one policy of a two-policy run (default: both)"
     )
+    parser.add_argument(
+        "--video",
+        metavar="FILE.mp4",
+        help="also render the episodes, captioned with step and return, to a new .mp4 or .gif "
+        "(headless: EGL or OSMesa; pip install 'bges[video]')",
+    )
     try:
         args = parser.parse_args(argv)
         if args.episodes < 1:
@@ -205,7 +212,14 @@ def eval_main(argv: list[str] | None = None) -> int:
                 raise UsageError(str(err)) from None
         if args.save_expert and Path(args.save_expert).exists():
             raise UsageError(f"{args.save_expert} exists; not overwriting it")
-    except (UsageError, ConfigError, CheckpointError) as err:
+        if args.video:
+            from bges.envs.video import check_renders, check_video_path
+
+            if pair and not args.member:
+                raise UsageError("--video of a two-policy run needs --member a or b")
+            check_video_path(Path(args.video))
+            check_renders(cfg.env)
+    except (UsageError, ConfigError, CheckpointError, RenderError) as err:
         return _fail("bges-eval", str(err))
     from bges.app.trained import member_state, run_episodes, save_expert
 
@@ -222,16 +236,21 @@ def eval_main(argv: list[str] | None = None) -> int:
     if args.save_expert:
         embedding = args.embedding or cfg.embedding
         save_expert(args.save_expert, cfg, state, returns, embeddings, embedding)
-    print(
-        json.dumps(
-            {
-                "checkpoint": str(ckpt),
-                "episodes": args.episodes,
-                "mean_return": float(np.mean(returns)),
-                "returns": [float(r) for r in returns],
-            }
-        )
-    )
+    doc = {
+        "checkpoint": str(ckpt),
+        "episodes": args.episodes,
+        "mean_return": float(np.mean(returns)),
+        "returns": [float(r) for r in returns],
+    }
+    if args.video:
+        from bges.app.trained import policy_of
+        from bges.envs.video import record, write_video
+
+        label = f"{args.member}: " if args.member else ""
+        frames, _, fps = record(policy_of(state, cfg), cfg, args.episodes, args.seed, label)
+        write_video(Path(args.video), frames, fps)
+        doc.update(video=args.video, frames=len(frames))
+    print(json.dumps(doc))
     return 0
 
 

@@ -39,6 +39,7 @@ __all__ = ["RESUMABLE_KEYS", "RunPlan", "load_expert", "prepare", "train"]
 # keys that may change when a run is resumed without changing its results
 RESUMABLE_KEYS = {
     "iterations",
+    "video_every",
     "checkpoint_every",
     "save_embeddings",
     "num_workers",
@@ -224,6 +225,16 @@ def prepare(
         plan = RunPlan(cfg, Path(run_dir) if run_dir is not None else default_run_dir(cfg))
         _check_new_run_dir(plan.run_dir)
     cfg = plan.cfg
+    if cfg.video_every > 0:  # the encoder and a GL backend, before anything starts (and
+        # before dm_control is imported: it picks its backend then, MUJOCO_GL)
+        from bges.envs.render import RenderError
+        from bges.envs.video import check_renders, require_encoder
+
+        try:
+            require_encoder(".mp4")
+            check_renders(cfg.env)
+        except RenderError as err:
+            raise ConfigError(f"video_every = {cfg.video_every}: {err}") from None
     check_env(cfg)
     accepts = settings_of(cfg.algo).accepts
     if "expert" in accepts:

@@ -315,6 +315,12 @@ class Config:
         "policy gradients: iterations between eval episodes (and at the last); ES evaluates "
         "every one",
     )
+    video_every: int = _key(
+        0,
+        "iterations between videos of the unperturbed (ES) or mean-action policy, one episode "
+        "each, in `videos/iter-NNNNNN.mp4` and TensorBoard (0 = none; `pip install "
+        "'bges[video]'`); it changes no result",
+    )
 
     @property
     def num_pairs(self) -> int:
@@ -348,6 +354,7 @@ FIELDS = {f.name: f for f in dataclasses.fields(Config)}
 COMMON_KEYS = (
     "env", "env_kwargs", "algo", "horizon", "iterations", "hidden_sizes", "obs_norm",
     "num_workers", "cpus_per_worker", "seed", "checkpoint_every", "eval_episodes",
+    "video_every",
 )  # fmt: skip
 
 

@@ -8,7 +8,8 @@
   ``iteration``, ``kind`` (``"+"``, ``"-"`` or ``"center"``), ``pair``, ``reward``,
   ``embedding`` (list<float32>). Not written when the config has ``save_embeddings = false``.
 - ``tb/``: TensorBoard event files, one scalar per metrics column against timesteps,
-  written with TensorBoard's framework-free ``tensorboard.summary.Writer``.
+  written with TensorBoard's framework-free ``tensorboard.summary.Writer``; with
+  ``video_every`` also the videos, as animated GIFs in its image panel (tag ``video``).
 
 Iterations are numbered from 1 (:mod:`bges.common.records`). On resume from ``ckpt-N`` everything
 after iteration N is dropped first and the TensorBoard events are written again from the
@@ -21,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import shutil
+import time
 from pathlib import Path
 
 import numpy as np
@@ -157,6 +159,20 @@ class RunLog:
         tmp = self.emb_dir / f".{part.name}.tmp"  # dot files are not read as data
         pq.write_table(table, tmp)
         os.replace(tmp, part)
+
+    def video(self, step: int, gif: bytes, size: tuple[int, int]) -> None:
+        """One video (an animated GIF, ``size`` = (height, width)) at ``step`` timesteps, in
+        TensorBoard's image panel beside the scalars (tag ``video``)."""
+        from tensorboard.compat.proto import event_pb2, summary_pb2
+        from tensorboard.summary.writer.event_file_writer import EventFileWriter
+
+        image = summary_pb2.Summary.Image(
+            height=size[0], width=size[1], colorspace=3, encoded_image_string=gif
+        )
+        summary = summary_pb2.Summary(value=[summary_pb2.Summary.Value(tag="video", image=image)])
+        writer = EventFileWriter(str(self.tb_dir), filename_suffix=".video")
+        writer.add_event(event_pb2.Event(wall_time=time.time(), step=step, summary=summary))
+        writer.close()
 
     def close(self) -> None:
         if self.tb is not None:

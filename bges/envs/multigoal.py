@@ -55,20 +55,52 @@ class MultigoalEnv(gym.Env):
     truncates at 30 steps.
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
-    def __init__(self):
+    #: the part of the plane a frame shows: x and y from −VIEW to VIEW (y scaled to the frame)
+    VIEW = 8.0
+
+    def __init__(self, render_mode: str | None = None, size: tuple[int, int] = (240, 320)):
         self.observation_space = Box(-np.inf, np.inf, shape=(2,), dtype=np.float64)
         self.action_space = Box(-1.0, 1.0, shape=(2,), dtype=np.float64)
         self.state = np.zeros(2)
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.render_mode, self.size = render_mode, tuple(size)
+        self._path: list[np.ndarray] = []
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         self.state = self.np_random.normal(0.0, np.sqrt(INIT_VARIANCE), size=2)
+        self._path = [self.state.copy()]
         return self.state.copy(), {}
 
     def step(self, action):
         a = np.clip(np.asarray(action, np.float64), -1.0, 1.0)
         reward = multigoal_reward(self.state, a)
         self.state = self.state + a
+        self._path.append(self.state.copy())
         return self.state.copy(), reward, False, False, {}
+
+    def render(self) -> np.ndarray | None:
+        """The plane as an RGB frame ``(height, width, 3)`` uint8: the two goals (green),
+        the path so far (grey) and the point (red), x from −8 to 8 left to right."""
+        if self.render_mode != "rgb_array":
+            return None
+        height, width = self.size
+        scale = width / (2 * self.VIEW)  # pixels per unit, the same on both axes
+        rows, cols = np.mgrid[0:height, 0:width]
+        x = (cols + 0.5) / scale - self.VIEW
+        y = (height / 2 - rows - 0.5) / scale
+        image = np.full((height, width, 3), 245, np.uint8)
+        image[(np.abs(x) < 0.5 / scale) | (np.abs(y) < 0.5 / scale)] = (200, 200, 200)  # axes
+
+        def disc(centre, radius, colour):
+            image[(x - centre[0]) ** 2 + (y - centre[1]) ** 2 <= radius**2] = colour
+
+        for goal in GOALS:
+            disc(goal, 0.6, (40, 170, 60))
+        for point in self._path[:-1]:
+            disc(point, 0.12, (150, 150, 150))
+        disc(self.state, 0.3, (210, 40, 40))
+        return image

@@ -40,11 +40,12 @@ GOAL = (15.0, 0.0)
 NUM_BODIES = 14
 OBS_DIM = 15 + 14 + NUM_BODIES * 6  # 113
 
+# the whole course from above and behind: the start, the U-shaped wall and the goal
 DEFAULT_CAMERA_CONFIG = {
-    "distance": 12.0,
-    "elevation": -45.0,
+    "distance": 22.0,
+    "elevation": -60.0,
     "azimuth": 90.0,
-    "lookat": np.array([4.0, 0.0, 0.0]),
+    "lookat": np.array([7.5, 0.0, 0.0]),
 }
 
 

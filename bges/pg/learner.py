@@ -143,7 +143,7 @@ NOT_COMPILED = frozenset(
         "num_workers", "cpus_per_worker", "chunk_pairs", "chunk_streams", "learner_threads",
         "jax_cache", "checkpoint_every", "save_embeddings", "eval_episodes", "eval_every",
         "noise_size", "horizon", "discount", "gae_lambda", "obs_norm", "obs_clip", "max_wd",
-        "beta_measure", "policy_opt_carry",
+        "beta_measure", "policy_opt_carry", "video_every",
         "reward_scaling", "steps_per_iteration", "num_streams", "wd_states",
         "wd_action_samples", "vf_batch_size", "vf_epochs",
     }
