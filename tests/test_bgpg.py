@@ -14,6 +14,7 @@ from bges.algorithms import make_algorithm
 from bges.app.cli import train_main
 from bges.behavior.jax_dual import phi, wd_features
 from bges.common.checkpoint import load_checkpoint
+from bges.common.tasks import NEEDS_ROLLOUTS
 from bges.config import build_config
 from bges.pg.bgpg import weighted_dual
 from bges.pg.gaussian import init_params
@@ -169,7 +170,7 @@ def test_fresh_rollouts_ask_for_the_updated_policy_within_the_iteration():
     ask = learner.ask()
     res = collect_ask(env, ask, 1000)
     assert ask.eval_seeds.size > 0
-    assert learner.tell(ask, res) is None
+    assert learner.tell(ask, res) is NEEDS_ROLLOUTS
     more = learner.ask()
     assert more.iteration == ask.iteration == 0 and more.eval_seeds.size == 0
     assert np.array_equal(more.obs_mean, ask.obs_mean) and np.array_equal(more.obs_std, ask.obs_std)

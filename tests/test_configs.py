@@ -43,7 +43,7 @@ def test_shipped_policy_gradient_config_runs_two_iterations(name):
     env = run_env(cfg)
     theta0 = learner.theta.copy()
     for it in range(2):
-        info = iterate(learner, lambda ask: collect_ask(env, ask, cfg.horizon))
+        info, _ = iterate(learner, lambda ask: collect_ask(env, ask, cfg.horizon))
         assert info.iteration == it + 1 and np.isfinite(info.eval_return)
     assert not np.array_equal(learner.theta, theta0)
 

@@ -8,6 +8,7 @@ JAX policy-gradient learner) and a :class:`workers.pool.WorkerPool`; one
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass, field
 
@@ -17,6 +18,7 @@ import ray
 from bges.algorithms import make_algorithm
 from bges.common.config import Config
 from bges.common.records import IterationResult
+from bges.common.tasks import iterate
 from workers.pool import WorkerPool
 
 
@@ -58,23 +60,21 @@ class Master:
         self.pool = WorkerPool(cfg, self.noise_ref)
 
     def run_iteration(self) -> IterationOutput:
-        """One iteration of the run's algorithm (Alg. 7 for BGES)."""
+        """One iteration of the run's algorithm (Alg. 7 for BGES): ask, roll out on the
+        pool, tell — again while tell asks for more rollouts (:func:`bges.common.tasks.iterate`)."""
         t0 = time.perf_counter()
-        ask = self.algorithm.ask()
-        obs_stat = self.algorithm.obs_stat.to_array()  # what ask's normalisation came from
-        results, stats = self.pool.rollout(ask)
-        t1 = time.perf_counter()
-        result = self.algorithm.tell(ask, results)
-        update_s = time.perf_counter() - t1
-        first = results
-        while result is None:  # more rollouts within the iteration (BGPG's fresh ones, Alg. 5)
-            more = self.algorithm.ask()
-            results, more_stats = self.pool.rollout(more)
-            stats = stats.merged(more_stats)
-            t = time.perf_counter()
-            result = self.algorithm.tell(more, results)
-            update_s += time.perf_counter() - t
-        results = first
+        stats, obs_stats = [], []
+
+        def collect(ask):
+            obs_stats.append(self.algorithm.obs_stat.to_array())  # ask's normalisation
+            results, round_stats = self.pool.rollout(ask)
+            stats.append(round_stats)
+            return results
+
+        result, rounds = iterate(self.algorithm, collect)
+        merged = functools.reduce(lambda a, b: a.merged(b), stats)
+        update_s = sum(r.tell_s for r in rounds)
+        ask, results, obs_stat, stats = rounds[0].ask, rounds[0].results, obs_stats[0], merged
         t2 = time.perf_counter()
         embeddings = results.embeddings_to_save() if self.cfg.save_embeddings else None
         return IterationOutput(

@@ -29,8 +29,8 @@ from dataclasses import dataclass
 from typing import Any, Generic, Protocol, TypeVar
 
 __all__ = [
-    "EVAL", "Ask", "Task", "TaskResult", "Work", "WorkerKit", "iterate", "run_in_process",
-    "run_task", "tasks_per_worker",
+    "EVAL", "NEEDS_ROLLOUTS", "Ask", "NeedsRollouts", "Round", "Task", "TaskResult", "Work",
+    "WorkerKit", "iterate", "run_in_process", "run_task", "tasks_per_worker",
 ]  # fmt: skip
 
 EVAL = -1  # the id of the (first member's) eval task
@@ -121,13 +121,41 @@ def run_in_process(ask: Ask, kit: WorkerKit) -> Any:
     return ask.assemble({t.id: run_task(ask, t, kit) for t in ask.tasks(1)})
 
 
-def iterate(algorithm: Any, collect: Callable[[Any], Any]) -> Any:
-    """One whole iteration of an ask/tell ``algorithm`` in this process: ``collect(ask)``
-    rolls out each ask until ``tell`` returns the iteration's record. Most algorithms ask
-    once per iteration; BGPG on-policy with ``bgpg_fresh`` asks again for fresh rollouts of
-    the policy its update reached (Alg. 5), and its earlier tells return None."""
+class NeedsRollouts:
+    """What ``tell`` returns when its iteration needs more rollouts before the update ends
+    (BGPG on-policy with ``bgpg_fresh``: fresh trajectories of the policy its update reached,
+    Alg. 5); the algorithm's next ``ask`` is for them. One value, :data:`NEEDS_ROLLOUTS`."""
+
+    __slots__ = ()
+
+    def __repr__(self) -> str:
+        return "NEEDS_ROLLOUTS"
+
+
+NEEDS_ROLLOUTS = NeedsRollouts()
+
+
+@dataclass
+class Round:
+    """One ask/collect/tell of an iteration: the ask, what ``collect`` returned for it and
+    the seconds ``tell`` took."""
+
+    ask: Any
+    results: Any
+    tell_s: float
+
+
+def iterate(algorithm: Any, collect: Callable[[Any], Any]) -> tuple[Any, list[Round]]:
+    """One whole iteration of an ask/tell ``algorithm``: ``collect(ask)`` rolls each ask out
+    (in this process, or on the service's workers) until ``tell`` returns the iteration's
+    record instead of :data:`NEEDS_ROLLOUTS`. Most algorithms ask once per iteration.
+    Returns (the record, every :class:`Round` in order)."""
+    rounds: list[Round] = []
     while True:
         ask = algorithm.ask()
-        result = algorithm.tell(ask, collect(ask))
-        if result is not None:
-            return result
+        results = collect(ask)
+        start = time.perf_counter()
+        result = algorithm.tell(ask, results)
+        rounds.append(Round(ask, results, time.perf_counter() - start))
+        if not isinstance(result, NeedsRollouts):
+            return result, rounds

@@ -39,8 +39,8 @@ Embeddings (``bgpg_embedding``):
   ``bgpg_fresh`` = F ≥ 1 (the default 1): the L inner steps run in F + 1 blocks; the first
   block's trajectories of π_θ are the batch (θ = θ_old there), and before each later block
   the workers roll out the policy the last block ended at (``steps_per_iteration`` steps more,
-  from where the streams stand, counted in the timesteps: :meth:`tell` returns None and the
-  next :meth:`ask` is that rollout's). Within a block μ_θ is the block's pieces weighted by
+  from where the streams stand, counted in the timesteps: :meth:`tell` returns
+  :data:`~bges.common.tasks.NEEDS_ROLLOUTS` and the next :meth:`ask` is that rollout's). Within a block μ_θ is the block's pieces weighted by
   their self-normalised importance weights w_j ∝ Π_t π_θ(a_t|s_t) / π_b(a_t|s_t) against the
   block's policy π_b, so the WD term's gradient flows through w (a score-function gradient,
   with a baseline); with F = 0 one block reweights the batch alone. Reweighting sees π_θ only
@@ -74,6 +74,7 @@ from bges.behavior.jax_dual import (
 )
 from bges.common.records import IterationResult
 from bges.common.schedules import make_beta_schedule
+from bges.common.tasks import NEEDS_ROLLOUTS, NeedsRollouts
 from bges.pg.learner import PGLearner, log_prob, mlp, normalized_obs, to_jax, to_numpy
 from bges.pg.settings import BGPG_EMBEDDINGS
 from bges.pg.streams import PGAsk, PGResults
@@ -203,7 +204,7 @@ class BGPG(PGLearner):
                                evaluate=False)  # fmt: skip
         return replace(more, obs_mean=fresh.ask.obs_mean, obs_std=fresh.ask.obs_std)
 
-    def tell(self, ask: PGAsk, res: PGResults) -> IterationResult | None:
+    def tell(self, ask: PGAsk, res: PGResults) -> IterationResult | NeedsRollouts:
         if not (self.on_policy and self.cfg.bgpg_fresh):
             return super().tell(ask, res)
         self.check_iteration(ask)
@@ -231,7 +232,7 @@ class BGPG(PGLearner):
         fresh.wd = float(wd)
         if fresh.blocks:
             self.streams = self.absorb(res)
-            return None
+            return NEEDS_ROLLOUTS
         self._fresh = None
         self.previous = [self._pieces, *self.previous][: self.cfg.num_prev - 1]
         info = {"wd": fresh.wd, "beta": fresh.beta}

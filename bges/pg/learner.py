@@ -29,6 +29,7 @@ import optax
 
 from bges.common.records import IterationResult
 from bges.common.running_stat import RunningStat
+from bges.common.tasks import NeedsRollouts
 from bges.pg.gaussian import init_params
 from bges.pg.settings import PG_SETTINGS
 from bges.pg.streams import PGAsk, PGResults, StreamState, load_streams, streams_state
@@ -364,10 +365,12 @@ class PGLearner(StreamLearner):
         self.value = to_numpy(vparams)
         return float(self._vf_loss(vparams, obs, targets))
 
-    def tell(self, ask: PGAsk, res: PGResults) -> IterationResult | None:
+    def tell(self, ask: PGAsk, res: PGResults) -> IterationResult | NeedsRollouts:
         """The iteration's update from ``ask``'s rollouts. A learner that needs more rollouts
-        within the iteration (BGPG with ``bgpg_fresh``) returns None; its next :meth:`ask` is
-        then for those, and the iteration ends at the tell that returns a result."""
+        within the iteration (BGPG with ``bgpg_fresh``) returns
+        :data:`~bges.common.tasks.NEEDS_ROLLOUTS`; its next :meth:`ask` is then for those,
+        and the iteration ends at the tell that returns a result
+        (:func:`bges.common.tasks.iterate`)."""
         self.check_iteration(ask)
         batch, _ = self.batch(ask, res)
         old = to_jax(self.policy)
