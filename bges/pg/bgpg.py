@@ -40,9 +40,10 @@ Embeddings (``bgpg_embedding``):
   block's trajectories of π_θ are the batch (θ = θ_old there), and before each later block
   the workers roll out the policy the last block ended at (``steps_per_iteration`` steps more,
   from where the streams stand, counted in the timesteps: :meth:`tell` returns
-  :data:`~bges.common.tasks.NEEDS_ROLLOUTS` and the next :meth:`ask` is that rollout's). Within a block μ_θ is the block's pieces weighted by
-  their self-normalised importance weights w_j ∝ Π_t π_θ(a_t|s_t) / π_b(a_t|s_t) against the
-  block's policy π_b, so the WD term's gradient flows through w (a score-function gradient,
+  :data:`~bges.common.tasks.NEEDS_ROLLOUTS` and the next :meth:`ask` is that rollout's).
+  Within a block μ_θ is the block's pieces weighted by their self-normalised importance
+  weights w_j ∝ Π_t π_θ(a_t|s_t) / π_b(a_t|s_t) against the block's policy π_b, so the WD
+  term's gradient flows through w (a score-function gradient,
   with a baseline); with F = 0 one block reweights the batch alone. Reweighting sees π_θ only
   on π_old's samples and misses most of a wider policy's behaviour (S_γ under a log-std step
   of +0.3 is a sixth of its value from fresh trajectories, ``tests/test_exact_dual.py``);
