@@ -184,3 +184,34 @@ def test_a_fresh_adam_state_ignores_the_one_carried_across_iterations():
             new, _ = learner.update_policy(to_jax(learner.policy), _hopper_batch(learner))
             updates.append(ravel_pytree(new)[0])
         assert bool(jnp.array_equal(updates[0], updates[1])) is same, carry
+
+
+#: a valid value other than the default for every key of REGION_KEYS
+_OTHER = {
+    "max_kl": 0.02, "cg_iters": 5, "cg_damping": 0.2, "wd_step": 0.05, "dual_steps": 7,
+    "policy_lr": 1e-3, "max_wd": 0.07, "policy_opt_carry": "false", "beta": 2.0,
+    "beta_target": 0.05, "beta_target_on": "kl", "beta_measure": "line_searched",
+    "wd_dual": "exp", "dual_lr": 0.02, "num_features": 50, "wd_kernel_width": 0.3,
+    "ao_steps": 3, "wd_debias": "false", "wd_whiten": "false", "wd_states": 16,
+    "wd_action_samples": 6, "sinkhorn_iters": 20, "gamma": 0.3,
+}  # fmt: skip
+
+
+@pytest.mark.service
+@pytest.mark.parametrize("region", ["kl", "w2_natural", "wd_natural", "wd", "kl_penalty"])
+def test_a_key_only_other_trust_regions_read_does_not_change_an_update(region):
+    """``REGION_KEYS`` (what bges-plot ignores when it labels runs) is true: every key that
+    only other trust regions read, changed at once, leaves the update bit for bit."""
+    from bges.pg.settings import REGION_KEYS
+
+    assert set(_OTHER) == set(REGION_KEYS)
+    others = {k: v for k, v in _OTHER.items() if region not in REGION_KEYS[k]}
+    if region in REGION_KEYS["wd_debias"]:  # wd_dual = exp needs wd_debias = false
+        others.pop("wd_dual", None)
+    assert others, region
+    updates = []
+    for sets in ([], [f"{k}={v}" for k, v in others.items()]):
+        learner = _learner(f"trust_region={region}", *sets)
+        new, info = learner.update_policy(to_jax(learner.policy), _hopper_batch(learner))
+        updates.append((ravel_pytree(new)[0], info))
+    assert bool(jnp.array_equal(updates[0][0], updates[1][0])) and updates[0][1] == updates[1][1]

@@ -35,6 +35,7 @@ from bges.config import (  # noqa: E402
     stored_config,
 )
 from bges.envs import POINT_ID, QUADRUPED_ID, wall_boxes  # noqa: E402
+from bges.pg.settings import REGION_KEYS  # noqa: E402
 
 NOT_GROUPED = {
     "seed",
@@ -53,11 +54,15 @@ WD_ONLY = {"gamma", "relative_gamma", "cost", "num_features", "dual_steps", "dua
 def ignored_keys(cfg: dict) -> set[str]:
     """Keys that do not change the results of a run with config ``cfg``: those of
     :data:`NOT_GROUPED`, those its algorithm does not read (vanilla ES's tolerated
-    behaviour keys among them), and the WD's for a KDE divergence."""
+    behaviour keys among them), the WD's for a KDE divergence, and for TRPO those only other
+    trust regions read (:data:`bges.pg.settings.REGION_KEYS`)."""
     reads = set(settings_of(cfg.get("algo", "bges")).reads)
     ignored = NOT_GROUPED | (set(cfg) - reads)
     if cfg.get("regularizer", "wd") != "wd":
         ignored |= WD_ONLY
+    if cfg.get("algo") == "trpo":  # the keys only other trust regions read
+        region = cfg.get("trust_region", "kl")
+        ignored |= {k for k, regions in REGION_KEYS.items() if region not in regions}
     return ignored
 
 

@@ -21,8 +21,8 @@ from bges.pg.gaussian import ACTIVATIONS
 
 __all__ = [
     "BGPG_EMBEDDINGS", "BGPG_SETTINGS", "CONSTRAINED_REGIONS", "PENALTY_REGIONS", "PG_KEYS",
-    "PPO_SETTINGS", "REPULSION_SETTINGS", "SAMPLED_REGIONS", "TRPO_SETTINGS", "TRUST_REGIONS",
-    "check_pg",
+    "PPO_SETTINGS", "REGION_KEYS", "REPULSION_SETTINGS", "SAMPLED_REGIONS", "TRPO_SETTINGS",
+    "TRUST_REGIONS", "check_pg",
 ]  # fmt: skip
 
 #: trust regions by their kind (:mod:`bges.pg.trust_regions`): a natural step under a
@@ -33,6 +33,27 @@ TRUST_REGIONS = CONSTRAINED_REGIONS + PENALTY_REGIONS
 #: the regions that compare sampled actions on ``wd_states`` of the batch's states
 SAMPLED_REGIONS = ("wd_natural", "wd", "w2_gaussian", "wd_particles")
 BETA_MEASURES = ("update", "line_searched")
+_WD_ESTIMATORS = ("wd", "wd_natural", "wd_particles")  # the sampled actions' WD_γ / S_γ
+#: the ``trpo`` keys only some trust regions read (the others ignore them: a plot does not
+#: tell runs apart by them, :func:`bges.app.plot.ignored_keys`)
+REGION_KEYS: dict[str, tuple[str, ...]] = {
+    "max_kl": ("kl",),
+    "cg_iters": CONSTRAINED_REGIONS,
+    "cg_damping": CONSTRAINED_REGIONS,
+    "wd_step": ("w2_natural", "wd_natural"),
+    **{k: PENALTY_REGIONS for k in ("dual_steps", "policy_lr", "max_wd", "policy_opt_carry")},
+    **{
+        k: PENALTY_REGIONS[:-1] for k in ("beta", "beta_target", "beta_target_on", "beta_measure")
+    },  # fmt: skip
+    **{k: ("wd",) for k in ("wd_dual", "dual_lr", "num_features", "wd_kernel_width")},
+    "ao_steps": ("wd",),
+    "wd_debias": ("wd", "wd_natural"),
+    "wd_whiten": ("wd", "wd_natural", "w2_gaussian", "w2_natural"),
+    "wd_states": SAMPLED_REGIONS,
+    "wd_action_samples": SAMPLED_REGIONS,
+    "sinkhorn_iters": _WD_ESTIMATORS,
+    "gamma": _WD_ESTIMATORS,
+}
 WD_DUALS = ("log_partition", "exp")
 BGPG_EMBEDDINGS = ("off_policy", "on_policy")
 POLICY_INITS = ("glorot", "orthogonal")
