@@ -135,7 +135,9 @@ class Config:
         "sampled actions, `ao_steps` test-function steps each), `w2_gaussian` (closed-form "
         "W2²), `kl_penalty` (the KL, PPO's adaptive-KL form), `wd_particles` (WD_γ by "
         "Sinkhorn on `wd_action_samples` particles per state, Fig. 9), `none` (surrogate "
-        "ascent)",
+        "ascent). Of the Wasserstein ones `w2_natural` (whitened) matched or beat `kl` on "
+        "Hopper, HalfCheetah and Walker2d and the sampled-action ones did not "
+        "(results/trpo); `wd` is the sampled-action WD penalty at its best settings found",
     )
     steps_per_iteration: int = _key(1024, "policy gradients: timesteps per iteration (all streams)")
     num_streams: int = _key(
