@@ -148,7 +148,6 @@ class TRPO(PGLearner):
         self._flat_surrogate = self._jit("flat_surrogate", flat_surrogate)
         if region.kind == "constrained":
             self._natural_step = self._jit("natural_step", natural_step)
-            self._divergence = self._jit("divergence", region.divergence)
         else:
             self._penalised_update = self._jit("penalised_update", penalised_update)
             self._estimate = self._jit("estimate", region.estimate)
@@ -193,8 +192,9 @@ class TRPO(PGLearner):
         update = params  # the penalised update, before the line search
         info = {"beta": beta, "update_divergence": divergence_at(update)}
         if cfg.max_wd > 0:
-            params, info["line_search_step"] = self._line_search(old, update, s, divergence_at)
-            info["wd"] = divergence_at(params)
+            params, info["line_search_step"], info["wd"] = self._line_search(
+                old, update, s, divergence_at
+            )
         else:
             info["wd"] = info["update_divergence"]
         if cfg.trust_region == "kl_penalty":
@@ -215,9 +215,12 @@ class TRPO(PGLearner):
     def load_extra_state(self, state: dict) -> None:
         self.penalty.beta = float(state.get("beta", self.cfg.beta))
 
-    def _line_search(self, old: dict, new: dict, s: Sample, divergence_at) -> tuple[dict, int]:
+    def _line_search(
+        self, old: dict, new: dict, s: Sample, divergence_at
+    ) -> tuple[dict, int, float]:
         """Halve θ_new − θ_old until the surrogate improves on θ_old and D(π_old, π_θ) −
-        D(π_old, π_old) ≤ ``max_wd``; θ_old if no halving passes (step −1). D is the
+        D(π_old, π_old) ≤ ``max_wd``; θ_old if no halving passes (step −1). Returns θ, the
+        step and D there. D is the
         region's estimate (the exact WD_γ of the samples, S_γ, W2², the KL, or for
         ``wd_particles`` its Sinkhorn value) whatever its gradient used, so one ``max_wd`` is
         one budget for AO and the particles (Fig. 9). With ``wd_debias`` the floor is
@@ -228,9 +231,8 @@ class TRPO(PGLearner):
         base, floor = float(self._flat_surrogate(flat0, s.batch)), divergence_at(old)
         for k in range(cfg.line_search_steps):
             candidate = self._unravel(flat0 + (0.5**k) * delta)
-            if (
-                float(self._surrogate(candidate, s.batch)) > base
-                and divergence_at(candidate) - floor <= cfg.max_wd
-            ):
-                return candidate, k
-        return old, -1
+            if float(self._surrogate(candidate, s.batch)) > base:
+                d = divergence_at(candidate)
+                if d - floor <= cfg.max_wd:
+                    return candidate, k, d
+        return old, -1, floor

@@ -64,6 +64,8 @@ __all__ = [
     "Sample",
     "SampledWD",
     "make_region",
+    "new_actions",
+    "old_actions",
     "rkhs_smooth",
 ]
 
@@ -80,6 +82,17 @@ class Sample(NamedTuple):
     batch: dict
     states: jnp.ndarray
     eps: jnp.ndarray
+
+
+def old_actions(s: Sample) -> jnp.ndarray:
+    """π_old's embedding actions at the K states, μ_old(s) + σ_old·ε: (K, M, a)."""
+    b = s.batch
+    return b["mean_old"][s.states][:, None, :] + jnp.exp(b["log_std_old"]) * s.eps
+
+
+def new_actions(theta: dict, s: Sample) -> jnp.ndarray:
+    """π_θ's embedding actions at the K states, with π_old's ε: (K, M, a)."""
+    return mlp(theta, s.batch["obs"][s.states])[:, None, :] + jnp.exp(theta["log_std"]) * s.eps
 
 
 def _scale(cfg, s: Sample) -> jnp.ndarray:
@@ -250,10 +263,7 @@ class SampledWD:
     def samples(self, theta: dict, s: Sample) -> tuple[jnp.ndarray, jnp.ndarray]:
         """π_old's and π_θ's actions at the K states, in cost units: (K, M, a) each."""
         scale = _scale(self.cfg, s)
-        b = s.batch
-        x = b["mean_old"][s.states][:, None, :] + jnp.exp(b["log_std_old"]) * s.eps
-        y = mlp(theta, b["obs"][s.states])[:, None, :] + jnp.exp(theta["log_std"]) * s.eps
-        return x / scale, y / scale
+        return old_actions(s) / scale, new_actions(theta, s) / scale
 
     def _solve(self, f, a, c, iters):
         cost = sqeuclidean_cost(a, c)
@@ -353,13 +363,8 @@ class ExpWDPenalty(Penalty):
         self.w, self.b = (jnp.asarray(a, jnp.float32) for a in features)
         self._opt = optax.adam(cfg.dual_lr)
 
-    def _x(self, s):
-        b = s.batch
-        return b["mean_old"][s.states][:, None, :] + jnp.exp(b["log_std_old"]) * s.eps
-
     def _dual(self, theta, s, duals):
-        x = self._x(s)
-        y = mlp(theta, s.batch["obs"][s.states])[:, None, :] + jnp.exp(theta["log_std"]) * s.eps
+        x, y = old_actions(s), new_actions(theta, s)
         return dual_from_features(duals[0], duals[1], phi(x, self.w, self.b), x, y, self.w,
                                   self.b, self.cfg.gamma)  # fmt: skip
 
@@ -394,25 +399,18 @@ class ParticlePenalty(Penalty):
     def __init__(self, cfg):
         self.cfg = cfg
 
-    def _particles(self, theta, s):
-        return mlp(theta, s.batch["obs"][s.states])[:, None, :] + jnp.exp(theta["log_std"]) * s.eps
-
-    def _x(self, s):
-        b = s.batch
-        return b["mean_old"][s.states][:, None, :] + jnp.exp(b["log_std_old"]) * s.eps
-
     def penalty(self, theta, s, state):
-        y = self._particles(theta, s)
+        y = new_actions(theta, s)
         fixed = jax.lax.stop_gradient(y)
-        x = self._x(s)
+        x = old_actions(s)
         plan, _ = sinkhorn(x, fixed, self.cfg.gamma, self.cfg.sinkhorn_iters)
         force = 2.0 * (fixed * plan.sum(1)[..., None] - jnp.einsum("kij,kia->kja", plan, x))
         smoothed = jax.lax.stop_gradient(rkhs_smooth(fixed, force))
         return jnp.sum(smoothed * y) / y.shape[0]
 
     def estimate(self, theta, s, state):
-        y = self._particles(theta, s)
-        return jnp.mean(sinkhorn(self._x(s), y, self.cfg.gamma, self.cfg.sinkhorn_iters)[1])
+        y = new_actions(theta, s)
+        return jnp.mean(sinkhorn(old_actions(s), y, self.cfg.gamma, self.cfg.sinkhorn_iters)[1])
 
 
 def rkhs_smooth(y: jnp.ndarray, force: jnp.ndarray) -> jnp.ndarray:
