@@ -192,6 +192,7 @@ ADDED_SINCE = {
     "beta_measure": "line_searched",
     "policy_opt_carry": True,
     "dual_fit_points": 0,
+    "dual_pipeline": False,
 }
 
 

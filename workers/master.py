@@ -19,6 +19,7 @@ from bges.algorithms import make_algorithm
 from bges.common.config import Config
 from bges.common.records import IterationResult
 from bges.common.tasks import iterate
+from workers.fitter import FitHandle
 from workers.pool import WorkerPool
 
 
@@ -40,6 +41,9 @@ class IterationOutput:
     # it was normalised with (what a "best" checkpoint keeps)
     policy: dict = field(default_factory=dict)
     embeddings: dict | None = None  # Φ(τ)'s for embeddings.parquet, if saved
+    # dual_pipeline: the last fit's time on the fitter, and how long the master waited for it
+    fit_s: float = 0.0
+    fit_wait_s: float = 0.0
 
 
 @ray.remote(num_cpus=0, max_restarts=0)
@@ -58,6 +62,14 @@ class Master:
         # ES: one copy of the noise table per node, read zero-copy by the workers
         self.noise_ref = None if noise is None else ray.put(noise)
         self.pool = WorkerPool(cfg, self.noise_ref)
+        # dual_pipeline: λ_t is fitted on a fitter actor while iteration t + 1's rollouts run
+        self.fits = FitHandle() if getattr(self.algorithm, "pipeline", False) else None
+        self._submit_fit()  # a resumed state may hold a fit in progress
+
+    def _submit_fit(self) -> None:
+        job = getattr(self.algorithm, "pending_fit", None)
+        if self.fits is not None and job is not None:
+            self.fits.submit(job)
 
     def run_iteration(self) -> IterationOutput:
         """One iteration of the run's algorithm (Alg. 7 for BGES): ask, roll out on the
@@ -69,9 +81,16 @@ class Master:
             obs_stats.append(self.algorithm.obs_stat.to_array())  # ask's normalisation
             results, round_stats = self.pool.rollout(ask)
             stats.append(round_stats)
+            if self.fits is not None and self.fits.ref is not None:  # λ_{t−1}, before tell
+                self.algorithm.finish_fit(self.fits.outcome())
             return results
 
+        fit_s = fit_wait_s = 0.0
         result, rounds = iterate(self.algorithm, collect)
+        if self.fits is not None:
+            fit_s, fit_wait_s = self.fits.fit_s, self.fits.wait_s
+            self.fits.fit_s = self.fits.wait_s = 0.0
+        self._submit_fit()
         merged = functools.reduce(lambda a, b: a.merged(b), stats)
         update_s = sum(r.tell_s for r in rounds)
         ask, results, obs_stat, stats = rounds[0].ask, rounds[0].results, obs_stats[0], merged
@@ -90,6 +109,8 @@ class Master:
             episodes_per_node=stats.episodes_per_node,
             policy={**ask.policy_snapshot(), "obs_stat": obs_stat},
             embeddings=embeddings,
+            fit_s=fit_s,
+            fit_wait_s=fit_wait_s,
         )
 
     def state_dict(self) -> dict:
@@ -106,6 +127,13 @@ class Master:
 
     def failures_total(self) -> int:
         return self.pool.failures_total
+
+    def fitter_pid(self) -> int | None:
+        """The fitter actor's process (``dual_pipeline``), else None."""
+        return None if self.fits is None else ray.get(self.fits.actor.pid.remote())
+
+    def fit_failures(self) -> int:
+        return 0 if self.fits is None else self.fits.failures
 
     def pid(self) -> int:
         import os

@@ -33,6 +33,7 @@ carries no signal that iteration, though the estimate (the p = 0 lower bound) is
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -74,6 +75,8 @@ __all__ = [
     "FRAME_SHIFT",
     "FRAME_STRETCH",
     "WARM_STARTS",
+    "FitJob",
+    "FitOutcome",
     "Frame",
     "WassersteinRegularizer",
     "cost_matrix",
@@ -82,6 +85,8 @@ __all__ = [
     "estimate_wd",
     "log_partition_dual",
     "pooled_standardization",
+    "run_fit",
+    "spearman",
     "squared_distances",
     "validate_point_sets",
     "validate_points",
@@ -102,6 +107,69 @@ def _warm_start_mode(value: str | bool | int) -> str:
     if value not in WARM_STARTS:
         raise ValueError(f"warm_start must be one of {WARM_STARTS}, got {value!r}")
     return str(value)
+
+
+@dataclass(frozen=True)
+class FitJob:
+    """One update of Algorithm 1, whole (:meth:`WassersteinRegularizer.begin_update`).
+
+    ``state``: the regulariser's :meth:`~WassersteinRegularizer.state_dict` before the update
+    (λ_{t−1}); ``x`` (n', d), ``y`` (m', d): the points the dual is fitted on (after the
+    ``fit_points`` subsample); ``rng``: the update's seeded stream after that subsample (a
+    PCG64 ``bit_generator.state``). Arrays and JSON-able values only, so a job is also what a
+    checkpoint keeps of a fit in progress.
+    """
+
+    state: dict
+    x: np.ndarray
+    y: np.ndarray
+    rng: dict
+
+
+@dataclass(frozen=True)
+class FitOutcome:
+    """What :func:`run_fit` returns: the state after the update and how much the scores
+    moved (``spearman``: rank correlation, at the job's x, of λ1 at the ascent's start with
+    λ1 at its end; NaN when either is constant)."""
+
+    state: dict
+    spearman: float
+
+
+def run_fit(job: FitJob) -> FitOutcome:
+    """Run a :class:`FitJob`: a pure function of it (BLAS on one thread, the seeded stream), so
+    it gives the same outcome in any process, early or late, and again after a killed fitter."""
+    with threadpool_limits(limits=1, user_api="blas"):
+        reg = WassersteinRegularizer.from_state(job.state)
+        rng = np.random.Generator(np.random.PCG64())
+        rng.bit_generator.state = job.rng
+        prob = reg._prepare(job.x, job.y, rng)
+        rows = np.arange(prob.n)
+        start = _lambda(prob.phi_x, prob.ux, rows, reg.p_mu, reg._features)
+        reg._solve(prob, job.x, rng)
+        end = reg._last_lambda1
+        if end is None:
+            end = _lambda(prob.phi_x, prob.ux, rows, reg.p_mu, reg._features)
+        return FitOutcome(reg.state_dict(), spearman(start, end))
+
+
+def _ranks(a: np.ndarray) -> np.ndarray:
+    """Ranks 1 … n of ``a`` (n,), ties sharing their mean rank."""
+    order = np.argsort(a, kind="stable")
+    ranks = np.empty(a.size)
+    ranks[order] = np.arange(1, a.size + 1)
+    _, group, counts = np.unique(a, return_inverse=True, return_counts=True)
+    sums = np.bincount(group, weights=ranks)
+    return (sums / counts)[group]
+
+
+def spearman(a: ArrayLike, b: ArrayLike) -> float:
+    """Spearman's rank correlation of two (n,) samples; NaN when either is constant."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    if a.size < 2 or np.ptp(a) == 0.0 or np.ptp(b) == 0.0:
+        return float("nan")
+    ra, rb = _ranks(a) - (a.size + 1) / 2, _ranks(b) - (b.size + 1) / 2
+    return float(ra @ rb / np.sqrt((ra @ ra) * (rb @ rb)))
 
 
 def _subsample(z: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
@@ -249,12 +317,62 @@ class WassersteinRegularizer:
             ``a · (E_μ λ1 − E_ν λ2ᶜ)`` at the final p (see the module docstring): a lower
             bound on WD_γ(μ, ν) in cost units, tight up to the optimisation's progress.
         """
+        x, y, rng = self._fit_inputs(x, y)
+        prob = self._prepare(x, y, rng)
+        self._solve(prob, x, rng)
+        return self.last_value
+
+    # -- the same update in two halves (the pipelined master, ``dual_pipeline``) ----------
+    def begin_update(self, x: ArrayLike, y: ArrayLike) -> tuple[FitJob, np.ndarray]:
+        """What :meth:`update` (x, y) would fit, and x's scores by the function it starts from.
+
+        Nothing here changes this regulariser. The job (:func:`run_fit`, pure) is the fit of
+        :meth:`update`; :meth:`finish_update` with its outcome leaves this regulariser as
+        :meth:`update` would, bit for bit. The scores (n,) are those of λ1 at the start of
+        the ascent — the last fit's coefficients p_{t−1} carried into this update's frame
+        (``warm_start``) — minus the last fit's score offset, in cost units:
+        ``a_t · p_startᵀφ(u_t(x)) − a_{t−1} · offset_{t−1}``.
+        """
+        x_full = validate_points(x, "x")
+        x, y, rng = self._fit_inputs(x, y)
+        job = FitJob(self.state_dict(), x, y, rng.bit_generator.state)
+        trial = WassersteinRegularizer.from_state(job.state)
+        prob = trial._prepare(x, y, rng)
+        u = trial.frame.feature_inputs(x_full)
+        cached = prob.phi_x if x_full is x else None
+        start = _lambda(cached, u, np.arange(x_full.shape[0]), trial.p_mu, trial._features)
+        return job, prob.cost_scale * start - self.cost_scale * self.offset
+
+    def finish_update(self, outcome: FitOutcome) -> float:
+        """Take the fit of :meth:`begin_update`'s job; returns its WD_γ estimate (cost units)."""
+        if int(outcome.state["num_updates"]) != self.num_updates + 1:
+            raise ValueError(
+                f"the fit is of update {outcome.state['num_updates']}, not {self.num_updates + 1}"
+            )
+        self.load_state_dict(outcome.state)
+        return self.last_value
+
+    @classmethod
+    def from_state(cls, state: dict) -> WassersteinRegularizer:
+        """A regulariser with the :meth:`state_dict` ``state``."""
+        reg = cls(int(state["input_dim"]), num_features=int(state["num_features"]),
+                  seed=int(state["seed"]))  # fmt: skip
+        reg.load_state_dict(state)
+        return reg
+
+    # -- the parts of an update ------------------------------------------------------------
+    def _fit_inputs(self, x: ArrayLike, y: ArrayLike):
+        """The checked points the update fits on (``fit_points``' subsample) and its stream."""
         x, y = validate_point_sets(x, y)
         if x.shape[1] != self.input_dim:
             raise ValueError(f"expected embeddings of dimension {self.input_dim}, got {x.shape[1]}")
         rng = np.random.default_rng([self.seed, self.num_updates])
         if self.fit_points:
             x, y = (_subsample(z, self.fit_points, rng) for z in (x, y))
+        return x, y, rng
+
+    def _prepare(self, x: np.ndarray, y: np.ndarray, rng: np.random.Generator) -> DualProblem:
+        """The update's frame and dual problem; p set to the warm start (Alg. 7)."""
         center, scale = pooled_standardization(x, y)
         frame = self.frame
         relative = self.warm_start == "relative"
@@ -278,6 +396,10 @@ class WassersteinRegularizer:
         elif self.num_updates > 0 and self._params.any():
             self._carry_over(frame, prob.cost_scale, np.concatenate([x, y]), rng)
         self.frame = frame
+        return prob
+
+    def _solve(self, prob: DualProblem, x: np.ndarray, rng: np.random.Generator) -> None:
+        """Algorithm 1's ascent from the warm start, and the state it leaves."""
         value, offset, lambda1, self.kept = solve(
             prob, self._params, self._adam, self.steps, self.batch_size, rng, self.lr
         )
@@ -287,7 +409,6 @@ class WassersteinRegularizer:
         self.last_value = float(prob.cost_scale * value)
         self._last_x = x.copy() if lambda1 is not None else None
         self._last_lambda1 = lambda1
-        return self.last_value
 
     def _carry_over(
         self, frame: Frame, cost_scale: float, points: np.ndarray, rng: np.random.Generator

@@ -116,6 +116,12 @@ class Config:
         "subsampled uniformly each iteration (so the fit stays on the full product of pairs "
         "up to 1000 × 1000), every perturbation still scored; 0 = all",
     )
+    dual_pipeline: bool = _key(
+        False,
+        "WD only: score iteration t's perturbations with the last fit's coefficients in "
+        "iteration t's frame (where Alg. 1 starts from) and fit λ_t while iteration t + 1's "
+        "rollouts run, off the master's critical path; false fits first, then scores",
+    )
     num_prev: int = _key(2, "reference set: embeddings of the previous k policies (B.2: 2)")
     expert: str = _key(
         "", "imitation (β < 0): `.npz` path or shipped name whose `embeddings` (m, k) are ν"

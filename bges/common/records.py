@@ -54,6 +54,13 @@ class IterationResult:
         "BGES: 1 when every perturbed policy got the same behaviour score, so the β term had "
         "no effect (for `wd`: the dual update kept p = 0, λ1 ≡ 0); else 0"
     )
+    score_spearman: float | None = _optional(
+        "BGES with `dual_pipeline`: Spearman correlation, at the last fit's points, of the "
+        "scores by the coefficients the fit started from (what scored those perturbations) "
+        "with the fit's own; it is of the previous iteration's fit, which ended during this "
+        "one (NaN when none did or either score is constant); as `wd_estimate`, which is then "
+        "the previous fit's"
+    )
     grad_norm: float | None = _optional("ES: norm of the ES gradient of the update")
     beta: float | None = _optional("β used in this update (BGES: moves with `beta_schedule`)")
     dropped_pairs: int | None = _optional(

@@ -49,6 +49,7 @@ from threadpoolctl import threadpool_limits
 
 from bges.behavior.embeddings import Standardizer
 from bges.behavior.regularizers import Regularizer, regularizer_for
+from bges.behavior.wasserstein import FitJob, FitOutcome, run_fit
 from bges.common.config import Config
 from bges.common.optim import make_optimizer
 from bges.common.records import IterationResult
@@ -127,6 +128,10 @@ class BGES:
             if self.expert is not None:
                 self.expert = self.fixed_space(self.expert)
         self.regularizer: Regularizer | None = None  # built once the embedding size is known
+        # dual_pipeline: iteration t scores with p_{t−1} and leaves λ_t's fit as a job
+        self.pipeline = bool(cfg.dual_pipeline) and cfg.regularizer == "wd"
+        self.pending_fit: FitJob | None = None
+        self._spearman = float("nan")  # of the fit finished at the start of this tell
 
     # --- ask -------------------------------------------------------------------------
     def ask(self) -> Ask:
@@ -174,10 +179,22 @@ class BGES:
         with threadpool_limits(limits=1, user_api="blas"):
             return self._tell(ask, res)
 
+    def finish_fit(self, outcome: FitOutcome) -> None:
+        """Take the outcome of :attr:`pending_fit` (``dual_pipeline``), run anywhere
+        (:func:`bges.behavior.wasserstein.run_fit`); :meth:`tell` runs it here if nobody did."""
+        if self.pending_fit is None:
+            raise ValueError("no fit is pending")
+        self.regularizer.finish_update(outcome)
+        self.pending_fit = None
+        self._spearman = outcome.spearman
+
     def _tell(self, ask: Ask, res: Results) -> IterationResult:
         cfg = self.cfg
         if ask.iteration != self.iteration:
             raise ValueError(f"results are for iteration {ask.iteration}, not {self.iteration}")
+        if self.pending_fit is not None:  # λ_{t−1}, if no fitter took the job
+            self.finish_fit(run_fit(self.pending_fit))
+        spearman, self._spearman = self._spearman, float("nan")
         pairs, _, embed_dim = res.embeddings.shape
         finite = np.isfinite(res.returns).all(axis=1) & np.isfinite(res.embeddings).all(axis=(1, 2))
         dropped = int(pairs - finite.sum())
@@ -194,8 +211,14 @@ class BGES:
                 space = behaviour_space(cfg, self.expert, self.obs_stat, embed_dim)
                 nu = space(nu)
             x = space(embeddings.reshape(-1, embed_dim))  # μ: the n policies' Φ(τ_k)
-            wd_estimate = float(self.regularizer.update(x, nu))  # step 4 (Alg. 1)
-            wd_scores = self.regularizer.scores(x).reshape(-1, 2)  # step 5 (Eq. 5)
+            if self.pipeline and self.regularizer.num_updates > 0:
+                # step 5 with p_{t−1} in this iteration's frame; step 4 left as a job
+                self.pending_fit, scores = self.regularizer.begin_update(x, nu)
+                wd_estimate = float(self.regularizer.last_value)  # λ_{t−1}'s
+            else:
+                wd_estimate = float(self.regularizer.update(x, nu))  # step 4 (Alg. 1)
+                scores = self.regularizer.scores(x)  # step 5 (Eq. 5)
+            wd_scores = scores.reshape(-1, 2)
 
         grad = np.zeros_like(self.theta)
         if returns.shape[0] > 0:  # step 6
@@ -224,6 +247,7 @@ class BGES:
             reward_max=float(returns.max()) if returns.size else float("nan"),
             wd_estimate=wd_estimate,
             wd_flat=int(wd_scores is not None and bool(np.ptp(wd_scores) == 0.0)),
+            score_spearman=spearman if self.pipeline else None,
             grad_norm=float(np.linalg.norm(grad)),
             beta=beta,
             dropped_pairs=dropped,
@@ -249,8 +273,13 @@ class BGES:
             "reference": [r.copy() for r in self.reference],
             "regularizer": None if self.regularizer is None else self.regularizer.state_dict(),
             "embed_dim": None,
+            # dual_pipeline: the fit of λ_t not yet taken (its job; the state is "regularizer")
+            "pending_fit": None,
             **self.schedule.state_dict(),  # beta, best_return, stagnation
         }
+        if self.pending_fit is not None:
+            job = self.pending_fit
+            state["pending_fit"] = {"x": job.x.copy(), "y": job.y.copy(), "rng": job.rng}
         if self.regularizer is not None:
             state["embed_dim"] = int(self.regularizer.input_dim)
         return state
@@ -271,3 +300,12 @@ class BGES:
         if state.get("regularizer") is not None:
             self._ensure_regularizer(int(state["embed_dim"]))
             self.regularizer.load_state_dict(state["regularizer"])
+        self.pending_fit = None
+        pending = state.get("pending_fit")
+        if pending is not None:
+            self.pending_fit = FitJob(
+                self.regularizer.state_dict(),
+                np.asarray(pending["x"], np.float64),
+                np.asarray(pending["y"], np.float64),
+                pending["rng"],
+            )
