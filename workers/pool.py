@@ -2,7 +2,8 @@
 
 :meth:`WorkerPool.rollout` is the whole distributed part of an iteration, the same for every
 algorithm: the ask splits itself into tasks (:mod:`bges.common.tasks`), the pool inlines the
-ask in every task or puts it in the object store once, keeps ``INFLIGHT`` tasks queued on
+ask in the object store once (each task carries its reference, each worker fetches it once
+per iteration), keeps ``INFLIGHT`` tasks queued on
 every worker so none waits for the slowest (no static split), asks for fewer, larger tasks
 when its own cost per task outweighs the imbalance small ones save
 (:func:`bges.common.tasks.tasks_per_worker`, measured each rollout), and when a worker process dies
@@ -13,13 +14,14 @@ what or in which order results arrived.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
-import pickle
 import time
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 import ray
 from ray.exceptions import ActorUnavailableError, RayActorError, WorkerCrashedError
 from ray.util.placement_group import get_current_placement_group
@@ -32,9 +34,6 @@ from workers.rollout_worker import RolloutWorker
 log = logging.getLogger("bges.pool")
 
 INFLIGHT = 2  # tasks queued per worker: hides the ~1 ms round trip behind compute
-# an ask up to this size (pickled) travels inside every task, as Ray inlines small
-# arguments (its max_direct_call_object_size); a larger one goes to the object store once
-INLINE_ASK_BYTES = 100 * 1024
 MAX_ATTEMPTS = 20  # a task failing this often means the cluster is broken, not a worker
 FAILURES = (RayActorError, ActorUnavailableError, WorkerCrashedError)
 
@@ -46,7 +45,7 @@ class PoolStats:
     wall_s: float = 0.0
     busy_s: list[float] = field(default_factory=list)  # per worker, measured on the worker
     failures: int = 0
-    bytes_returned: int = 0  # the tasks' outputs as pickled for transport
+    bytes_returned: int = 0  # the arrays of the tasks' outputs (what dominates their transport)
     episodes: int = 0  # episodes the tasks finished (training and eval)
     episodes_per_node: dict[str, int] = field(default_factory=dict)
     tasks: int = 0  # tasks the ask split into (re-dispatches not counted)
@@ -71,9 +70,18 @@ class PoolStats:
         )
 
 
-def _nbytes(obj: Any) -> int:
-    """Bytes of ``obj`` as pickled for transport (protocol 5, as Ray does)."""
-    return len(pickle.dumps(obj, protocol=5))
+def array_bytes(obj: Any) -> int:
+    """Bytes of the NumPy arrays in ``obj`` (a task's output: dataclasses, sequences and
+    dicts of arrays and scalars), counted without serialising it again."""
+    if isinstance(obj, np.ndarray):
+        return obj.nbytes
+    if dataclasses.is_dataclass(obj):
+        return sum(array_bytes(getattr(obj, f.name)) for f in dataclasses.fields(obj))
+    if isinstance(obj, dict):
+        return sum(array_bytes(v) for v in obj.values())
+    if isinstance(obj, list | tuple):
+        return sum(array_bytes(v) for v in obj)
+    return 0
 
 
 class WorkerPool:
@@ -103,10 +111,10 @@ class WorkerPool:
         returns the ask's assembled results."""
         start = time.perf_counter()
         stats = PoolStats(busy_s=[0.0] * len(self.workers))
-        # the policy and the seeds, once per iteration: fetching an object-store argument
-        # costs a task ≈ 5 ms on a local node, deserialising an inlined one ≈ 50 µs
-        small = _nbytes(ask) <= INLINE_ASK_BYTES
-        ask_ref = ask if small else ray.put(ask)
+        # the policy and the seeds go to the object store once per iteration; a task carries
+        # the reference in a list, which Ray passes unresolved, and a worker fetches the ask
+        # on its first task of the iteration only (RolloutWorker.run)
+        ask_ref = [ray.put(ask)]
         tasks = ask.tasks(len(self.workers), self.per_worker)
         cpu_start = time.process_time()
         queue: deque[Task] = deque(tasks)
@@ -161,7 +169,7 @@ class WorkerPool:
             return
         done[task.id] = result
         stats.busy_s[w] += result.work.busy_s
-        stats.bytes_returned += _nbytes(result.output)
+        stats.bytes_returned += array_bytes(result.output)
         n = result.work.episodes
         stats.episodes += n
         node = self.locations[w]["node_id"]
