@@ -12,7 +12,10 @@ def test_the_scale_benchmark_times_both_families_on_the_live_session(ray_session
     from workers.bench_scale import bench_scale
 
     out = bench_scale((2,), (8,), (2,), (256,), iterations=1, overrides=["dual_fit_points=4"])
-    assert out["cores"] == 2.0 and len(out["es"]) == len(out["pg"]) == 1
+    assert out["cores"] == 2.0 and len(out["es"]) == 2 and len(out["pg"]) == 1
+    assert [r["dual_pipeline"] for r in out["es"]] == [False, True]
+    assert out["es"][0]["fit_s"] == 0 < out["es"][1]["fit_s"]  # the fitter's time, pipelined
+    assert all(0 < r["serial_s"] < r["iteration_s"] for r in (*out["es"], *out["pg"]))
     assert out["overrides"] == ["dual_fit_points=4"]
     for row in (*out["es"], *out["pg"]):
         assert row["num_workers"] == 2
@@ -20,7 +23,9 @@ def test_the_scale_benchmark_times_both_families_on_the_live_session(ray_session
         assert 0 < row["update_frac"] < 1 and row["bytes_per_iteration"] > 0
         assert row["driver_rss_mb"] > 50 and row["master_rss_mb"] > 50
     # 8 perturbations and 1 eval episode of 2 · 1 ms each, on 2 workers
-    assert out["es"][0]["ideal_s"] == pytest.approx(9 * 2 * 1e-3 / 2)
+    assert out["es"][0]["ideal_s"] == out["es"][1]["ideal_s"] == pytest.approx(9 * 2 * 1e-3 / 2)
+    only = bench_scale((2,), (8,), (), (), iterations=1, overrides=["dual_pipeline=true"])
+    assert [r["dual_pipeline"] for r in only["es"]] == [True]
 
 
 @pytest.mark.unit

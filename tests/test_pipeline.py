@@ -173,3 +173,29 @@ def test_a_fitter_killed_mid_fit_leaves_theta_as_it_was(ray_session):
         np.testing.assert_array_equal(ray.get(master.theta.remote()), expected.theta)
     finally:
         ray.kill(master)
+
+
+@pytest.mark.service
+def test_a_pipelined_run_resumed_from_its_checkpoint_is_the_uninterrupted_run(
+    ray_session, tmp_path
+):
+    """bges-train's driver: the checkpoint after iteration 3 holds λ_3's fit as a job, and
+    the resumed run (a new master and fitter) writes the uninterrupted run's metrics."""
+    import pyarrow.parquet as pq
+
+    from workers.driver import train
+
+    cfg = build_config("point", [*POINT, "dual_pipeline=true", "checkpoint_every=1"])
+    full, part = tmp_path / "full", tmp_path / "part"
+    train(cfg, full, progress=False)
+    train(build_config("point", [*POINT, "dual_pipeline=true", "iterations=3"]), part,
+          progress=False)  # fmt: skip
+    iteration, state, _ = load_checkpoint(latest_checkpoint(part))
+    assert iteration == 3 and state["pending_fit"] is not None
+    train(cfg, part, state=state, start_iteration=iteration, progress=False)
+    a, b = (pq.read_table(r / "metrics.parquet").to_pydict() for r in (full, part))
+    for key in ("eval_return", "reward_mean", "wd_estimate", "score_spearman"):
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    _, sa, _ = load_checkpoint(latest_checkpoint(full))
+    _, sb, _ = load_checkpoint(latest_checkpoint(part))
+    np.testing.assert_array_equal(sa["theta"], sb["theta"])

@@ -11,7 +11,10 @@ Per setting it reports the iteration's wall time against two ideals: ``ideal_s``
 nominal rollout time ÷ W (episodes × episode_s ÷ W, or steps × step_s ÷ W), and
 ``busy_ideal_s``, the workers' measured busy time ÷ W (which counts what a sleep overshoots
 and the workers' own Python); ``efficiency`` = ideal_s / iteration_s. Beside them: the
-master's update (``update_s``, its share ``update_frac``), the dispatch
+master's update (``update_s``, its share ``update_frac``), the master's serial time after
+the barrier (``serial_s``: the iteration less its rollouts — waiting for a pipelined fit,
+tell, the next ask), the fitter's time per iteration (``fit_s``, ``dual_pipeline`` rows;
+every ES setting is run synchronous and pipelined unless ``--set dual_pipeline`` picks one), the dispatch
 (``dispatch_s`` = rollout wall − busy_ideal_s), the bytes the tasks returned, and the
 resident memory of the driver and of the master actor.
 """
@@ -142,12 +145,14 @@ def pg_config(workers: int, steps: int, worker_us: float, cores: float, override
 
 
 def _time_master(cfg: Config, iterations: int, nominal_s: float) -> dict:
-    """``iterations`` timed iterations of ``cfg`` (after one warm-up) on the live Ray."""
+    """``iterations`` timed iterations of ``cfg`` on the live Ray, after two warm-up ones
+    (the first fits synchronously even with ``dual_pipeline``; the second starts the pipe)."""
     # one iteration more than run: the last one of a PG run would add its eval episodes
-    cfg = dataclasses.replace(cfg, iterations=iterations + 2)
+    cfg = dataclasses.replace(cfg, iterations=iterations + 3)
     master = Master.remote(cfg)
     try:
-        ray.get(master.run_iteration.remote())
+        for _ in range(2):
+            ray.get(master.run_iteration.remote())
         outs = [ray.get(master.run_iteration.remote()) for _ in range(iterations)]
         master_mb = rss_mb(ray.get(master.pid.remote()))
     finally:
@@ -157,8 +162,10 @@ def _time_master(cfg: Config, iterations: int, nominal_s: float) -> dict:
     rollout = float(np.median([o.rollout_s for o in outs]))
     update = float(np.median([o.update_s for o in outs]))
     ideal = nominal_s / cfg.num_workers
+    es = cfg.algo in ("bges", "es")
     return {
         "num_workers": cfg.num_workers,
+        **({"dual_pipeline": cfg.dual_pipeline} if es else {}),
         "iteration_s": it_s,
         "ideal_s": ideal,
         "efficiency": ideal / it_s,
@@ -167,6 +174,8 @@ def _time_master(cfg: Config, iterations: int, nominal_s: float) -> dict:
         "update_s": update,
         "update_frac": update / it_s,
         "dispatch_s": rollout - busy,
+        "serial_s": float(np.median([o.iteration_s - o.rollout_s for o in outs])),
+        **({"fit_s": float(np.median([o.fit_s for o in outs]))} if es else {}),
         "tasks": int(np.median([o.tasks for o in outs])),
         "bytes_per_iteration": float(np.median([o.bytes_returned for o in outs])),
         "driver_rss_mb": rss_mb(),
@@ -194,6 +203,8 @@ def bench_scale(
         cores = float(ray.cluster_resources().get("CPU", 1.0))
     cores = float(cores or len(os.sched_getaffinity(0)))
     out: dict = {"cores": cores, "worker_ms": worker_ms, "worker_us": worker_us}
+    chosen = any(item.split("=", 1)[0].strip() == "dual_pipeline" for item in es_sets)
+    pipelines = [[]] if chosen else [["dual_pipeline=false"], ["dual_pipeline=true"]]
     out.update(overrides=list(overrides or []), es=[], pg=[])
     for w in sorted(set(es_workers) | set(pg_workers)):
         if not joined:
@@ -206,10 +217,11 @@ def bench_scale(
             )
         try:
             for p in es_perturbations if w in es_workers else ():
-                cfg = es_config(w, p, worker_ms, cores, es_sets)
-                episodes = p + cfg.eval_episodes  # p perturbations: p/2 antithetic pairs
-                row = _time_master(cfg, iterations, episodes * w * worker_ms * 1e-3)
-                out["es"].append({"num_perturbations": p, **row})
+                for pipe in pipelines:
+                    cfg = es_config(w, p, worker_ms, cores, [*pipe, *es_sets])
+                    episodes = p + cfg.eval_episodes  # p perturbations: p/2 antithetic pairs
+                    row = _time_master(cfg, iterations, episodes * w * worker_ms * 1e-3)
+                    out["es"].append({"num_perturbations": p, **row})
             for s in pg_steps if w in pg_workers else ():
                 cfg = pg_config(w, s, worker_us, cores, pg_sets)
                 row = _time_master(cfg, iterations, s * w * worker_us * 1e-6)

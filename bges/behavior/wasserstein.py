@@ -331,17 +331,27 @@ class WassersteinRegularizer:
         :meth:`update` would, bit for bit. The scores (n,) are those of λ1 at the start of
         the ascent — the last fit's coefficients p_{t−1} carried into this update's frame
         (``warm_start``) — minus the last fit's score offset, in cost units:
-        ``a_t · p_startᵀφ(u_t(x)) − a_{t−1} · offset_{t−1}``.
+        ``a_t · p_startᵀφ(u_t(x)) − a_{t−1} · offset_{t−1}``; for the relative warm start
+        ``a_t · p_start = a_{t−1} · p_{t−1}``, so they cost the frame and x's features only.
         """
         x_full = validate_points(x, "x")
         x, y, rng = self._fit_inputs(x, y)
         job = FitJob(self.state_dict(), x, y, rng.bit_generator.state)
-        trial = WassersteinRegularizer.from_state(job.state)
-        prob = trial._prepare(x, y, rng)
-        u = trial.frame.feature_inputs(x_full)
-        cached = prob.phi_x if x_full is x else None
-        start = _lambda(cached, u, np.arange(x_full.shape[0]), trial.p_mu, trial._features)
-        return job, prob.cost_scale * start - self.cost_scale * self.offset
+        rows = np.arange(x_full.shape[0])
+        if self.warm_start == "relative":
+            # p·a_{t−1}/a_t in frame t, times a_t: a_{t−1}·p_{t−1}ᵀφ(u_t(x)) — only the frame,
+            # the pooled standardisation of this update's points, is needed (no dual problem)
+            center, scale = pooled_standardization(x, y)
+            frame = Frame.fit(center, scale, x.shape[0] + y.shape[0], self.bandwidth)
+            u = frame.feature_inputs(x_full)
+            start = self.cost_scale * _lambda(None, u, rows, self.p_mu, self._features)
+        else:  # the start of a carried-over function: the update's own preparation
+            trial = WassersteinRegularizer.from_state(job.state)
+            prob = trial._prepare(x, y, rng)
+            cached = prob.phi_x if x_full is x else None
+            u = trial.frame.feature_inputs(x_full)
+            start = prob.cost_scale * _lambda(cached, u, rows, trial.p_mu, trial._features)
+        return job, start - self.cost_scale * self.offset
 
     def finish_update(self, outcome: FitOutcome) -> float:
         """Take the fit of :meth:`begin_update`'s job; returns its WD_γ estimate (cost units)."""
