@@ -63,3 +63,21 @@ def test_bad_scale_arguments_are_one_line_and_exit_2(argv, message, capsys):
     assert bench_main(argv) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and message in err
+
+
+@pytest.mark.unit
+def test_a_benchmark_that_dies_inside_ray_is_one_line_and_exit_1(monkeypatch, capsys):
+    """What a crash in Ray's core reaches Python as (an error from a Ray call): one line
+    naming the benchmark and the error, exit 1, no traceback."""
+    from ray.exceptions import RaySystemError
+
+    import workers.bench_scale
+    from bges.app.cli import bench_main
+
+    def crash(**_):
+        raise RaySystemError("the raylet died\nstack: logging.cc:…")
+
+    monkeypatch.setattr(workers.bench_scale, "bench_scale", crash)
+    assert bench_main(["scale", "--workers", "2", "--perturbations", "8"]) == 1
+    err = capsys.readouterr().err
+    assert err == "bges-bench: error: scale failed: RaySystemError: System error: the raylet died\n"

@@ -102,8 +102,14 @@ def _master_pids(driver: int) -> list[int]:
     return found
 
 
-def test_a_killed_master_is_restarted_from_its_checkpoint_and_the_run_is_unchanged(tmp_path):
-    args = ["--set", "iterations=12", "--set", "checkpoint_every=4"]
+@pytest.mark.parametrize("pipeline", [False, True], ids=["synchronous", "pipelined"])
+def test_a_killed_master_is_restarted_from_its_checkpoint_and_the_run_is_unchanged(
+    tmp_path, pipeline
+):
+    """Also with ``dual_pipeline``: the checkpoint holds a fit in progress as its job, and the
+    new master hands it to a new fitter."""
+    args = ["--set", "iterations=12", "--set", "checkpoint_every=4",
+            "--set", f"dual_pipeline={str(pipeline).lower()}"]  # fmt: skip
     reference = subprocess.run(
         [BGES_TRAIN, *TOY, *args, "--out", str(tmp_path / "reference")],
         env=toy_env(),

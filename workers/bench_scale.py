@@ -14,8 +14,8 @@ and the workers' own Python); ``efficiency`` = ideal_s / iteration_s. Beside the
 master's update (``update_s``, its share ``update_frac``), the master's serial time after
 the barrier (``serial_s``: the iteration less its rollouts — waiting for a pipelined fit,
 tell, the next ask), the fitter's time per iteration (``fit_s``, ``dual_pipeline`` rows;
-every ES setting is run synchronous and pipelined unless ``--set dual_pipeline`` picks one), the dispatch
-(``dispatch_s`` = rollout wall − busy_ideal_s), the bytes the tasks returned, and the
+every ES setting is run synchronous and pipelined unless ``--set dual_pipeline`` picks one),
+the dispatch (``dispatch_s`` = rollout wall − busy_ideal_s), the bytes the tasks returned, and the
 resident memory of the driver and of the master actor.
 """
 

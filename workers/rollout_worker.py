@@ -1,7 +1,8 @@
 """The rollout worker actor: a gymnasium env, and for ES a zero-copy view of the noise table.
 
 Per task it receives the iteration's ask — a reference into the object store, where the
-pool put it once, fetched on the worker's first task of the iteration — and one of the ask's tasks (:mod:`bges.common.tasks`), runs it with
+pool put it once, fetched on the worker's first task of the iteration — and one of the
+ask's tasks (:mod:`bges.common.tasks`), runs it with
 the env, policy and noise it holds, and returns a :class:`~bges.common.tasks.TaskResult`:
 the task's typed output — only arrays, never noise vectors — and what it cost (busy time,
 episodes). It does not know the algorithm family. No JAX here.

@@ -324,7 +324,7 @@ def bench_main(argv: list[str] | None = None) -> int:
                 raise UsageError(f"--out {out_path}: no folder {out_path.parent}")
         from workers.bench import SERVICE_SETTINGS
 
-        service_cfg = pg_cfg = None
+        service_cfg = pg_cfg = scale_args = None
         if args.what in ("service", "all"):
             service_cfg = build_config(None, [*SERVICE_SETTINGS, *args.set])
         if args.what in ("pg", "all"):
@@ -336,6 +336,23 @@ def bench_main(argv: list[str] | None = None) -> int:
             scale_args = scale_grid(**grid)
     except (UsageError, ConfigError) as err:
         return _fail("bges-bench", str(err))
+    try:
+        out = _run_benchmarks(args, service_cfg, pg_cfg, scale_args)
+    except Exception as err:  # Ray's core or a benchmark died: one line, not a traceback
+        first = (str(err).strip().splitlines() or [""])[0]
+        return _fail("bges-bench", f"{args.what} failed: {type(err).__name__}: {first}", 1)
+    text = json.dumps(out, indent=1)
+    if args.out:
+        tmp = out_path.with_name(out_path.name + ".tmp")
+        tmp.write_text(text + "\n")
+        tmp.replace(out_path)
+        print(out_path)
+    else:
+        print(text)
+    return 0
+
+
+def _run_benchmarks(args, service_cfg, pg_cfg, scale_args) -> dict:
     out = {}
     if args.what in ("core", "all"):
         from bges.app.bench_core import bench_core
@@ -355,15 +372,7 @@ def bench_main(argv: list[str] | None = None) -> int:
         from workers.bench_scale import bench_scale
 
         out["scale"] = bench_scale(iterations=args.iterations, overrides=args.set, **scale_args)
-    text = json.dumps(out, indent=1)
-    if args.out:
-        tmp = out_path.with_name(out_path.name + ".tmp")
-        tmp.write_text(text + "\n")
-        tmp.replace(out_path)
-        print(out_path)
-    else:
-        print(text)
-    return 0
+    return out
 
 
 def _bench_wd_trust_one_core() -> dict:
