@@ -193,6 +193,7 @@ ADDED_SINCE = {
     "policy_opt_carry": True,
     "dual_fit_points": 0,
     "dual_pipeline": False,
+    "dual_pipeline_refine": 0,
 }
 
 

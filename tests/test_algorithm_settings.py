@@ -29,7 +29,8 @@ REFERENCE = json.loads((TESTS / "reference_configs.json").read_text())
 SINCE_02 = frozenset(
     {"jax_cache", "wd_dual", "wd_debias", "wd_whiten", "beta_target", "beta_target_on",
      "bgpg_fresh", "dual_fit_points", "beta_measure", "wd_step", "policy_opt_carry",
-     "video_every", "dual_pipeline"}
+     "video_every", "dual_pipeline",
+     "dual_pipeline_refine"}
 )  # fmt: skip
 # defaults changed on purpose since (issue 30: the WD trust region's line search is on;
 # issue 36: its cap above the β rule's doubling threshold)

@@ -59,6 +59,30 @@ def test_an_update_in_two_halves_is_the_update_bit_for_bit(warm_start, fit_point
 
 
 @pytest.mark.unit
+def test_refined_scores_are_a_short_fit_and_the_job_is_the_same():
+    """The hybrid (``dual_pipeline_refine``): k ascent steps on this update's points before
+    scoring. The job is the unrefined one's (the whole fit is unchanged); with k = the fit's
+    own steps the scores are the fit's own (but for the constant offset) when it keeps its
+    end point."""
+    kw = dict(steps=25, seed=4, num_features=200)
+    reg, fresh = WassersteinRegularizer(5, **kw), WassersteinRegularizer(5, **kw)
+    rng = np.random.default_rng(2)
+    for t in range(3):
+        x, y = _clouds(t, rng)
+        job, stale = reg.begin_update(x, y)
+        job_k, refined = reg.begin_update(x, y, refine_steps=25)
+        assert job_k.state.keys() == job.state.keys() and job_k.rng == job.rng
+        fresh.update(x, y)
+        if t > 0:
+            assert fresh.kept == "ascent"
+            exact = fresh.scores(x)
+            np.testing.assert_allclose(refined - refined.mean(), exact - exact.mean(), rtol=1e-9,
+                                       atol=1e-9 * np.abs(exact).max())  # fmt: skip
+            assert not np.allclose(stale - stale.mean(), exact - exact.mean())
+        reg.finish_update(run_fit(job))
+
+
+@pytest.mark.unit
 def test_spearman_matches_scipy_with_ties_and_is_nan_for_a_constant():
     rng = np.random.default_rng(0)
     a, b = rng.normal(size=60), rng.normal(size=60)

@@ -46,6 +46,7 @@ from bges.behavior.dual import (
     LR,
     MAX_PAIRS,
     DualProblem,
+    ascend,
     check_gamma,
     dual_gradient,
     dual_objective,
@@ -323,7 +324,9 @@ class WassersteinRegularizer:
         return self.last_value
 
     # -- the same update in two halves (the pipelined master, ``dual_pipeline``) ----------
-    def begin_update(self, x: ArrayLike, y: ArrayLike) -> tuple[FitJob, np.ndarray]:
+    def begin_update(
+        self, x: ArrayLike, y: ArrayLike, refine_steps: int = 0
+    ) -> tuple[FitJob, np.ndarray]:
         """What :meth:`update` (x, y) would fit, and x's scores by the function it starts from.
 
         Nothing here changes this regulariser. The job (:func:`run_fit`, pure) is the fit of
@@ -333,12 +336,23 @@ class WassersteinRegularizer:
         (``warm_start``) — minus the last fit's score offset, in cost units:
         ``a_t · p_startᵀφ(u_t(x)) − a_{t−1} · offset_{t−1}``; for the relative warm start
         ``a_t · p_start = a_{t−1} · p_{t−1}``, so they cost the frame and x's features only.
+        With ``refine_steps`` = k > 0 the scores are those of k ascent steps from that start on
+        this update's points (their own cosine schedule, a copy of the update's stream and a
+        fresh Adam): a short fit on the critical path, the whole one still the job's.
         """
         x_full = validate_points(x, "x")
         x, y, rng = self._fit_inputs(x, y)
         job = FitJob(self.state_dict(), x, y, rng.bit_generator.state)
         rows = np.arange(x_full.shape[0])
-        if self.warm_start == "relative":
+        if refine_steps > 0:
+            trial = WassersteinRegularizer.from_state(job.state)
+            prob = trial._prepare(x, y, rng)
+            ascend(prob, trial._params, trial._adam, int(refine_steps), trial.lr,
+                   trial.batch_size, rng)  # fmt: skip
+            cached = prob.phi_x if x_full is x else None
+            u = trial.frame.feature_inputs(x_full)
+            start = prob.cost_scale * _lambda(cached, u, rows, trial.p_mu, trial._features)
+        elif self.warm_start == "relative":
             # p·a_{t−1}/a_t in frame t, times a_t: a_{t−1}·p_{t−1}ᵀφ(u_t(x)) — only the frame,
             # the pooled standardisation of this update's points, is needed (no dual problem)
             center, scale = pooled_standardization(x, y)

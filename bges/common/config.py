@@ -122,6 +122,12 @@ class Config:
         "iteration t's frame (where Alg. 1 starts from) and fit λ_t while iteration t + 1's "
         "rollouts run, off the master's critical path; false fits first, then scores",
     )
+    dual_pipeline_refine: int = _key(
+        0,
+        "with `dual_pipeline`: ascent steps of Alg. 1 the master runs from that start on "
+        "iteration t's points before it scores them (on the critical path; the whole fit "
+        "still runs beside the next rollouts); 0 scores with the start itself",
+    )
     num_prev: int = _key(2, "reference set: embeddings of the previous k policies (B.2: 2)")
     expert: str = _key(
         "", "imitation (β < 0): `.npz` path or shipped name whose `embeddings` (m, k) are ν"

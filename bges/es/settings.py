@@ -30,7 +30,8 @@ ES_KEYS = (
 BEHAVIOUR_KEYS = (
     "beta", "beta_schedule", "beta_decay_iters", "beta_patience", "beta_step", "embedding",
     "regularizer", "gamma", "relative_gamma", "cost", "num_features", "dual_steps",
-    "dual_warm_start", "dual_fit_points", "dual_pipeline", "num_prev", "expert", "embedding_norm",
+    "dual_warm_start", "dual_fit_points", "dual_pipeline",
+    "dual_pipeline_refine", "num_prev", "expert", "embedding_norm",
 )  # fmt: skip
 
 EMBEDDING_NORMS = ("none", "expert", "obs")
@@ -76,6 +77,10 @@ def check_es(cfg: Config) -> None:
     )
     _check(cfg.chunk_pairs >= 0, f"chunk_pairs must be >= 0, got {cfg.chunk_pairs}")
     _check(cfg.noise_size >= 1000, f"noise_size must be >= 1000, got {cfg.noise_size}")
+    _check(
+        cfg.dual_pipeline_refine >= 0,
+        f"dual_pipeline_refine must be >= 0, got {cfg.dual_pipeline_refine}",
+    )
     _check(
         not (cfg.dual_pipeline and cfg.regularizer == "wd" and cfg.dual_warm_start == "none"),
         "dual_pipeline scores with the fit's warm start, and dual_warm_start = 'none' has "

@@ -213,7 +213,9 @@ class BGES:
             x = space(embeddings.reshape(-1, embed_dim))  # μ: the n policies' Φ(τ_k)
             if self.pipeline and self.regularizer.num_updates > 0:
                 # step 5 with p_{t−1} in this iteration's frame; step 4 left as a job
-                self.pending_fit, scores = self.regularizer.begin_update(x, nu)
+                self.pending_fit, scores = self.regularizer.begin_update(
+                    x, nu, refine_steps=cfg.dual_pipeline_refine
+                )
                 wd_estimate = float(self.regularizer.last_value)  # λ_{t−1}'s
             else:
                 wd_estimate = float(self.regularizer.update(x, nu))  # step 4 (Alg. 1)
