@@ -16,6 +16,7 @@ def test_the_scale_benchmark_times_both_families_on_the_live_session(ray_session
     assert [r["dual_pipeline"] for r in out["es"]] == [False, True]
     assert out["es"][0]["fit_s"] == 0 < out["es"][1]["fit_s"]  # the fitter's time, pipelined
     assert all(0 < r["serial_s"] < r["iteration_s"] for r in (*out["es"], *out["pg"]))
+    assert all(r["master_cpu_per_task_ms"] > 0 for r in (*out["es"], *out["pg"]))
     assert out["overrides"] == ["dual_fit_points=4"]
     for row in (*out["es"], *out["pg"]):
         assert row["num_workers"] == 2

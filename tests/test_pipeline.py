@@ -83,6 +83,19 @@ def test_refined_scores_are_a_short_fit_and_the_job_is_the_same():
 
 
 @pytest.mark.unit
+def test_lambda_in_frame_is_lambda_values_of_the_feature_inputs_bit_for_bit():
+    from bges.behavior.dual import lambda_in_frame, lambda_values
+
+    reg = WassersteinRegularizer(7, num_features=300, steps=5)
+    rng = np.random.default_rng(5)
+    reg.update(rng.normal(size=(30, 7)), rng.normal(size=(20, 7)))
+    x = rng.normal(size=(20_000, 7)) * 3  # more rows than one chunk of 2²² / 300 elements
+    want = lambda_values(None, reg.frame.feature_inputs(x), np.arange(x.shape[0]), reg.p_mu,
+                         reg._features)  # fmt: skip
+    np.testing.assert_array_equal(lambda_in_frame(x, reg.frame, reg.p_mu, reg._features), want)
+
+
+@pytest.mark.unit
 def test_spearman_matches_scipy_with_ties_and_is_nan_for_a_constant():
     rng = np.random.default_rng(0)
     a, b = rng.normal(size=60), rng.normal(size=60)

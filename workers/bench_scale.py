@@ -15,7 +15,8 @@ master's update (``update_s``, its share ``update_frac``), the master's serial t
 the barrier (``serial_s``: the iteration less its rollouts — waiting for a pipelined fit,
 tell, the next ask), the fitter's time per iteration (``fit_s``, ``dual_pipeline`` rows;
 every ES setting is run synchronous and pipelined unless ``--set dual_pipeline`` picks one),
-the dispatch (``dispatch_s`` = rollout wall − busy_ideal_s), the bytes the tasks returned, and the
+the dispatch (``dispatch_s`` = rollout wall − busy_ideal_s) and the master's CPU per
+task over it (``master_cpu_per_task_ms``), the bytes the tasks returned, and the
 resident memory of the driver and of the master actor.
 """
 
@@ -177,6 +178,9 @@ def _time_master(cfg: Config, iterations: int, nominal_s: float) -> dict:
         "serial_s": float(np.median([o.iteration_s - o.rollout_s for o in outs])),
         **({"fit_s": float(np.median([o.fit_s for o in outs]))} if es else {}),
         "tasks": int(np.median([o.tasks for o in outs])),
+        "master_cpu_per_task_ms": float(
+            np.median([1e3 * o.dispatch_cpu_s / max(o.tasks, 1) for o in outs])
+        ),
         "bytes_per_iteration": float(np.median([o.bytes_returned for o in outs])),
         "driver_rss_mb": rss_mb(),
         "master_rss_mb": master_mb,

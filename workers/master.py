@@ -35,6 +35,7 @@ class IterationOutput:
     bytes_returned: int
     episodes: int  # episodes the workers finished (training and eval)
     tasks: int = 0  # tasks the iteration's asks split into
+    dispatch_cpu_s: float = 0.0  # the master's CPU seconds while its tasks ran
     busy_s: list[float] = field(default_factory=list)  # per worker
     episodes_per_node: dict[str, int] = field(default_factory=dict)
     # the policy whose eval return ``result`` reports: θ_t and the observation statistics
@@ -105,6 +106,7 @@ class Master:
             bytes_returned=stats.bytes_returned,
             episodes=stats.episodes,
             tasks=stats.tasks,
+            dispatch_cpu_s=stats.dispatch_cpu_s,
             busy_s=stats.busy_s,
             episodes_per_node=stats.episodes_per_node,
             policy={**ask.policy_snapshot(), "obs_stat": obs_stat},

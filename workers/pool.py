@@ -133,10 +133,13 @@ class WorkerPool:
         stats.tasks = len(tasks)
         while pending:
             # every result that is in, in one call: one ray.wait costs O(len(pending)), so
-            # one per result would make the dispatch grow like tasks × workers
-            ready, _ = ray.wait(list(pending), num_returns=1)
-            more, _ = ray.wait(list(pending), num_returns=len(pending), timeout=0)
-            for ref in dict.fromkeys([*ready, *more]):
+            # one per result would make the dispatch grow like tasks × workers; a second,
+            # blocking call only when nothing was in yet
+            refs = list(pending)
+            ready, _ = ray.wait(refs, num_returns=len(refs), timeout=0)
+            if not ready:
+                ready, _ = ray.wait(refs, num_returns=1)
+            for ref in ready:
                 self._take(ref, pending, attempts, queue, done, stats, submit)
         stats.dispatch_cpu_s = time.process_time() - cpu_start
         busy = sum(stats.busy_s) / len(self.workers)

@@ -474,6 +474,20 @@ def lambda_values(
     return out
 
 
+def lambda_in_frame(
+    x: np.ndarray, frame, p: np.ndarray, features: RandomFeatures
+) -> np.ndarray:
+    """λ = φ(u(x)) p, (n,) float64, for raw points x (n, d) in ``frame``: what
+    :func:`lambda_values` gives for ``frame.feature_inputs(x)`` and every row, bit for bit (the
+    same row chunks), without the (n, d) array of feature inputs."""
+    out = np.empty(x.shape[0])
+    chunk = max(1, _CHUNK_ELEMENTS // p.size)
+    for s in range(0, x.shape[0], chunk):
+        f = features(frame.feature_inputs(x[s : s + chunk]), dtype=_FEATURE_DTYPE)
+        out[s : s + chunk] = f.astype(np.float64) @ p
+    return out
+
+
 def _candidates(final: np.ndarray, start: np.ndarray) -> list[tuple[str, np.ndarray]]:
     """Distinct named parameter vectors to evaluate after an ascent: end point, start, zero."""
     out = [("ascent", final)]

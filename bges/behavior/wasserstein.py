@@ -51,6 +51,7 @@ from bges.behavior.dual import (
     dual_gradient,
     dual_objective,
     estimate_wd,
+    lambda_in_frame,
     log_partition_dual,
     sample_indices,
     solve,
@@ -343,29 +344,30 @@ class WassersteinRegularizer:
         x_full = validate_points(x, "x")
         x, y, rng = self._fit_inputs(x, y)
         job = FitJob(self.state_dict(), x, y, rng.bit_generator.state)
-        rows = np.arange(x_full.shape[0])
         if refine_steps > 0:
             trial = WassersteinRegularizer.from_state(job.state)
             prob = trial._prepare(x, y, rng)
             ascend(prob, trial._params, trial._adam, int(refine_steps), trial.lr,
                    trial.batch_size, rng)  # fmt: skip
-            cached = prob.phi_x if x_full is x else None
-            u = trial.frame.feature_inputs(x_full)
-            start = prob.cost_scale * _lambda(cached, u, rows, trial.p_mu, trial._features)
+            start = prob.cost_scale * trial._lambda1_at(x_full, x, prob)
         elif self.warm_start == "relative":
             # p·a_{t−1}/a_t in frame t, times a_t: a_{t−1}·p_{t−1}ᵀφ(u_t(x)) — only the frame,
             # the pooled standardisation of this update's points, is needed (no dual problem)
             center, scale = pooled_standardization(x, y)
             frame = Frame.fit(center, scale, x.shape[0] + y.shape[0], self.bandwidth)
-            u = frame.feature_inputs(x_full)
-            start = self.cost_scale * _lambda(None, u, rows, self.p_mu, self._features)
+            start = self.cost_scale * lambda_in_frame(x_full, frame, self.p_mu, self._features)
         else:  # the start of a carried-over function: the update's own preparation
             trial = WassersteinRegularizer.from_state(job.state)
             prob = trial._prepare(x, y, rng)
-            cached = prob.phi_x if x_full is x else None
-            u = trial.frame.feature_inputs(x_full)
-            start = prob.cost_scale * _lambda(cached, u, rows, trial.p_mu, trial._features)
+            start = prob.cost_scale * trial._lambda1_at(x_full, x, prob)
         return job, start - self.cost_scale * self.offset
+
+    def _lambda1_at(self, x_full: np.ndarray, x: np.ndarray, prob: DualProblem) -> np.ndarray:
+        """λ1/a at x_full (n,) in this regulariser's frame; the problem's features when x_full
+        is its own x."""
+        if x_full is x and prob.phi_x is not None:
+            return _lambda(prob.phi_x, prob.ux, np.arange(x.shape[0]), self.p_mu, self._features)
+        return lambda_in_frame(x_full, self.frame, self.p_mu, self._features)
 
     def finish_update(self, outcome: FitOutcome) -> float:
         """Take the fit of :meth:`begin_update`'s job; returns its WD_γ estimate (cost units)."""
