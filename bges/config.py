@@ -137,7 +137,10 @@ def _check_shared(cfg: Config, keys: frozenset[str]) -> None:
     if "gamma" in keys:
         _check(cfg.gamma > 0, f"gamma must be > 0, got {cfg.gamma}")
         _check(cfg.num_features >= 1, f"num_features must be >= 1, got {cfg.num_features}")
+    if "dual_steps" in keys:
         _check(cfg.dual_steps >= 0, f"dual_steps must be >= 0, got {cfg.dual_steps}")
+    if "policy_steps" in keys:
+        _check(cfg.policy_steps >= 0, f"policy_steps must be >= 0, got {cfg.policy_steps}")
     if "dual_fit_points" in keys:
         _check(cfg.dual_fit_points >= 0, f"dual_fit_points must be >= 0, got {cfg.dual_fit_points}")
     if "num_prev" in keys:
@@ -173,6 +176,10 @@ def reject_unread(algo: str, keys: Iterable[str]) -> None:
     """ConfigError naming the first of ``keys`` that ``algo`` does not accept."""
     accepts = settings_of(algo).accepts
     for key in keys:
+        if key in RENAMED.get(algo, {}):
+            raise ConfigError(
+                f"config key {key!r} of algo = {algo!r} is now {RENAMED[algo][key]!r}"
+            )
         if key not in accepts:
             raise ConfigError(
                 f"config key {key!r} is not read by algo = {algo!r} "
@@ -197,6 +204,24 @@ ADDED_SINCE = {
 }
 
 
+#: keys renamed since, per algorithm: what a run directory (or a TOML file) written before
+#: calls them, and their name now (issue 38: one name per idea)
+RENAMED = {"trpo": {"dual_steps": "policy_steps"}}
+
+
+def renamed(values: Mapping[str, Any]) -> dict[str, Any]:
+    """``values`` with the old names of its algorithm's renamed keys (:data:`RENAMED`) replaced
+    by the new ones; a value under both names is a ConfigError."""
+    names = RENAMED.get(_algo_of(values), {})
+    out = dict(values)
+    for old, new in names.items():
+        if old in out:
+            if new in out:
+                raise ConfigError(f"{old!r} is the old name of {new!r}: give one of them")
+            out[new] = out.pop(old)
+    return out
+
+
 def resolve(values: Mapping[str, Any], *, stored: bool = False) -> Config:
     """The validated config of the explicitly given ``values`` over their algorithm's
     defaults.
@@ -210,6 +235,8 @@ def resolve(values: Mapping[str, Any], *, stored: bool = False) -> Config:
     unknown = [k for k in values if k not in FIELDS]
     if unknown:
         raise ConfigError(f"unknown config key {unknown[0]!r}")
+    if stored:
+        values = renamed(values)
     algo = _algo_of(values)
     accepts = settings_of(algo).accepts
     if not stored:

@@ -136,11 +136,11 @@ def hopper_lengths(episodes: int = 400, sigma: float = 0.1, seed: int = 0) -> np
     for i in range(episodes):
         theta = sigma * rng.standard_normal((act_dim, obs_dim)) * (1 + 4 * (i % 4))
         obs, _ = env.reset(seed=seed + i)
-        for t in range(1, 1001):
+        steps, done = 0, False
+        while not done and steps < 1000:
             obs, _, term, trunc, _ = env.step(np.clip(theta @ obs, -1, 1))
-            if term or trunc:
-                break
-        lengths.append(t)
+            steps, done = steps + 1, term or trunc
+        lengths.append(steps)
     return np.array(lengths)
 
 

@@ -5,7 +5,7 @@
 #   w2n      w2_natural: closed-form W2² of the Gaussians, whitened, wd_step = 0.02;
 #   w2n-raw  the same in raw action units;
 #   wdn      wd_natural: the sampled actions' debiased S_γ, whitened, wd_step = 0.02.
-# First order — dual_steps Adam steps on L − β·D, β adapted on the penalised update's D
+# First order — policy_steps Adam steps on L − β·D, β adapted on the penalised update's D
 # before the line search (the line search a safety net above the rule's doubling threshold):
 #   klp      kl_penalty: D the KL, target 0.01, cap 0.02 (PPO's adaptive KL);
 #   w2p      w2_gaussian: D the whitened W2², target 0.02, cap 0.04;

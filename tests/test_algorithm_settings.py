@@ -14,6 +14,7 @@ from bges.common.config import FIELDS, Config
 from bges.config import (
     ADDED_SINCE,
     ALGORITHMS,
+    RENAMED,
     ConfigError,
     algorithm_defaults,
     build_config,
@@ -30,7 +31,7 @@ SINCE_02 = frozenset(
     {"jax_cache", "wd_dual", "wd_debias", "wd_whiten", "beta_target", "beta_target_on",
      "bgpg_fresh", "dual_fit_points", "beta_measure", "wd_step", "policy_opt_carry",
      "video_every", "dual_pipeline",
-     "dual_pipeline_refine"}
+     "dual_pipeline_refine", "policy_steps"}
 )  # fmt: skip
 # defaults changed on purpose since (issue 30: the WD trust region's line search is on;
 # issue 36: its cap above the β rule's doubling threshold)
@@ -61,10 +62,10 @@ _ONE_ITERATION = [
     ("bges", "swimmer", ["horizon=20", "num_perturbations=4", "noise_size=100000",
                          "num_features=20", "dual_steps=3"]),
     ("es", "swimmer", ["algo=es", "horizon=20", "num_perturbations=4", "noise_size=100000"]),
-    ("trpo", "hopper-trpo", ["trust_region=kl", "dual_steps=2", *_PG_BATCH]),
-    ("trpo", "hopper-trpo", ["trust_region=wd", "max_wd=1.0", "wd_states=16", "dual_steps=2",
+    ("trpo", "hopper-trpo", ["trust_region=kl", "policy_steps=2", *_PG_BATCH]),
+    ("trpo", "hopper-trpo", ["trust_region=wd", "max_wd=1.0", "wd_states=16", "policy_steps=2",
                              *_PG_BATCH]),
-    ("trpo", "hopper-trpo", ["trust_region=wd_particles", "wd_states=16", "dual_steps=2",
+    ("trpo", "hopper-trpo", ["trust_region=wd_particles", "wd_states=16", "policy_steps=2",
                              *_PG_BATCH]),
     ("ppo", "hopper-ppo", ["ppo_minibatches=2", "ppo_epochs=1", *_PG_BATCH]),
     ("bgpg", "hopper-bgpg", ["wd_states=16", "dual_steps=2", *_PG_BATCH]),
@@ -169,6 +170,8 @@ def test_every_shipped_config_resolves_as_before_for_every_key_it_reads(name):
     got, want = cfg.to_dict(), REFERENCE[name]
     keys = ALGORITHMS[cfg.algo].accepts - SINCE_02
     want = {**want, **CHANGED.get(cfg.algo, {})}
+    for before, now in RENAMED.get(cfg.algo, {}).items():  # the same value under its new name
+        want[now] = want[before]
     diff = {k: (got[k], want[k]) for k in keys if got[k] != want[k]}
     assert diff == {}
 
@@ -333,3 +336,37 @@ def test_a_run_directory_written_by_02_resumes_evaluates_plots_and_loads(
     assert train_main(["--resume", str(run), "--set", "iterations=3", "--no-progress"]) == 0
     assert _summary(capsys)["iteration"] == 3
     assert "trust_region" not in (run / "config.toml").read_text()  # now the keys it reads
+
+
+@pytest.mark.unit
+def test_trpo_calls_its_policy_steps_policy_steps_and_old_run_directories_still_resolve():
+    """`dual_steps` meant θ's Adam steps in TRPO and Alg. 1's steps in BGES: TRPO's is now
+    `policy_steps`. A stored TRPO config with the old name resolves to the new one; a TOML or
+    --set with the old name names the new one; both at once is an error; BGPG keeps its own."""
+    old = {"algo": "trpo", "env": "Hopper-v5", "trust_region": "wd", "dual_steps": 37}
+    assert stored_config(old).policy_steps == 37
+    with pytest.raises(ConfigError, match="'dual_steps' of algo = 'trpo' is now 'policy_steps'"):
+        build_config("hopper-trpo", ["dual_steps=37"])
+    with pytest.raises(ConfigError, match="old name of 'policy_steps'"):
+        stored_config({**old, "policy_steps": 5})
+    assert build_config("hopper-trpo", ["policy_steps=37"]).policy_steps == 37
+    assert build_config("hopper-bgpg", ["dual_steps=37"]).dual_steps == 37
+    assert "policy_steps" not in ALGORITHMS["bgpg"].accepts
+
+
+@pytest.mark.unit
+def test_every_committed_run_directory_config_still_resolves():
+    """The runs the results pages quote (results/*/runs/*/config.toml), written by every
+    version since 0.2: each resolves, TRPO's old `dual_steps` as its `policy_steps`."""
+    from bges.config import load_toml
+
+    paths = sorted((TESTS.parent / "results").glob("*/runs/*/config.toml"))
+    assert len(paths) > 200
+    renamed = 0
+    for path in paths:
+        values = load_toml(path)
+        cfg = stored_config(values)
+        if values.get("algo") == "trpo" and "dual_steps" in values:
+            assert cfg.policy_steps == values["dual_steps"], path
+            renamed += 1
+    assert renamed > 50

@@ -23,7 +23,7 @@ PG_CONFIGS = [n for n in shipped_configs() if n not in ES_CONFIGS]
 PG_TINY = {
     "repulsion": ["steps_per_iteration=120", "num_streams=2", "dual_steps=5"],
     "trpo": ["steps_per_iteration=256", "num_streams=4", "horizon=64", "wd_states=32",
-             "dual_steps=5"],
+             "policy_steps=5"],
     "bgpg": ["steps_per_iteration=256", "num_streams=4", "horizon=64", "wd_states=32",
              "dual_steps=5"],
     "ppo": ["steps_per_iteration=256", "num_streams=4", "horizon=64", "ppo_minibatches=4"],

@@ -75,6 +75,7 @@ def test_list_keys_of_one_algorithm_is_its_whole_config_as_toml(capsys, algo):
 def test_list_keys_of_trpo_gives_the_trpo_recipe(capsys):
     assert train_main(["--list-keys", "--algo", "trpo"]) == 0
     lines = capsys.readouterr().out.splitlines()
-    for line in ("dual_steps = 100 ", 'policy = "mlp" ', "hidden_sizes = [32, 32] "):
+    for line in ("policy_steps = 100 ", 'policy = "mlp" ', "hidden_sizes = [32, 32] "):
         assert any(x.startswith(line) for x in lines), line
     assert not any(x.startswith("sigma") for x in lines)
+    assert not any(x.startswith("dual_steps") for x in lines)  # BGES's and BGPG's, not TRPO's

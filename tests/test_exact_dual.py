@@ -125,7 +125,7 @@ def _learner(*sets: str) -> TRPO:
     cfg = build_config(
         "hopper-trpo",
         ["trust_region=wd", "wd_dual=log_partition", "steps_per_iteration=256", "num_streams=4",
-         "dual_steps=20", "wd_states=64", *sets],
+         "policy_steps=20", "wd_states=64", *sets],
     )  # fmt: skip
     return TRPO(cfg, 11, 3)
 

@@ -14,7 +14,7 @@ from bges.config import build_config
 
 TINY = [
     "steps_per_iteration=256", "num_streams=4", "eval_every=2", "checkpoint_every=2",
-    "vf_batch_size=64", "wd_states=32", "dual_steps=20",
+    "vf_batch_size=64", "wd_states=32", "policy_steps=20",
 ]  # fmt: skip
 
 

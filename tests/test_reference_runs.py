@@ -48,7 +48,7 @@ RUNS = {
         "hopper-trpo",
         [
             "iterations=2", "trust_region=wd", "steps_per_iteration=256", "num_streams=4",
-            "eval_every=1", "wd_states=32", "dual_steps=10", "num_workers=2", *EXP_DUAL,
+            "eval_every=1", "wd_states=32", "policy_steps=10", "num_workers=2", *EXP_DUAL,
             "beta_target=0", "max_wd=0",
         ],
     ),
@@ -56,7 +56,7 @@ RUNS = {
         "hopper-trpo",
         [
             "iterations=2", "trust_region=wd", "steps_per_iteration=256", "num_streams=4",
-            "eval_every=1", "wd_states=32", "dual_steps=10", "num_workers=2",
+            "eval_every=1", "wd_states=32", "policy_steps=10", "num_workers=2",
         ],
     ),
     "trpo-kl": (
@@ -70,7 +70,7 @@ RUNS = {
         "hopper-trpo",
         [
             "iterations=2", "trust_region=w2_gaussian", "steps_per_iteration=256",
-            "num_streams=4", "eval_every=1", "dual_steps=10", "num_workers=2",
+            "num_streams=4", "eval_every=1", "policy_steps=10", "num_workers=2",
         ],
     ),
     "bgpg-exact": (

@@ -255,7 +255,7 @@ def test_the_wd_line_search_keeps_the_step_inside_max_wd(trust_region):
     steps, excess, update = {}, {}, {}
     for bound in (0.05, 0.002):
         learner, env = _learner(
-            f"trust_region={trust_region}", "beta=0.1", "wd_states=64", "dual_steps=20",
+            f"trust_region={trust_region}", "beta=0.1", "wd_states=64", "policy_steps=20",
             "wd_action_samples=16", f"max_wd={bound}", "ao_steps=5", "beta_target=0",
         )  # fmt: skip
         floors = []
@@ -287,7 +287,7 @@ def test_more_test_function_steps_per_policy_step_tighten_the_estimate():
     wds = {}
     for tr, t in (("wd", 1), ("wd", 5), ("wd_particles", 1)):
         learner, env = _learner(f"trust_region={tr}", f"ao_steps={t}", "beta=1", "wd_states=64",
-                                "dual_steps=30", "wd_action_samples=16", *EXP_DUAL)  # fmt: skip
+                                "policy_steps=30", "wd_action_samples=16", *EXP_DUAL)  # fmt: skip
         ask = learner.ask()
         wds[(tr, t)] = learner.tell(ask, collect_ask(env, ask, 1000)).wd
     assert wds[("wd", 5)] > wds[("wd", 1)], wds

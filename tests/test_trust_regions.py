@@ -188,7 +188,7 @@ def test_a_fresh_adam_state_ignores_the_one_carried_across_iterations():
 
 #: a valid value other than the default for every key of REGION_KEYS
 _OTHER = {
-    "max_kl": 0.02, "cg_iters": 5, "cg_damping": 0.2, "wd_step": 0.05, "dual_steps": 7,
+    "max_kl": 0.02, "cg_iters": 5, "cg_damping": 0.2, "wd_step": 0.05, "policy_steps": 7,
     "policy_lr": 1e-3, "max_wd": 0.07, "policy_opt_carry": "false", "beta": 2.0,
     "beta_target": 0.05, "beta_target_on": "kl", "beta_measure": "line_searched",
     "wd_dual": "exp", "dual_lr": 0.02, "num_features": 50, "wd_kernel_width": 0.3,

@@ -85,7 +85,7 @@ def bench_wd_trust(
     }
     base = [
         "wd_action_samples=16",
-        f"dual_steps={policy_steps}",
+        f"policy_steps={policy_steps}",
         "gamma=0.1",
         "num_features=100",
         "beta=1",

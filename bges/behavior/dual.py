@@ -474,9 +474,7 @@ def lambda_values(
     return out
 
 
-def lambda_in_frame(
-    x: np.ndarray, frame, p: np.ndarray, features: RandomFeatures
-) -> np.ndarray:
+def lambda_in_frame(x: np.ndarray, frame, p: np.ndarray, features: RandomFeatures) -> np.ndarray:
     """λ = φ(u(x)) p, (n,) float64, for raw points x (n, d) in ``frame``: what
     :func:`lambda_values` gives for ``frame.feature_inputs(x)`` and every row, bit for bit (the
     same row chunks), without the (n, d) array of feature inputs."""

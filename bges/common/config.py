@@ -103,7 +103,14 @@ class Config:
     relative_gamma: bool = _key(False, "γ in units of the mean pairwise cost")
     cost: str = _key("sqeuclidean", "ground cost of the WD: `sqeuclidean`, `l1`, `l2`")
     num_features: int = _key(1000, "D random features of λ1, λ2 (B.2: 1000)")
-    dual_steps: int = _key(1000, "warm-started Alg. 1 steps per iteration (B.2: 100)")
+    dual_steps: int = _key(
+        1000,
+        "BGES, repulsion: warm-started Alg. 1 steps per iteration (B.2: 100); `bgpg`: its L "
+        "alternating steps of the dual and the policy",
+    )
+    policy_steps: int = _key(
+        100, "`trpo` penalties: Adam steps of θ on L − β·D per update (App. B.1's T)"
+    )
     dual_warm_start: str = _key(
         "relative",
         "how Alg. 1 starts each iteration: `relative` (the previous coefficients in a frame "

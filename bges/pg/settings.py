@@ -41,7 +41,7 @@ REGION_KEYS: dict[str, tuple[str, ...]] = {
     "cg_iters": CONSTRAINED_REGIONS,
     "cg_damping": CONSTRAINED_REGIONS,
     "wd_step": ("w2_natural", "wd_natural"),
-    **{k: PENALTY_REGIONS for k in ("dual_steps", "policy_lr", "max_wd", "policy_opt_carry")},
+    **{k: PENALTY_REGIONS for k in ("policy_steps", "policy_lr", "max_wd", "policy_opt_carry")},
     **{
         k: PENALTY_REGIONS[:-1] for k in ("beta", "beta_target", "beta_target_on", "beta_measure")
     },  # fmt: skip
@@ -248,7 +248,6 @@ _TRPO_BATCH = {
     "num_streams": 8,
     "gamma": 0.1,
     "num_features": 100,
-    "dual_steps": 100,
     "eval_every": 10,
     "checkpoint_every": 50,
 }
@@ -262,7 +261,8 @@ TRPO_SETTINGS = AlgorithmSettings(
         *PG_KEYS,
         *LEARNER_KEYS,
         *VALUE_FIT_KEYS,
-        *WD_KEYS,
+        *(k for k in WD_KEYS if k != "dual_steps"),
+        "policy_steps",
         "trust_region",
         "max_kl",
         "cg_iters",
@@ -364,6 +364,7 @@ BGPG_SETTINGS = AlgorithmSettings(
     # (normalised state, action) pairs
     defaults={
         **_TRPO_BATCH,
+        "dual_steps": 100,  # B.1's T alternating steps
         "beta": -1.0,
         "beta_schedule": "constant",
         "num_prev": 1,

@@ -25,7 +25,7 @@ update is one of two paths, each written once here:
   that does not improve the surrogate (then θ stays). ``kl`` is TRPO as in the reference
   implementation the appendix used;
 - a *penalty* region (``wd``, ``w2_gaussian``, ``kl_penalty``, ``wd_particles``, ``none``):
-  the appendix's dual form, maximise L(θ) − β·D(π_old, π_θ) by T = ``dual_steps`` Adam
+  the appendix's dual form, maximise L(θ) − β·D(π_old, π_θ) by T = ``policy_steps`` Adam
   steps of θ (``policy_lr``; the Adam state carried across iterations or fresh at every
   update, ``policy_opt_carry``), the region's estimator refined before each step. With
   ``max_wd`` > 0 the update is then halved until D(π_old, π_new) − D(π_old, π_old) ≤
@@ -127,7 +127,7 @@ class TRPO(PGLearner):
             )
 
         def penalised_update(params, opt_state, s, beta):
-            """``dual_steps`` Adam steps of θ on −(L − β·D), the region's estimator refined
+            """``policy_steps`` Adam steps of θ on −(L − β·D), the region's estimator refined
             before each. Returns θ, the optimiser state and the estimator's state."""
 
             def step(carry, _):
@@ -142,7 +142,7 @@ class TRPO(PGLearner):
                 return (optax.apply_updates(params, updates), opt_state, state), None
 
             init = (params, opt_state, region.start(params, s))
-            (params, opt_state, state), _ = jax.lax.scan(step, init, None, length=cfg.dual_steps)
+            (params, opt_state, state), _ = jax.lax.scan(step, init, None, length=cfg.policy_steps)
             return params, opt_state, state
 
         self._flat_surrogate = self._jit("flat_surrogate", flat_surrogate)

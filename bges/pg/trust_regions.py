@@ -15,7 +15,7 @@ an improved L (:meth:`bges.pg.trpo.TRPO._natural_step`):
   (:class:`SampledWD`), its HVP forward-over-reverse through the unrolled, warm-started
   Sinkhorn iterations (``wd_step``).
 
-A *penalty* region (:class:`Penalty`) gives a penalty D that ``dual_steps`` Adam steps of θ on
+A *penalty* region (:class:`Penalty`) gives a penalty D that ``policy_steps`` Adam steps of θ on
 −(L − β·D) differentiate, the state of its estimator within one update (warm-started
 potentials, test functions) and the estimate of D that is reported, line-searched
 (``max_wd``) and read by β's rule (:class:`~bges.common.schedules.TargetBeta`, PPO's adaptive
