@@ -20,7 +20,7 @@ import argparse
 import numpy as np
 
 from bges.behavior.embeddings import get_embedding
-from bges.behavior.wasserstein import spearman
+from bges.behavior.wasserstein import score_blocks, spearman
 from bges.config import build_config
 from bges.es.noise import NoiseTable
 from bges.es.rollout import build_policy, initial_theta, rollout_ask, run_env
@@ -52,7 +52,7 @@ def staleness(config: str, seed: int, refines: list[int], sets: list[str]) -> di
             pending.clear()
             if reg.num_updates > 0:
                 for k in found:
-                    pending[k] = reg.begin_update(x, y, refine_steps=k)[1]
+                    pending[k] = score_blocks(reg.begin_update(x, y, refine_steps=k)[1], x)
             return update(x, y)
 
         def probed_scores(x):

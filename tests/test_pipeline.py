@@ -12,7 +12,13 @@ import pytest
 from scipy.stats import spearmanr
 
 from bges.behavior.embeddings import get_embedding
-from bges.behavior.wasserstein import WassersteinRegularizer, run_fit, spearman
+from bges.behavior.wasserstein import (
+    SCORE_BLOCK,
+    WassersteinRegularizer,
+    run_fit,
+    score_blocks,
+    spearman,
+)
 from bges.common.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
 from bges.config import ConfigError, build_config
 from bges.envs.make import run_env
@@ -42,7 +48,8 @@ def test_an_update_in_two_halves_is_the_update_bit_for_bit(warm_start, fit_point
         x, y = _clouds(t, rng)
         before = halves.state_dict()
         value = whole.update(x, y)
-        job, stale = halves.begin_update(x, y)
+        job, scorer = halves.begin_update(x, y)
+        stale = score_blocks(scorer, x)
         assert halves.state_dict().keys() == before.keys()
         assert all(np.array_equal(before[k], v) for k, v in halves.state_dict().items())
         outcome = run_fit(job)
@@ -69,8 +76,9 @@ def test_refined_scores_are_a_short_fit_and_the_job_is_the_same():
     rng = np.random.default_rng(2)
     for t in range(3):
         x, y = _clouds(t, rng)
-        job, stale = reg.begin_update(x, y)
-        job_k, refined = reg.begin_update(x, y, refine_steps=25)
+        job, scorer = reg.begin_update(x, y)
+        job_k, refiner = reg.begin_update(x, y, refine_steps=25)
+        stale, refined = score_blocks(scorer, x), score_blocks(refiner, x)
         assert job_k.state.keys() == job.state.keys() and job_k.rng == job.rng
         fresh.update(x, y)
         if t > 0:
@@ -93,6 +101,27 @@ def test_lambda_in_frame_is_lambda_values_of_the_feature_inputs_bit_for_bit():
     want = lambda_values(None, reg.frame.feature_inputs(x), np.arange(x.shape[0]), reg.p_mu,
                          reg._features)  # fmt: skip
     np.testing.assert_array_equal(lambda_in_frame(x, reg.frame, reg.p_mu, reg._features), want)
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("workers", [1, 3, 64])
+def test_a_score_ask_gives_the_blocks_scores_at_any_worker_count(workers):
+    """The workers' scoring (bges.es.scoring): tasks of whole blocks, assembled in row
+    order, equal to scoring the blocks in one process, bit for bit."""
+    from bges.common.tasks import WorkerKit, run_task
+    from bges.es.scoring import ScoreAsk
+
+    reg = WassersteinRegularizer(5, num_features=200, steps=10)
+    rng = np.random.default_rng(3)
+    reg.update(*_clouds(0, rng))
+    x = rng.normal(size=(5 * SCORE_BLOCK + 17, 5))
+    _, scorer = reg.begin_update(x, _clouds(1, rng)[1])
+    ask = ScoreAsk(scorer, x)
+    tasks = ask.tasks(workers)
+    assert all(t.id % SCORE_BLOCK == 0 for t in tasks) and tasks[-1].stop == x.shape[0]
+    kit = WorkerKit(env=None, horizon=0)
+    got = ask.assemble({t.id: run_task(ask, t, kit) for t in reversed(tasks)})
+    np.testing.assert_array_equal(got, score_blocks(scorer, x))
 
 
 @pytest.mark.unit
@@ -236,3 +265,23 @@ def test_a_pipelined_run_resumed_from_its_checkpoint_is_the_uninterrupted_run(
     _, sa, _ = load_checkpoint(latest_checkpoint(full))
     _, sb, _ = load_checkpoint(latest_checkpoint(part))
     np.testing.assert_array_equal(sa["theta"], sb["theta"])
+
+
+@pytest.mark.service
+def test_the_workers_score_a_large_pipelined_iteration_as_the_loop_does(ray_session):
+    """300 pairs (600 embeddings, three blocks): the master hands the pipelined scoring to
+    its two workers, and θ is the in-process loop's, bit for bit."""
+    import ray
+
+    from workers.master import Master
+
+    sets = ["dual_pipeline=true", "num_perturbations=600"]
+    expected, _, _ = _loop(sets, 4)
+    master = Master.remote(build_config("point", [*POINT, *sets, "num_workers=2"]))
+    try:
+        for _ in range(4):
+            ray.get(master.run_iteration.remote(), timeout=120)
+        assert ray.get(master.scorings_on_workers.remote()) == 3  # every iteration but the 1st
+        np.testing.assert_array_equal(ray.get(master.theta.remote()), expected.theta)
+    finally:
+        ray.kill(master)

@@ -16,9 +16,11 @@ import numpy as np
 import ray
 
 from bges.algorithms import make_algorithm
+from bges.behavior.wasserstein import SCORE_BLOCK, ScoreJob, score_blocks
 from bges.common.config import Config
 from bges.common.records import IterationResult
 from bges.common.tasks import iterate
+from bges.es.scoring import ScoreAsk
 from workers.fitter import FitHandle
 from workers.pool import WorkerPool
 
@@ -65,7 +67,18 @@ class Master:
         self.pool = WorkerPool(cfg, self.noise_ref)
         # dual_pipeline: λ_t is fitted on a fitter actor while iteration t + 1's rollouts run
         self.fits = FitHandle() if getattr(self.algorithm, "pipeline", False) else None
+        self.remote_scorings = 0  # pipelined iterations whose scores the workers computed
+        if self.fits is not None:  # the pipelined scores: on the workers, block by block
+            self.algorithm.score = self._score
         self._submit_fit()  # a resumed state may hold a fit in progress
+
+    def _score(self, job: ScoreJob, x: np.ndarray) -> np.ndarray:
+        """Scores of x (n, d) by ``job``: on the workers from two blocks on, else here (the
+        same blocks either way, so the same scores)."""
+        if x.shape[0] < 2 * SCORE_BLOCK:
+            return score_blocks(job, x)
+        self.remote_scorings += 1
+        return self.pool.rollout(ScoreAsk(job, x), measure=False)[0]
 
     def _submit_fit(self) -> None:
         job = getattr(self.algorithm, "pending_fit", None)
@@ -133,6 +146,9 @@ class Master:
     def fitter_pid(self) -> int | None:
         """The fitter actor's process (``dual_pipeline``), else None."""
         return None if self.fits is None else ray.get(self.fits.actor.pid.remote())
+
+    def scorings_on_workers(self) -> int:
+        return self.remote_scorings
 
     def fit_failures(self) -> int:
         return 0 if self.fits is None else self.fits.failures

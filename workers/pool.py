@@ -105,10 +105,11 @@ class WorkerPool:
         # time and this process's CPU time per task); None until one is measured
         self.per_worker: int | None = None
 
-    def rollout(self, ask: Ask) -> tuple[Any, PoolStats]:
+    def rollout(self, ask: Ask, measure: bool = True) -> tuple[Any, PoolStats]:
         """Run every task of an iteration's ask (ES: θ_t ± σε_k for every pair and θ_t itself;
-        policy gradients: every stream's chunk and the eval episodes); blocks until done and
-        returns the ask's assembled results."""
+        policy gradients: every stream's chunk and the eval episodes; a pipelined master's
+        scoring); blocks until done and returns the ask's assembled results. ``measure``:
+        size the next ask's tasks from this one's costs (not from a scoring's)."""
         start = time.perf_counter()
         stats = PoolStats(busy_s=[0.0] * len(self.workers))
         # the policy and the seeds go to the object store once per iteration; a task carries
@@ -143,9 +144,10 @@ class WorkerPool:
                 self._take(ref, pending, attempts, queue, done, stats, submit)
         stats.dispatch_cpu_s = time.process_time() - cpu_start
         busy = sum(stats.busy_s) / len(self.workers)
-        self.per_worker = tasks_per_worker(
-            busy, len(self.workers), stats.dispatch_cpu_s, len(tasks)
-        )
+        if measure:
+            self.per_worker = tasks_per_worker(
+                busy, len(self.workers), stats.dispatch_cpu_s, len(tasks)
+            )
         if stats.failures:
             self.failures_total += stats.failures
             self.locations = ray.get([w.where.remote() for w in self.workers])

@@ -33,6 +33,7 @@ carries no signal that iteration, though the estimate (the p = 0 lower bound) is
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Any
 
@@ -80,6 +81,8 @@ __all__ = [
     "FitJob",
     "FitOutcome",
     "Frame",
+    "SCORE_BLOCK",
+    "ScoreJob",
     "WassersteinRegularizer",
     "cost_matrix",
     "dual_gradient",
@@ -88,6 +91,7 @@ __all__ = [
     "log_partition_dual",
     "pooled_standardization",
     "run_fit",
+    "score_blocks",
     "spearman",
     "squared_distances",
     "validate_point_sets",
@@ -136,6 +140,48 @@ class FitOutcome:
 
     state: dict
     spearman: float
+
+
+SCORE_BLOCK = 256  # rows scored together: the same blocks in every process
+
+
+@functools.lru_cache(maxsize=4)
+def _cached_features(input_dim: int, num_features: int, seed: int):
+    """The unit feature map, built once per process (its (d, D) draw is the cost)."""
+    return unit_features(input_dim, num_features, seed)
+
+
+@dataclass(frozen=True)
+class ScoreJob:
+    """λ1 of a pipelined update as data (:meth:`WassersteinRegularizer.begin_update`), to
+    score embeddings with in any process: ``score(x) = a · pᵀφ(u(x)) − const`` with
+    ``u(x) = (x − center) / input_scale``, the unit feature map of (``input_dim``,
+    ``num_features``, ``seed``), p (D,) and the cost scale ``a``."""
+
+    center: np.ndarray
+    scale: float
+    input_scale: float
+    p: np.ndarray
+    a: float
+    const: float
+    input_dim: int
+    num_features: int
+    seed: int
+
+    def block(self, x: np.ndarray) -> np.ndarray:
+        """Scores (n,) of at most :data:`SCORE_BLOCK` embeddings x (n, d); BLAS on one
+        thread, so a block's scores do not depend on the process that computes them."""
+        frame = Frame(self.center, self.scale, self.input_scale)
+        features = _cached_features(self.input_dim, self.num_features, self.seed)
+        with threadpool_limits(limits=1, user_api="blas"):
+            return self.a * lambda_in_frame(x, frame, self.p, features) - self.const
+
+
+def score_blocks(job: ScoreJob, x: np.ndarray) -> np.ndarray:
+    """Scores (n,) of x (n, d), block after block (:meth:`ScoreJob.block`): what the service
+    computes when its workers score the blocks (:class:`bges.es.rollout.ScoreAsk`)."""
+    parts = [job.block(x[s : s + SCORE_BLOCK]) for s in range(0, x.shape[0], SCORE_BLOCK)]
+    return np.concatenate(parts) if parts else np.zeros(0)
 
 
 def run_fit(job: FitJob) -> FitOutcome:
@@ -327,47 +373,39 @@ class WassersteinRegularizer:
     # -- the same update in two halves (the pipelined master, ``dual_pipeline``) ----------
     def begin_update(
         self, x: ArrayLike, y: ArrayLike, refine_steps: int = 0
-    ) -> tuple[FitJob, np.ndarray]:
-        """What :meth:`update` (x, y) would fit, and x's scores by the function it starts from.
+    ) -> tuple[FitJob, ScoreJob]:
+        """What :meth:`update` (x, y) would fit, and the function that scores x meanwhile.
 
         Nothing here changes this regulariser. The job (:func:`run_fit`, pure) is the fit of
         :meth:`update`; :meth:`finish_update` with its outcome leaves this regulariser as
-        :meth:`update` would, bit for bit. The scores (n,) are those of λ1 at the start of
-        the ascent — the last fit's coefficients p_{t−1} carried into this update's frame
-        (``warm_start``) — minus the last fit's score offset, in cost units:
-        ``a_t · p_startᵀφ(u_t(x)) − a_{t−1} · offset_{t−1}``; for the relative warm start
-        ``a_t · p_start = a_{t−1} · p_{t−1}``, so they cost the frame and x's features only.
-        With ``refine_steps`` = k > 0 the scores are those of k ascent steps from that start on
-        this update's points (their own cosine schedule, a copy of the update's stream and a
-        fresh Adam): a short fit on the critical path, the whole one still the job's.
+        :meth:`update` would, bit for bit. The score job (:func:`score_blocks` gives x's
+        scores) is λ1 at the start of the ascent — the last fit's coefficients p_{t−1}
+        carried into this update's frame (``warm_start``) — less the last fit's score
+        offset, in cost units: ``a_t · p_startᵀφ(u_t(x)) − a_{t−1} · offset_{t−1}``; for the
+        relative warm start ``a_t · p_start = a_{t−1} · p_{t−1}``, so it needs the frame only.
+        With ``refine_steps`` = k > 0 it is the λ1 of k ascent steps from that start on this
+        update's points (their own cosine schedule, a copy of the update's stream and a fresh
+        Adam): a short fit on the critical path, the whole one still the job's.
         """
-        x_full = validate_points(x, "x")
         x, y, rng = self._fit_inputs(x, y)
         job = FitJob(self.state_dict(), x, y, rng.bit_generator.state)
-        if refine_steps > 0:
+        const = self.cost_scale * self.offset
+        if refine_steps > 0 or self.warm_start != "relative":
             trial = WassersteinRegularizer.from_state(job.state)
             prob = trial._prepare(x, y, rng)
-            ascend(prob, trial._params, trial._adam, int(refine_steps), trial.lr,
-                   trial.batch_size, rng)  # fmt: skip
-            start = prob.cost_scale * trial._lambda1_at(x_full, x, prob)
-        elif self.warm_start == "relative":
+            if refine_steps > 0:
+                ascend(prob, trial._params, trial._adam, int(refine_steps), trial.lr,
+                       trial.batch_size, rng)  # fmt: skip
+            frame, p, a = trial.frame, trial.p_mu.copy(), prob.cost_scale
+        else:
             # p·a_{t−1}/a_t in frame t, times a_t: a_{t−1}·p_{t−1}ᵀφ(u_t(x)) — only the frame,
             # the pooled standardisation of this update's points, is needed (no dual problem)
             center, scale = pooled_standardization(x, y)
             frame = Frame.fit(center, scale, x.shape[0] + y.shape[0], self.bandwidth)
-            start = self.cost_scale * lambda_in_frame(x_full, frame, self.p_mu, self._features)
-        else:  # the start of a carried-over function: the update's own preparation
-            trial = WassersteinRegularizer.from_state(job.state)
-            prob = trial._prepare(x, y, rng)
-            start = prob.cost_scale * trial._lambda1_at(x_full, x, prob)
-        return job, start - self.cost_scale * self.offset
-
-    def _lambda1_at(self, x_full: np.ndarray, x: np.ndarray, prob: DualProblem) -> np.ndarray:
-        """λ1/a at x_full (n,) in this regulariser's frame; the problem's features when x_full
-        is its own x."""
-        if x_full is x and prob.phi_x is not None:
-            return _lambda(prob.phi_x, prob.ux, np.arange(x.shape[0]), self.p_mu, self._features)
-        return lambda_in_frame(x_full, self.frame, self.p_mu, self._features)
+            p, a = self.p_mu.copy(), self.cost_scale
+        scorer = ScoreJob(frame.center, frame.scale, frame.input_scale, p, a, const,
+                          self.input_dim, self.num_features, self.seed)  # fmt: skip
+        return job, scorer
 
     def finish_update(self, outcome: FitOutcome) -> float:
         """Take the fit of :meth:`begin_update`'s job; returns its WD_γ estimate (cost units)."""

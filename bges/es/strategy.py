@@ -49,7 +49,7 @@ from threadpoolctl import threadpool_limits
 
 from bges.behavior.embeddings import Standardizer
 from bges.behavior.regularizers import Regularizer, regularizer_for
-from bges.behavior.wasserstein import FitJob, FitOutcome, run_fit
+from bges.behavior.wasserstein import FitJob, FitOutcome, ScoreJob, run_fit, score_blocks
 from bges.common.config import Config
 from bges.common.optim import make_optimizer
 from bges.common.records import IterationResult
@@ -131,6 +131,9 @@ class BGES:
         # dual_pipeline: iteration t scores with p_{t−1} and leaves λ_t's fit as a job
         self.pipeline = bool(cfg.dual_pipeline) and cfg.regularizer == "wd"
         self.pending_fit: FitJob | None = None
+        # who scores a pipelined iteration's embeddings (x (n, d) → (n,)): here, block by
+        # block; the service's master hands the blocks to its workers, with the same result
+        self.score: Callable[[ScoreJob, np.ndarray], np.ndarray] = score_blocks
         self._spearman = float("nan")  # of the fit finished at the start of this tell
 
     # --- ask -------------------------------------------------------------------------
@@ -213,9 +216,10 @@ class BGES:
             x = space(embeddings.reshape(-1, embed_dim))  # μ: the n policies' Φ(τ_k)
             if self.pipeline and self.regularizer.num_updates > 0:
                 # step 5 with p_{t−1} in this iteration's frame; step 4 left as a job
-                self.pending_fit, scores = self.regularizer.begin_update(
+                self.pending_fit, scorer = self.regularizer.begin_update(
                     x, nu, refine_steps=cfg.dual_pipeline_refine
                 )
+                scores = self.score(scorer, x)
                 wd_estimate = float(self.regularizer.last_value)  # λ_{t−1}'s
             else:
                 wd_estimate = float(self.regularizer.update(x, nu))  # step 4 (Alg. 1)
