@@ -285,3 +285,18 @@ def test_the_workers_score_a_large_pipelined_iteration_as_the_loop_does(ray_sess
         np.testing.assert_array_equal(ray.get(master.theta.remote()), expected.theta)
     finally:
         ray.kill(master)
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("fit_points", [0, 50, 500])
+def test_a_reference_set_in_parts_fits_as_its_concatenation(fit_points):
+    """BGES hands the WD its reference set as one array per previous iteration (never
+    concatenated whole): the same draw of the subsample and the same update, bit for bit."""
+    rng = np.random.default_rng(0)
+    parts = [rng.normal(size=(70, 6)).astype(np.float32) for _ in range(3)]
+    x = rng.normal(size=(80, 6)).astype(np.float32)
+    kw = dict(steps=20, fit_points=fit_points, num_features=100)
+    a, b = WassersteinRegularizer(6, **kw), WassersteinRegularizer(6, **kw)
+    for _ in range(2):
+        assert a.update(x, parts) == b.update(x, np.concatenate(parts))
+        np.testing.assert_array_equal(a.scores(x), b.scores(x))

@@ -35,12 +35,15 @@ FRAME_STRETCH = 1.5  # ... and its RMS radius changes by less than this factor
 _CHUNK_ELEMENTS = 1 << 22  # bound on temporaries of chunked computations (elements)
 
 
-def validate_points(a: ArrayLike, name: str) -> np.ndarray:
+def validate_points(a: ArrayLike, name: str, convert: bool = True) -> np.ndarray:
     """(num_points, dim) float64 copy of ``a``; ValueError naming ``name`` if it is not one.
 
-    Rejects arrays that are not 2-D, empty ones and NaN/inf entries.
+    Rejects arrays that are not 2-D, empty ones and NaN/inf entries. ``convert = False``
+    keeps a float32 or float64 array as it is (checked, not copied).
     """
-    arr = np.asarray(a, dtype=np.float64)
+    arr = np.asarray(a)
+    if convert or arr.dtype not in (np.float32, np.float64):
+        arr = np.asarray(arr, dtype=np.float64)
     if arr.ndim != 2:
         raise ValueError(f"{name} must be a 2-D array (num_points, dim), got shape {arr.shape}")
     if arr.shape[0] < 1 or arr.shape[1] < 1:
@@ -50,10 +53,13 @@ def validate_points(a: ArrayLike, name: str) -> np.ndarray:
     return arr
 
 
-def validate_point_sets(x: ArrayLike, y: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
-    """Validate two point sets (n, d) and (m, d) of the same dimension; float64 arrays."""
-    x = validate_points(x, "x")
-    y = validate_points(y, "y")
+def validate_point_sets(
+    x: ArrayLike, y: ArrayLike, convert: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
+    """Validate two point sets (n, d) and (m, d) of the same dimension; float64 arrays
+    (``convert = False``: float32 ones kept, see :func:`validate_points`)."""
+    x = validate_points(x, "x", convert)
+    y = validate_points(y, "y", convert)
     if x.shape[1] != y.shape[1]:
         raise ValueError(f"x and y must have the same dimension, got x {x.shape} and y {y.shape}")
     return x, y

@@ -169,18 +169,18 @@ class ScoreJob:
     seed: int
 
     def block(self, x: np.ndarray) -> np.ndarray:
-        """Scores (n,) of at most :data:`SCORE_BLOCK` embeddings x (n, d); BLAS on one
-        thread, so a block's scores do not depend on the process that computes them."""
+        """Scores (n,) of at most :data:`SCORE_BLOCK` embeddings x (n, d)."""
         frame = Frame(self.center, self.scale, self.input_scale)
         features = _cached_features(self.input_dim, self.num_features, self.seed)
-        with threadpool_limits(limits=1, user_api="blas"):
-            return self.a * lambda_in_frame(x, frame, self.p, features) - self.const
+        return self.a * lambda_in_frame(x, frame, self.p, features) - self.const
 
 
 def score_blocks(job: ScoreJob, x: np.ndarray) -> np.ndarray:
-    """Scores (n,) of x (n, d), block after block (:meth:`ScoreJob.block`): what the service
-    computes when its workers score the blocks (:class:`bges.es.rollout.ScoreAsk`)."""
-    parts = [job.block(x[s : s + SCORE_BLOCK]) for s in range(0, x.shape[0], SCORE_BLOCK)]
+    """Scores (n,) of x (n, d), block after block (:meth:`ScoreJob.block`), BLAS on one
+    thread, so a block's scores do not depend on the process that computes them: what the
+    service computes when its workers score the blocks (:class:`bges.es.scoring.ScoreAsk`)."""
+    with threadpool_limits(limits=1, user_api="blas"):
+        parts = [job.block(x[s : s + SCORE_BLOCK]) for s in range(0, x.shape[0], SCORE_BLOCK)]
     return np.concatenate(parts) if parts else np.zeros(0)
 
 
@@ -223,6 +223,23 @@ def spearman(a: ArrayLike, b: ArrayLike) -> float:
 def _subsample(z: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
     """``z`` itself when it has at most ``k`` rows (no draw), else ``k`` of its rows."""
     return z if z.shape[0] <= k else z[sample_indices(rng, z.shape[0], k)]
+
+
+def _subsample_parts(parts: list[np.ndarray], k: int, rng: np.random.Generator) -> np.ndarray:
+    """:func:`_subsample` of the concatenation of ``parts`` (k > 0), without concatenating
+    what is not drawn: the same draw, the same rows in the same order."""
+    sizes = [p.shape[0] for p in parts]
+    total = sum(sizes)
+    if total <= k:
+        return np.concatenate(parts)
+    idx = sample_indices(rng, total, k)
+    bounds = np.cumsum([0, *sizes])
+    return np.concatenate(
+        [
+            p[idx[(idx >= lo) & (idx < hi)] - lo]
+            for p, lo, hi in zip(parts, bounds[:-1], bounds[1:], strict=True)
+        ]
+    )
 
 
 class WassersteinRegularizer:
@@ -426,14 +443,29 @@ class WassersteinRegularizer:
 
     # -- the parts of an update ------------------------------------------------------------
     def _fit_inputs(self, x: ArrayLike, y: ArrayLike):
-        """The checked points the update fits on (``fit_points``' subsample) and its stream."""
-        x, y = validate_point_sets(x, y)
+        """The checked points the update fits on (``fit_points``' subsample), float64, and its
+        stream. The subsample is drawn before the conversion to float64 (it depends only on
+        the sizes), so a large reference set is not converted whole every iteration; y may be
+        a list of (m_i, d) parts, ν as BGES keeps it (one per previous iteration), which is
+        then never concatenated whole."""
+        rng = np.random.default_rng([self.seed, self.num_updates])
+        parts = isinstance(y, list)
+        x, first = validate_point_sets(x, y[0] if parts else y, convert=False)
         if x.shape[1] != self.input_dim:
             raise ValueError(f"expected embeddings of dimension {self.input_dim}, got {x.shape[1]}")
-        rng = np.random.default_rng([self.seed, self.num_updates])
         if self.fit_points:
-            x, y = (_subsample(z, self.fit_points, rng) for z in (x, y))
-        return x, y, rng
+            x = _subsample(x, self.fit_points, rng)
+            if parts:
+                for part in y[1:]:
+                    validate_point_sets(x, part, convert=False)
+                y = _subsample_parts(y, self.fit_points, rng)
+            else:
+                y = _subsample(first, self.fit_points, rng)
+        elif parts:
+            y = validate_point_sets(x, np.concatenate(y), convert=False)[1]
+        else:
+            y = first
+        return np.asarray(x, np.float64), np.asarray(y, np.float64), rng
 
     def _prepare(self, x: np.ndarray, y: np.ndarray, rng: np.random.Generator) -> DualProblem:
         """The update's frame and dual problem; p set to the warm start (Alg. 7)."""

@@ -56,8 +56,9 @@ class IterationResult:
     )
     score_spearman: float | None = _optional(
         "BGES with `dual_pipeline`: Spearman correlation, at the last fit's points, of the "
-        "scores by the coefficients the fit started from (what scored those perturbations) "
-        "with the fit's own; it is of the previous iteration's fit, which ended during this "
+        "scores by the coefficients the fit started from (what scored those perturbations, "
+        "unless `dual_pipeline_refine` refined them) with the fit's own; it is of the "
+        "previous iteration's fit, which ended during this "
         "one (NaN when none did or either score is constant); as `wd_estimate`, which is then "
         "the previous fit's"
     )

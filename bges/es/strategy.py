@@ -129,7 +129,8 @@ class BGES:
                 self.expert = self.fixed_space(self.expert)
         self.regularizer: Regularizer | None = None  # built once the embedding size is known
         # dual_pipeline: iteration t scores with p_{t−1} and leaves λ_t's fit as a job
-        self.pipeline = bool(cfg.dual_pipeline) and cfg.regularizer == "wd"
+        self._wd = cfg.regularizer == "wd"
+        self.pipeline = bool(cfg.dual_pipeline) and self._wd
         self.pending_fit: FitJob | None = None
         # who scores a pipelined iteration's embeddings (x (n, d) → (n,)): here, block by
         # block; the service's master hands the blocks to its workers, with the same result
@@ -160,12 +161,14 @@ class BGES:
         return self.obs_stat.normalization(self.cfg.obs_norm)
 
     # --- tell ------------------------------------------------------------------------
-    def _reference_set(self, eval_embeddings: np.ndarray) -> np.ndarray:
-        """ν: expert embeddings, else the previous k policies', else θ_t's own (t = 0)."""
+    def _reference_set(self, eval_embeddings: np.ndarray, parts: bool = False):
+        """ν: expert embeddings, else the previous k policies', else θ_t's own (t = 0);
+        ``parts``: the previous policies' as the list of their arrays (the WD subsamples
+        them without concatenating them)."""
         if self.expert is not None:
             return self.expert
         if self.reference:
-            return np.concatenate(list(self.reference))
+            return list(self.reference) if parts else np.concatenate(list(self.reference))
         return eval_embeddings
 
     def _ensure_regularizer(self, embed_dim: int) -> None:
@@ -201,15 +204,17 @@ class BGES:
         pairs, _, embed_dim = res.embeddings.shape
         finite = np.isfinite(res.returns).all(axis=1) & np.isfinite(res.embeddings).all(axis=(1, 2))
         dropped = int(pairs - finite.sum())
-        returns = res.returns[finite]
-        embeddings = res.embeddings[finite]
+        every = bool(finite.all())  # then no copies
+        returns = res.returns if every else res.returns[finite]
+        embeddings = res.embeddings if every else res.embeddings[finite]
         eval_return = float(np.mean(res.eval_returns))
 
         beta = self.schedule.step(self.iteration, eval_return)
         wd_scores, wd_estimate = None, 0.0
         if self.beta_max != 0.0 and returns.shape[0] > 0:
             self._ensure_regularizer(embed_dim)
-            space, nu = self.fixed_space, self._reference_set(res.eval_embeddings)
+            space = self.fixed_space
+            nu = self._reference_set(res.eval_embeddings, parts=self._wd and space is not None)
             if space is None:  # the statistics this iteration's ask normalised with
                 space = behaviour_space(cfg, self.expert, self.obs_stat, embed_dim)
                 nu = space(nu)
