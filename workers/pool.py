@@ -140,8 +140,12 @@ class WorkerPool:
             ready, _ = ray.wait(refs, num_returns=len(refs), timeout=0)
             if not ready:
                 ready, _ = ray.wait(refs, num_returns=1)
+            try:  # one ray.get for the batch; a failed task's is taken alone below
+                values = dict(zip(ready, ray.get(ready), strict=True))
+            except FAILURES:
+                values = {}
             for ref in ready:
-                self._take(ref, pending, attempts, queue, done, stats, submit)
+                self._take(ref, values, pending, attempts, queue, done, stats, submit)
         stats.dispatch_cpu_s = time.process_time() - cpu_start
         busy = sum(stats.busy_s) / len(self.workers)
         if measure:
@@ -155,12 +159,12 @@ class WorkerPool:
         stats.wall_s = time.perf_counter() - start
         return results, stats
 
-    def _take(self, ref, pending, attempts, queue, done, stats: PoolStats, submit) -> None:
+    def _take(self, ref, values, pending, attempts, queue, done, stats: PoolStats, submit) -> None:
         """One finished task: keep its result and give its worker the next task, or put it
         back in the queue when its worker died."""
         w, task = pending.pop(ref)
         try:
-            result: TaskResult = ray.get(ref)
+            result: TaskResult = values[ref] if ref in values else ray.get(ref)
         except FAILURES as err:
             attempts[task.id] += 1
             stats.failures += 1
