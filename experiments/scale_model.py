@@ -18,7 +18,7 @@ measured here by :func:`hopper_lengths`), scaled to a mean episode time (``--epi
 Usage::
 
     python experiments/scale_model.py BENCH.json [--episode-ms 50] [--workers 256 1024] \\
-        [-o results/scale_model.png]
+        [-o results/pipeline/scale_model.png] [--what-if 0.2 0.01]
 """
 
 from __future__ import annotations
@@ -151,6 +151,9 @@ def main() -> None:
     parser.add_argument("--workers", type=int, nargs="+", default=[64, 256, 1024])
     parser.add_argument("--lengths", type=Path, help=".npy of episode lengths (default: Hopper)")
     parser.add_argument("-o", "--out", type=Path, help="PNG of the measured and modelled rows")
+    parser.add_argument("--fixed", action="store_true", help="every episode --episode-ms long")
+    parser.add_argument("--what-if", type=float, nargs=2, metavar=("C_TASK_MS", "SERIAL_S"),
+                        help="also model other master costs at the Hopper episodes")  # fmt: skip
     args = parser.parse_args()
     doc = json.loads(args.bench.read_text())
     rows = doc.get("scale", doc)["es"]
@@ -160,14 +163,22 @@ def main() -> None:
     for r, m in checked:
         print(f"| {r['num_workers']} | {r['num_perturbations']} | {r['dual_pipeline']} | "
               f"{r['efficiency']:.3f} | {m:.3f} | {m - r['efficiency']:+.3f} |")  # fmt: skip
-    lengths = np.load(args.lengths) if args.lengths else hopper_lengths()
-    scale = args.episode_ms * 1e-3 / lengths.mean()
-    print(f"\nHopper episode lengths: mean {lengths.mean():.0f}, median "
-          f"{np.median(lengths):.0f}, 90th percentile {np.percentile(lengths, 90):.0f} steps; "
-          f"episodes of {args.episode_ms:g} ms on average\n")  # fmt: skip
+    if args.fixed:
+        print(f"\nEvery episode {args.episode_ms:g} ms\n")
 
-    def sample(rng, n):
-        return rng.choice(lengths, size=n) * scale
+        def sample(rng, n):
+            return np.full(n, args.episode_ms * 1e-3)
+
+    else:
+        lengths = np.load(args.lengths) if args.lengths else hopper_lengths()
+        scale = args.episode_ms * 1e-3 / lengths.mean()
+        print(f"\nHopper episode lengths: mean {lengths.mean():.0f}, median "
+              f"{np.median(lengths):.0f}, 90th percentile {np.percentile(lengths, 90):.0f}, "
+              f"longest {lengths.max()} steps; episodes of {args.episode_ms:g} ms on "
+              "average\n")  # fmt: skip
+
+        def sample(rng, n):
+            return rng.choice(lengths, size=n) * scale
 
     print("| W | perturbations | pipelined | c_task ms | serial s | fit s | modelled |")
     print("|---|---|---|---|---|---|---|")
@@ -183,6 +194,16 @@ def main() -> None:
             print(f"| {w} | {r['num_perturbations']} | {r['dual_pipeline']} | "
                   f"{r['master_cpu_per_task_ms']:.2f} | {r['serial_s']:.3f} | "
                   f"{r.get('fit_s', 0.0):.2f} | {e:.3f} |")  # fmt: skip
+    if args.what_if:
+        c, serial = args.what_if
+        print(f"\nWhat if the master's CPU per task were {c:g} ms and its serial path {serial:g} s "
+              "(the fit hidden):\n")  # fmt: skip
+        print("| W | perturbations | modelled |")
+        print("|---|---|---|")
+        for p in sorted({r["num_perturbations"] for r in rows}):
+            for w in args.workers:
+                e = efficiency(w, p // 2, sample, c * 1e-3, serial)
+                print(f"| {w} | {p} | {e:.3f} |")
     if args.out:
         _plot(checked, predicted, args.out)
         print(f"\n{args.out}")
