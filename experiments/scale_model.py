@@ -157,12 +157,16 @@ def main() -> None:
     args = parser.parse_args()
     doc = json.loads(args.bench.read_text())
     rows = doc.get("scale", doc)["es"]
-    print("| W | perturbations | pipelined | measured | modelled | error |")
-    print("|---|---|---|---|---|---|")
+    print("| W | perturbations | pipelined | iteration s | serial s | fit s | dispatch s | "
+          "master CPU/task ms | MB in | measured | modelled | error |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     checked = validate(rows)
     for r, m in checked:
         print(f"| {r['num_workers']} | {r['num_perturbations']} | {r['dual_pipeline']} | "
-              f"{r['efficiency']:.3f} | {m:.3f} | {m - r['efficiency']:+.3f} |")  # fmt: skip
+              f"{r['iteration_s']:.3f} | {r['serial_s']:.3f} | {r.get('fit_s', 0.0):.3f} | "
+              f"{r['dispatch_s']:.3f} | {r['master_cpu_per_task_ms']:.2f} | "
+              f"{r['bytes_per_iteration'] / 1e6:.1f} | {r['efficiency']:.3f} | {m:.3f} | "
+              f"{m - r['efficiency']:+.3f} |")  # fmt: skip
     if args.fixed:
         print(f"\nEvery episode {args.episode_ms:g} ms\n")
 
