@@ -46,13 +46,21 @@ def _finish(proc: subprocess.Popen, timeout: float = 60) -> tuple[int, str, str]
     return proc.returncode, out, err
 
 
-@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-def test_a_signal_mid_run_checkpoints_the_last_iteration_and_resume_goes_on(tmp_path, sig, code):
+@pytest.mark.parametrize(
+    "sig, code, pipeline",
+    [(signal.SIGINT, 130, False), (signal.SIGTERM, 143, False), (signal.SIGINT, 130, True)],
+    ids=["SIGINT", "SIGTERM", "SIGINT-pipelined"],
+)
+def test_a_signal_mid_run_checkpoints_the_last_iteration_and_resume_goes_on(
+    tmp_path, sig, code, pipeline
+):
+    """Also with ``dual_pipeline``: the checkpoint holds the fit in flight as its job."""
     run = tmp_path / "run"
     proc = _start(
-        ["--set", "iterations=500", "--set", "checkpoint_every=1000", "--out", str(run)],
+        ["--set", "iterations=500", "--set", "checkpoint_every=1000", "--out", str(run),
+         "--set", f"dual_pipeline={str(pipeline).lower()}"],
         SLOW_ENV_STEP_S="0.002",
-    )
+    )  # fmt: skip
     wait_for(lambda: rows(run) >= 3, 90, "three iterations")
     sent = time.monotonic()
     proc.send_signal(sig)
