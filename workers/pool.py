@@ -28,7 +28,7 @@ from ray.util.placement_group import get_current_placement_group
 from ray.util.scheduling_strategies import PlacementGroupSchedulingStrategy
 
 from bges.common.config import Config
-from bges.common.tasks import Ask, Task, TaskResult, tasks_per_worker
+from bges.common.tasks import AskProtocol, Task, TaskResult, tasks_per_worker
 from workers.rollout_worker import RolloutWorker
 
 log = logging.getLogger("bges.pool")
@@ -105,7 +105,7 @@ class WorkerPool:
         # time and this process's CPU time per task); None until one is measured
         self.per_worker: int | None = None
 
-    def rollout(self, ask: Ask, measure: bool = True) -> tuple[Any, PoolStats]:
+    def rollout(self, ask: AskProtocol, measure: bool = True) -> tuple[Any, PoolStats]:
         """Run every task of an iteration's ask (ES: θ_t ± σε_k for every pair and θ_t itself;
         policy gradients: every stream's chunk and the eval episodes; a pipelined master's
         scoring); blocks until done and returns the ask's assembled results. ``measure``:

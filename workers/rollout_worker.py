@@ -17,7 +17,7 @@ import ray
 
 from bges.algorithms import worker_kit
 from bges.common.config import Config
-from bges.common.tasks import Ask, Task, TaskResult, run_task
+from bges.common.tasks import AskProtocol, Task, TaskResult, run_task
 
 
 @ray.remote(max_restarts=-1, max_task_retries=0)
@@ -29,7 +29,7 @@ class RolloutWorker:
         self.index = worker_index
         self.kit = worker_kit(cfg, noise)
         self._ask_ref: ray.ObjectRef | None = None  # the ask of the current iteration
-        self._ask: Ask | None = None
+        self._ask: AskProtocol | None = None
 
     def where(self) -> dict:
         """Node id and pid of this worker process (for placement checks and fault tests).
@@ -44,7 +44,7 @@ class RolloutWorker:
             "noise_shared": noise is not None and not noise.noise.flags.writeable,
         }
 
-    def run(self, ask: Ask | list[ray.ObjectRef], task: Task) -> TaskResult:
+    def run(self, ask: AskProtocol | list[ray.ObjectRef], task: Task) -> TaskResult:
         """Run one task of ``ask`` (:func:`bges.common.tasks.run_task`): the ask itself, or
         ``[ref]`` to it in the object store, fetched once for all the tasks that share it."""
         if isinstance(ask, list):

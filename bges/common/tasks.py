@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from typing import Any, Generic, Protocol, TypeVar
 
 __all__ = [
-    "EVAL", "NEEDS_ROLLOUTS", "Ask", "NeedsRollouts", "Round", "Task", "TaskResult", "Work",
+    "EVAL", "NEEDS_ROLLOUTS", "AskProtocol", "NeedsRollouts", "Round", "Task", "TaskResult", "Work",
     "WorkerKit", "iterate", "run_in_process", "run_task", "tasks_per_worker",
 ]  # fmt: skip
 
@@ -63,7 +63,10 @@ class Task(Protocol):
     def run(self, ask: Any, kit: WorkerKit) -> Output: ...
 
 
-class Ask(Protocol):
+class AskProtocol(Protocol):
+    """What every ask is to the pool and the workers (the ES ``Ask``, ``PGAsk``, ``PairAsk``,
+    ``ScoreAsk``): tasks out, results assembled; the name ``Ask`` is the ES one."""
+
     def tasks(self, num_workers: int, per_worker: int | None = None) -> list[Task]: ...
 
     def assemble(self, done: Mapping[int, TaskResult]) -> Any: ...
@@ -108,14 +111,14 @@ def tasks_per_worker(busy_s: float, num_workers: int, dispatch_s: float, tasks: 
     return max(1, int(math.sqrt(busy_s / (2.0 * num_workers * cost))))
 
 
-def run_task(ask: Ask, task: Task, kit: WorkerKit) -> TaskResult:
+def run_task(ask: AskProtocol, task: Task, kit: WorkerKit) -> TaskResult:
     """Run ``task`` of ``ask`` with ``kit``, timed."""
     start = time.perf_counter()
     output = task.run(ask, kit)
     return TaskResult(task.id, Work(time.perf_counter() - start, output.episodes), output)
 
 
-def run_in_process(ask: Ask, kit: WorkerKit) -> Any:
+def run_in_process(ask: AskProtocol, kit: WorkerKit) -> Any:
     """A whole iteration's tasks, one after another in this process, assembled (the no-Ray
     path of ask/tell; the same tasks and assembly as the service's)."""
     return ask.assemble({t.id: run_task(ask, t, kit) for t in ask.tasks(1)})
