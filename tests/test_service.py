@@ -78,15 +78,16 @@ def test_train_writes_metrics_embeddings_tensorboard_and_checkpoints(ray_session
     assert all(loc["noise_shared"] for loc in summary["worker_locations"])
 
 
-def test_resumed_run_reproduces_an_uninterrupted_run_bit_for_bit(ray_session, tmp_path):
+@pytest.mark.parametrize("algo", ["bges", "es"])
+def test_resumed_run_reproduces_an_uninterrupted_run_bit_for_bit(ray_session, tmp_path, algo):
     full, part = tmp_path / "full", tmp_path / "part"
-    _train(ray_session, full, iterations=4)
-    _train(ray_session, part, iterations=2)
+    _train(ray_session, full, iterations=4, algo=algo)
+    _train(ray_session, part, iterations=2, algo=algo)
     iteration, state, meta = load_checkpoint(latest_checkpoint(part))
     assert iteration == 2
     from workers.driver import train
 
-    cfg = Config(**{**SWIMMER, "iterations": 4})
+    cfg = Config(**{**SWIMMER, "iterations": 4, "algo": algo})
     train(cfg, part, state=state, start_iteration=iteration, progress=False)
     a = _columns(full / "metrics.parquet")
     b = _columns(part / "metrics.parquet")
@@ -94,6 +95,7 @@ def test_resumed_run_reproduces_an_uninterrupted_run_bit_for_bit(ray_session, tm
     np.testing.assert_array_equal(a["eval_return"], b["eval_return"])
     np.testing.assert_array_equal(a["reward_mean"], b["reward_mean"])
     np.testing.assert_array_equal(a["wd_estimate"], b["wd_estimate"])
+    assert (np.abs(a["wd_estimate"]).sum() > 0) == (algo == "bges")  # ES has no dual
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     acc = EventAccumulator(str(part / "tb"))
