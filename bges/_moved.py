@@ -25,7 +25,7 @@ MOVED: dict[str, tuple[str, ...]] = {
     "bges.embeddings": ("bges.behavior.embeddings",),
     "bges.features": ("bges.behavior.features",),
     "bges.geometry": ("bges.behavior.geometry",),
-    "bges.dual": ("bges.behavior.dual",),
+    "bges.dual": ("bges.behavior.dual", "bges.behavior.ascent"),
     "bges.exp_dual": ("bges.behavior.dual",),
     "bges.jax_dual": ("bges.behavior.jax_dual",),
     "bges.divergences": ("bges.behavior.divergences", "bges.behavior.regularizers"),

@@ -207,7 +207,7 @@ def test_minibatch_steps_read_one_cost_matrix_and_give_the_same_fit(monkeypatch)
     one cost matrix computed once (3.3 × faster at 1 000 × 2 000 points of dimension 1 000 on
     one core) — the same fit as recomputing every block (beyond the cache: the cross term in
     float32, the ascent's precision), to float32 rounding."""
-    import bges.behavior.dual as dual
+    import bges.behavior.ascent as ascent
     from bges.behavior.wasserstein import WassersteinRegularizer
 
     rng = np.random.default_rng(0)
@@ -221,7 +221,7 @@ def test_minibatch_steps_read_one_cost_matrix_and_give_the_same_fit(monkeypatch)
         return values, reg.scores(x)
 
     cached = fit()
-    monkeypatch.setattr(dual, "_COST_CACHE_PAIRS", 0)
+    monkeypatch.setattr(ascent, "_COST_CACHE_PAIRS", 0)
     recomputed = fit()
     np.testing.assert_allclose(cached[0], recomputed[0], rtol=1e-6)
     # the second update starts where the first ended: its scores carry both fits' rounding

@@ -92,7 +92,7 @@ def test_refined_scores_are_a_short_fit_and_the_job_is_the_same():
 
 @pytest.mark.unit
 def test_lambda_in_frame_is_lambda_values_of_the_feature_inputs_bit_for_bit():
-    from bges.behavior.dual import lambda_in_frame, lambda_values
+    from bges.behavior.ascent import lambda_in_frame, lambda_values
 
     reg = WassersteinRegularizer(7, num_features=300, steps=5)
     rng = np.random.default_rng(5)

@@ -8,7 +8,7 @@ import numpy as np
 import ot
 import pytest
 
-from bges.behavior.dual import sample_indices
+from bges.behavior.ascent import sample_indices
 from bges.behavior.features import RandomFeatures
 from bges.behavior.wasserstein import (
     Frame,

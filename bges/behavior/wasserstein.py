@@ -3,10 +3,11 @@
 :class:`WassersteinRegularizer` is the stateful part of the WD machinery: the coefficients
 (p_μ, p_ν) of λ1 = p_μᵀφ and λ2 = p_νᵀφ, the :class:`~bges.behavior.geometry.Frame` their random
 features are evaluated in, and the cost scale. Each :meth:`~WassersteinRegularizer.update`
-runs Algorithm 1 (:func:`bges.behavior.dual.solve`) on this iteration's μ (perturbed policies'
+runs Algorithm 1 (:func:`bges.behavior.ascent.solve`) on this iteration's μ (perturbed policies'
 embeddings) and ν (reference embeddings); :meth:`~WassersteinRegularizer.scores` scores
 each perturbed policy (Eq. 5, Alg. 7 step 5). The dual itself, its standardisation and the
-one-shot estimator :func:`estimate_wd` live in :mod:`bges.behavior.dual`; costs and frames in
+one-shot estimator :func:`estimate_wd` live in :mod:`bges.behavior.dual` and
+:mod:`bges.behavior.ascent`; costs and frames in
 :mod:`bges.behavior.geometry` (all re-exported here under their historical names).
 
 Warm start (Alg. 7), three ways (``warm_start``):
@@ -33,32 +34,31 @@ carries no signal that iteration, though the estimate (the p = 0 lower bound) is
 
 from __future__ import annotations
 
-import functools
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 from threadpoolctl import threadpool_limits
 
-from bges.behavior.dual import (
+from bges.behavior.ascent import (
     BANDWIDTH,
     BATCH_SIZE,
     LR,
     MAX_PAIRS,
     DualProblem,
     ascend,
+    estimate_wd,
+    sample_indices,
+    solve,
+)
+from bges.behavior.ascent import lambda_values as _lambda
+from bges.behavior.dual import (
     check_gamma,
     dual_gradient,
     dual_objective,
-    estimate_wd,
-    lambda_in_frame,
     log_partition_dual,
-    sample_indices,
-    solve,
     unit_features,
 )
-from bges.behavior.dual import lambda_values as _lambda
 from bges.behavior.geometry import (
     COSTS,
     FRAME_SHIFT,
@@ -70,6 +70,14 @@ from bges.behavior.geometry import (
     squared_distances,
     validate_point_sets,
     validate_points,
+)
+from bges.behavior.jobs import (
+    SCORE_BLOCK,
+    FitJob,
+    FitOutcome,
+    ScoreJob,
+    score_blocks,
+    spearman,
 )
 from bges.common.optim import Adam
 
@@ -115,75 +123,6 @@ def _warm_start_mode(value: str | bool | int) -> str:
     return str(value)
 
 
-@dataclass(frozen=True)
-class FitJob:
-    """One update of Algorithm 1, whole (:meth:`WassersteinRegularizer.begin_update`).
-
-    ``state``: the regulariser's :meth:`~WassersteinRegularizer.state_dict` before the update
-    (λ_{t−1}); ``x`` (n', d), ``y`` (m', d): the points the dual is fitted on (after the
-    ``fit_points`` subsample); ``rng``: the update's seeded stream after that subsample (a
-    PCG64 ``bit_generator.state``). Arrays and JSON-able values only, so a job is also what a
-    checkpoint keeps of a fit in progress.
-    """
-
-    state: dict
-    x: np.ndarray
-    y: np.ndarray
-    rng: dict
-
-
-@dataclass(frozen=True)
-class FitOutcome:
-    """What :func:`run_fit` returns: the state after the update and how much the scores
-    moved (``spearman``: rank correlation, at the job's x, of λ1 at the ascent's start with
-    λ1 at its end; NaN when either is constant)."""
-
-    state: dict
-    spearman: float
-
-
-SCORE_BLOCK = 256  # rows scored together: the same blocks in every process
-
-
-@functools.lru_cache(maxsize=4)
-def _cached_features(input_dim: int, num_features: int, seed: int):
-    """The unit feature map, built once per process (its (d, D) draw is the cost)."""
-    return unit_features(input_dim, num_features, seed)
-
-
-@dataclass(frozen=True)
-class ScoreJob:
-    """λ1 of a pipelined update as data (:meth:`WassersteinRegularizer.begin_update`), to
-    score embeddings with in any process: ``score(x) = a · pᵀφ(u(x)) − const`` with
-    ``u(x) = (x − center) / input_scale``, the unit feature map of (``input_dim``,
-    ``num_features``, ``seed``), p (D,) and the cost scale ``a``."""
-
-    center: np.ndarray
-    scale: float
-    input_scale: float
-    p: np.ndarray
-    a: float
-    const: float
-    input_dim: int
-    num_features: int
-    seed: int
-
-    def block(self, x: np.ndarray) -> np.ndarray:
-        """Scores (n,) of at most :data:`SCORE_BLOCK` embeddings x (n, d)."""
-        frame = Frame(self.center, self.scale, self.input_scale)
-        features = _cached_features(self.input_dim, self.num_features, self.seed)
-        return self.a * lambda_in_frame(x, frame, self.p, features) - self.const
-
-
-def score_blocks(job: ScoreJob, x: np.ndarray) -> np.ndarray:
-    """Scores (n,) of x (n, d), block after block (:meth:`ScoreJob.block`), BLAS on one
-    thread, so a block's scores do not depend on the process that computes them: what the
-    service computes when its workers score the blocks (:class:`bges.es.scoring.ScoreAsk`)."""
-    with threadpool_limits(limits=1, user_api="blas"):
-        parts = [job.block(x[s : s + SCORE_BLOCK]) for s in range(0, x.shape[0], SCORE_BLOCK)]
-    return np.concatenate(parts) if parts else np.zeros(0)
-
-
 def run_fit(job: FitJob) -> FitOutcome:
     """Run a :class:`FitJob`: a pure function of it (BLAS on one thread, the seeded stream), so
     it gives the same outcome in any process, early or late, and again after a killed fitter."""
@@ -199,25 +138,6 @@ def run_fit(job: FitJob) -> FitOutcome:
         if end is None:
             end = _lambda(prob.phi_x, prob.ux, rows, reg.p_mu, reg._features)
         return FitOutcome(reg.state_dict(), spearman(start, end))
-
-
-def _ranks(a: np.ndarray) -> np.ndarray:
-    """Ranks 1 … n of ``a`` (n,), ties sharing their mean rank."""
-    order = np.argsort(a, kind="stable")
-    ranks = np.empty(a.size)
-    ranks[order] = np.arange(1, a.size + 1)
-    _, group, counts = np.unique(a, return_inverse=True, return_counts=True)
-    sums = np.bincount(group, weights=ranks)
-    return (sums / counts)[group]
-
-
-def spearman(a: ArrayLike, b: ArrayLike) -> float:
-    """Spearman's rank correlation of two (n,) samples; NaN when either is constant."""
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    if a.size < 2 or np.ptp(a) == 0.0 or np.ptp(b) == 0.0:
-        return float("nan")
-    ra, rb = _ranks(a) - (a.size + 1) / 2, _ranks(b) - (b.size + 1) / 2
-    return float(ra @ rb / np.sqrt((ra @ ra) * (rb @ rb)))
 
 
 def _subsample(z: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
@@ -259,7 +179,7 @@ class WassersteinRegularizer:
         steps: ascent steps per :meth:`update` (B.2: 100 warm-start steps).
         seed: seed of the feature map and of minibatch sampling.
         bandwidth: RBF length scale relative to the pooled RMS radius, before Scott's factor
-            N^(−1/(d+4)) (see :mod:`bges.behavior.dual`).
+            N^(−1/(d+4)) (see :mod:`bges.behavior.ascent`).
         lr: Adam step, cosine-decayed to 0 within each update.
         beta1, beta2, eps: Adam constants.
         max_pairs: largest n·m optimised on the full product; beyond it, minibatches.
