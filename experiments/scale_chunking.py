@@ -14,7 +14,7 @@ import sys
 import ray
 
 from workers.bench_scale import _time_master, es_config
-from workers.driver import LOOPBACK_NODE_IP
+from workers.connect import LOOPBACK_NODE_IP
 
 ray.init(
     num_cpus=2,

@@ -75,7 +75,7 @@ def pytest_collection_modifyitems(config, items):
 def ray_session():
     import ray
 
-    from workers.driver import LOOPBACK_NODE_IP
+    from workers.connect import LOOPBACK_NODE_IP
 
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     path = os.pathsep.join(p for p in (str(TESTS), os.environ.get("PYTHONPATH", "")) if p)

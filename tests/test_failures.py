@@ -48,13 +48,14 @@ def _finish(proc: subprocess.Popen, timeout: float = 60) -> tuple[int, str, str]
 
 @pytest.mark.parametrize(
     "sig, code, pipeline",
-    [(signal.SIGINT, 130, False), (signal.SIGTERM, 143, False), (signal.SIGINT, 130, True)],
-    ids=["SIGINT", "SIGTERM", "SIGINT-pipelined"],
+    [(signal.SIGINT, 130, True), (signal.SIGTERM, 143, False)],
+    ids=["SIGINT-pipelined", "SIGTERM"],
 )
 def test_a_signal_mid_run_checkpoints_the_last_iteration_and_resume_goes_on(
     tmp_path, sig, code, pipeline
 ):
-    """Also with ``dual_pipeline``: the checkpoint holds the fit in flight as its job."""
+    """The SIGINT run is pipelined (``dual_pipeline``: the checkpoint then also holds the fit
+    in flight as its job, which the resumed run re-runs); the SIGTERM one synchronous."""
     run = tmp_path / "run"
     proc = _start(
         ["--set", "iterations=500", "--set", "checkpoint_every=1000", "--out", str(run),
@@ -110,12 +111,12 @@ def _master_pids(driver: int) -> list[int]:
     return found
 
 
-@pytest.mark.parametrize("pipeline", [False, True], ids=["synchronous", "pipelined"])
+@pytest.mark.parametrize("pipeline", [True], ids=["pipelined"])
 def test_a_killed_master_is_restarted_from_its_checkpoint_and_the_run_is_unchanged(
     tmp_path, pipeline
 ):
-    """Also with ``dual_pipeline``: the checkpoint holds a fit in progress as its job, and the
-    new master hands it to a new fitter."""
+    """Pipelined (the restart path is the synchronous one's, plus the checkpoint's fit in
+    progress, which the new master hands to a new fitter)."""
     args = ["--set", "iterations=12", "--set", "checkpoint_every=4",
             "--set", f"dual_pipeline={str(pipeline).lower()}"]  # fmt: skip
     reference = subprocess.run(

@@ -137,7 +137,7 @@ if __name__ == "__main__":  # regenerate the reference rows (with the code they 
     import ray
 
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-    from workers.driver import LOOPBACK_NODE_IP
+    from workers.connect import LOOPBACK_NODE_IP
 
     ray.init(num_cpus=2, include_dashboard=False, _node_ip_address=LOOPBACK_NODE_IP)
     with tempfile.TemporaryDirectory() as tmp:

@@ -19,7 +19,7 @@ BGES_TRAIN = str(Path(sys.executable).parent / "bges-train")
 
 @pytest.mark.unit
 def test_check_fit_refuses_only_workers_beyond_the_cpus():
-    from workers.driver import ConnectError, check_fit
+    from workers.connect import ConnectError, check_fit
 
     check_fit(Config(num_workers="auto"), 2.0)
     check_fit(Config(num_workers="auto", cpus_per_worker=0.5), 2.0)

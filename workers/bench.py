@@ -27,7 +27,7 @@ from bges.config import Config
 from bges.envs.make import run_env
 from bges.es.rollout import build_policy
 from bges.pg.settings import SAMPLED_REGIONS, TRUST_REGIONS
-from workers.driver import connect
+from workers.connect import connect
 from workers.master import Master
 
 

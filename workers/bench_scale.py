@@ -31,7 +31,7 @@ import numpy as np
 import ray
 
 from bges.config import Config, build_config
-from workers.driver import LOOPBACK_NODE_IP
+from workers.connect import LOOPBACK_NODE_IP
 from workers.master import Master
 
 ES_WORKERS = (2, 8, 32, 64)
