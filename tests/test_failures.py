@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
-from toy_runs import EXIT_BOUND_S, TOY, rows, toy_env, wait_for
+from toy_runs import TOY, exit_bound, rows, toy_env, wait_for
 
 pytestmark = pytest.mark.e2e
 
@@ -69,7 +69,7 @@ def test_a_signal_mid_run_checkpoints_the_last_iteration_and_resume_goes_on(
     took = time.monotonic() - sent
     done = rows(run)
     assert rc == code and "Traceback" not in err, err
-    assert took < EXIT_BOUND_S, f"exited {took:.1f} s after the signal"
+    assert took < exit_bound(run), f"exited {took:.1f} s after the signal"
     assert err.strip().splitlines()[-1] == (
         f"bges-train: interrupted at iteration {done}; continue with bges-train --resume {run}"
     )

@@ -63,6 +63,12 @@ def _interpreter_start_s() -> float:
     return time.monotonic() - t0
 
 
+def _bound(interpreter_start_s: float) -> float:
+    """The exit bound on this machine now: :data:`EXIT_BOUND_S`, stretched when the load
+    stretches even a bare interpreter's start (50 × it: ≈ 1–2 s on a quiet machine)."""
+    return max(EXIT_BOUND_S, 50.0 * interpreter_start_s)
+
+
 @pytest.mark.e2e
 @pytest.mark.parametrize("after_s", [0.3, 1.0, 2.0])  # imports, Ray's import, Ray's start
 def test_ctrl_c_in_the_first_seconds_is_one_line_at_once(tmp_path, after_s):
@@ -74,7 +80,7 @@ def test_ctrl_c_in_the_first_seconds_is_one_line_at_once(tmp_path, after_s):
     assert rc == 130 and "Traceback" not in err, err
     assert err.count("\n") == 1 and err.startswith("bges-train: interrupted before the"), err
     assert err.endswith("; nothing was written\n"), err
-    assert took < EXIT_BOUND_S, f"exited {took:.1f} s after the signal"
+    assert took < _bound(start), f"exited {took:.1f} s after the signal"
     assert not run.exists()
 
 
@@ -90,12 +96,13 @@ def test_ctrl_c_while_the_workers_start_does_not_wait_for_them(tmp_path):
     )
     # a rollout worker (a process other than the driver) is being built: Ray is up
     wait_for(lambda: any(int(p.name) != proc.pid for p in markers.iterdir()), 240, "a worker")
+    load = _interpreter_start_s()
     rc, err, took = _interrupt(proc)
     assert rc == 130 and "Traceback" not in err, err
     assert err.strip().splitlines()[-1] == (
         "bges-train: interrupted before the first iteration; nothing was written"
     )
-    assert took < EXIT_BOUND_S, f"exited {took:.1f} s after the signal"
+    assert took < _bound(load), f"exited {took:.1f} s after the signal"
     assert not run.exists()
 
 

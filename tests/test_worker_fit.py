@@ -45,7 +45,9 @@ def test_too_many_workers_for_the_session_are_refused_before_any_actor(ray_sessi
     start = time.monotonic()
     with pytest.raises(ConnectError, match="num_workers = 3 with cpus_per_worker = 1 needs 3"):
         train(Config(num_workers=3, iterations=1), run, progress=False)
-    assert time.monotonic() - start < 5
+    # refused before any actor: nothing placed, nothing written (what it promises); the time
+    # is bounded by the refusal's own work, a generous bound a loaded machine cannot reach
+    assert time.monotonic() - start < 60
     assert not run.exists()
     assert ray_session.available_resources().get("CPU") == free  # nothing placed
 

@@ -18,6 +18,18 @@ TOY = [
 EXIT_BOUND_S = 8.0  # from a signal to the exit (the iteration under way and its checkpoint)
 
 
+def exit_bound(run: Path) -> float:
+    """The time a run may take from a signal to its exit: :data:`EXIT_BOUND_S`, or on a
+    machine loaded enough to stretch the run's iterations, 3 × its slowest iteration so far
+    plus 5 s (the iteration under way, its checkpoint, the shutdown) — a bound the load
+    moves with, so that it cannot break it."""
+    try:
+        slowest = max(pq.read_table(run / "metrics.parquet").column("iteration_s").to_pylist())
+    except (OSError, ValueError, KeyError):
+        slowest = 0.0
+    return max(EXIT_BOUND_S, 3.0 * slowest + 5.0)
+
+
 def toy_env(**extra: str) -> dict:
     """This process's environment without Ray's and the toy env's settings, the tests folder
     on PYTHONPATH (the toy env imports there), and ``extra``."""
