@@ -71,21 +71,46 @@ def pytest_collection_modifyitems(config, items):
         raise pytest.UsageError("test tiers:\n" + "\n".join(errors))
 
 
-@pytest.fixture(scope="session")
-def ray_session():
+_RAY_STARTED = False
+
+
+def _start_ray():
+    """The session's single-node Ray (idempotent)."""
+    global _RAY_STARTED
     import ray
 
     from workers.connect import LOOPBACK_NODE_IP
 
-    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    path = os.pathsep.join(p for p in (str(TESTS), os.environ.get("PYTHONPATH", "")) if p)
-    ray.init(
-        num_cpus=2,
-        include_dashboard=False,
-        _node_ip_address=LOOPBACK_NODE_IP,
-        log_to_driver=False,
-        configure_logging=False,
-        runtime_env={"env_vars": {"PYTHONPATH": path}},
-    )
-    yield ray
-    ray.shutdown()
+    if not _RAY_STARTED:
+        os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+        path = os.pathsep.join(p for p in (str(TESTS), os.environ.get("PYTHONPATH", "")) if p)
+        ray.init(
+            num_cpus=2,
+            include_dashboard=False,
+            _node_ip_address=LOOPBACK_NODE_IP,
+            log_to_driver=False,
+            configure_logging=False,
+            runtime_env={"env_vars": {"PYTHONPATH": path}},
+        )
+        _RAY_STARTED = True
+    return ray
+
+
+def pytest_collection_finish(session):
+    """Start the session's Ray before any test runs when a selected test needs it: Ray's
+    start forks its processes, and a fork after JAX has started its threads (a unit test of
+    a learner, earlier in the same worker) is what JAX warns may deadlock."""
+    if any("ray_session" in getattr(item, "fixturenames", ()) for item in session.items):
+        _start_ray()
+
+
+def pytest_sessionfinish(session):
+    if _RAY_STARTED:
+        import ray
+
+        ray.shutdown()
+
+
+@pytest.fixture(scope="session")
+def ray_session():
+    return _start_ray()
