@@ -300,3 +300,42 @@ def test_a_reference_set_in_parts_fits_as_its_concatenation(fit_points):
     for _ in range(2):
         assert a.update(x, parts) == b.update(x, np.concatenate(parts))
         np.testing.assert_array_equal(a.scores(x), b.scores(x))
+
+
+PIPELINED_LOOP = """
+import hashlib
+from bges.config import build_config
+from bges.behavior.embeddings import get_embedding
+from bges.es.noise import NoiseTable
+from bges.es.rollout import build_policy, initial_theta, rollout_ask, run_env
+from bges.es.strategy import BGES
+
+cfg = build_config("point", ["iterations=8", "dual_pipeline=true", "dual_pipeline_refine=20",
+                             "num_perturbations=600", "dual_fit_points=300"])
+policy = build_policy(cfg)
+noise = NoiseTable.from_seed(policy.num_params, cfg.noise_size, cfg.seed)
+st = BGES(cfg, policy.num_params, policy.obs_dim, noise, initial_theta(policy, cfg.seed))
+env, emb = run_env(cfg), get_embedding(cfg.embedding)
+for _ in range(cfg.iterations):
+    ask = st.ask()
+    st.tell(ask, rollout_ask(env, policy, noise, ask, cfg.horizon, emb))
+    print(hashlib.sha256(st.theta.tobytes()).hexdigest())
+"""
+
+
+@pytest.mark.service
+def test_a_pipelined_loop_gives_the_same_theta_at_one_and_two_blas_threads():
+    """The pipelined paths (refined scores, blocks of scores, the fit's subsample drawn from
+    the reference set's parts, the fit run at the next tell) in processes whose BLAS may use 1
+    and 2 threads: θ is bit for bit the same at every iteration."""
+    import subprocess
+    import sys
+
+    hashes = []
+    for threads in ("1", "2"):
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": threads, "OMP_NUM_THREADS": threads,
+               "MKL_NUM_THREADS": threads}  # fmt: skip
+        out = subprocess.run([sys.executable, "-c", PIPELINED_LOOP], capture_output=True,
+                             text=True, timeout=300, env=env, check=True)  # fmt: skip
+        hashes.append(out.stdout.split())
+    assert len(hashes[0]) == 8 and hashes[0] == hashes[1]
