@@ -369,22 +369,20 @@ class WassersteinRegularizer:
         a list of (m_i, d) parts, ν as BGES keeps it (one per previous iteration), which is
         then never concatenated whole."""
         rng = np.random.default_rng([self.seed, self.num_updates])
-        parts = isinstance(y, list)
-        x, first = validate_point_sets(x, y[0] if parts else y, convert=False)
-        if x.shape[1] != self.input_dim:
-            raise ValueError(f"expected embeddings of dimension {self.input_dim}, got {x.shape[1]}")
+        x = validate_points(x, "x", convert=False)
+        parts = [
+            validate_points(z, "y", convert=False) for z in (y if isinstance(y, list) else [y])
+        ]
+        for z in (x, *parts):
+            if z.shape[1] != self.input_dim:
+                raise ValueError(
+                    f"expected embeddings of dimension {self.input_dim}, got {z.shape[1]}"
+                )
         if self.fit_points:
             x = _subsample(x, self.fit_points, rng)
-            if parts:
-                for part in y[1:]:
-                    validate_point_sets(x, part, convert=False)
-                y = _subsample_parts(y, self.fit_points, rng)
-            else:
-                y = _subsample(first, self.fit_points, rng)
-        elif parts:
-            y = validate_point_sets(x, np.concatenate(y), convert=False)[1]
+            y = _subsample_parts(parts, self.fit_points, rng)
         else:
-            y = first
+            y = parts[0] if len(parts) == 1 else np.concatenate(parts)
         return np.asarray(x, np.float64), np.asarray(y, np.float64), rng
 
     def _prepare(self, x: np.ndarray, y: np.ndarray, rng: np.random.Generator) -> DualProblem:
