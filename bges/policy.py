@@ -77,7 +77,8 @@ def deterministic_policy(state: dict, cfg: Config):
     the ES policy of ``cfg``, or the mean action of a learner's Gaussian ``policy``."""
     if "policy" in state:
         _, _, low, high = env_spaces(cfg.env, cfg.env_kwargs)
-        return MeanGaussianPolicy(state["policy"], low, high, cfg.activation)
+        activation = getattr(cfg, "activation", "tanh")  # a repulsion key; the others: tanh
+        return MeanGaussianPolicy(state["policy"], low, high, activation)
     return build_policy(cfg)
 
 

@@ -4,16 +4,18 @@ resolve every shipped config as before, and keep 0.2's run directories loadable.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
 
-from bges.common.config import FIELDS, Config
+from bges.common.config import Config, toml_value
 from bges.config import (
     ADDED_SINCE,
     ALGORITHMS,
+    FIELDS,
     RENAMED,
     ConfigError,
     algorithm_defaults,
@@ -42,17 +44,17 @@ CHANGED = {"trpo": {"max_wd": 0.04}}
 _READS: set[str] = set()
 
 
-class _RecordingConfig(Config):
-    """A Config that notes every key read from it (in :data:`_READS`)."""
-
-    def __getattribute__(self, name: str):
-        if name in FIELDS:
-            _READS.add(name)
-        return object.__getattribute__(self, name)
+def _noting(self, name: str):
+    if name in FIELDS:
+        _READS.add(name)
+    return object.__getattribute__(self, name)
 
 
 def _recording(cfg: Config) -> Config:
-    return _RecordingConfig(**{name: getattr(cfg, name) for name in FIELDS})
+    """``cfg`` as an instance of a subclass of its class that notes every key read from it
+    (in :data:`_READS`)."""
+    recording = type(f"Recording{type(cfg).__name__}", (type(cfg),), {"__getattribute__": _noting})
+    return recording(**{f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)})
 
 
 _PG_BATCH = ["steps_per_iteration=64", "num_streams=2", "eval_every=1"]
@@ -154,7 +156,7 @@ def test_each_algorithm_has_one_declaration_of_valid_defaults():
         assert set(settings.defaults) <= set(settings.reads), name
         assert algorithm_defaults(name).algo == name
         assert build_config(None, [f"algo={name}"]) == algorithm_defaults(name)
-    assert algorithm_defaults("bges") == Config()  # the field defaults are BGES's recipe
+    assert algorithm_defaults("bges") == ALGORITHMS["bges"].config()  # declared: BGES's recipe
 
 
 # -- resolution ------------------------------------------------------------------------------
@@ -252,7 +254,7 @@ def test_a_full_02_config_loads_with_the_keys_its_algorithm_does_not_read_droppe
     old = _config_02(name)
     assert set(old) == set(FIELDS) - SINCE_02
     cfg = stored_config(old)
-    added = {k: v for k, v in ADDED_SINCE.items() if k in ALGORITHMS[cfg.algo].accepts}
+    added = ADDED_SINCE.get(cfg.algo, {})
     # a key added since takes the value that reproduces the run; the rest are the shipped
     assert cfg == build_config(
         name,
@@ -302,15 +304,16 @@ def test_a_policy_gradient_algorithm_trains_from_its_own_defaults(
 def _as_02(run: Path) -> None:
     """Rewrite a run directory's config as 0.2 wrote it: every key, in config.toml and in
     each checkpoint's meta."""
-    from bges.common.config import to_toml as every_key_as_toml
     from bges.config import load_toml
 
     cfg = stored_config(load_toml(run / "config.toml"))
-    (run / "config.toml").write_text(every_key_as_toml(cfg))
+    others = {k: v for s in ALGORITHMS.values() for k, v in s.recipe().to_dict().items()}
+    every = {**others, **cfg.to_dict()}
+    (run / "config.toml").write_text("".join(f"{k} = {toml_value(v)}\n" for k, v in every.items()))
     for meta_path in (run / "checkpoints").glob("*/meta.json"):
         doc = json.loads(meta_path.read_text())
         assert set(doc["meta"]["config"]) == ALGORITHMS[cfg.algo].accepts
-        doc["meta"]["config"] = cfg.to_dict()
+        doc["meta"]["config"] = every
         meta_path.write_text(json.dumps(doc))
 
 

@@ -12,7 +12,7 @@ from bges.common.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
-from bges.config import Config, ConfigError, build_config, from_mapping, to_toml, validate
+from bges.config import ConfigError, build_config, from_mapping, make_config, to_toml, validate
 
 
 def _state():
@@ -167,7 +167,7 @@ def test_config_is_frozen_and_es_zeroes_beta():
     assert cfg.effective_beta == 0.0
     with pytest.raises(AttributeError):
         cfg.beta = 0.1  # type: ignore[misc]
-    assert Config().effective_beta == 0.5
+    assert make_config().effective_beta == 0.5
 
 
 def test_adaptive_beta_needs_a_positive_bound():

@@ -293,9 +293,9 @@ def test_plot_curves_trajectories_and_table(ray_session, capsys, tmp_path):
 
 def test_plot_groups_es_runs_whatever_their_bges_only_settings():
     from bges.app.plot import group_runs
-    from bges.config import Config
+    from bges.config import make_config
 
-    base = Config().to_dict()
+    base = make_config().to_dict()
 
     def run(seed, **kw):
         return (f"run{seed}", {**base, "seed": seed, **kw}, {})
@@ -331,9 +331,9 @@ def test_plot_names_a_copy_of_a_shipped_expert_by_its_name(tmp_path):
 
 def test_plot_groups_divergence_runs_whatever_their_wd_only_settings():
     from bges.app.plot import group_runs
-    from bges.config import Config
+    from bges.config import make_config
 
-    base = Config().to_dict()
+    base = make_config().to_dict()
     runs = [
         ("kl0", {**base, "regularizer": "kl", "dual_steps": 100}, {}),
         ("kl1", {**base, "regularizer": "kl", "dual_steps": 1000, "seed": 1}, {}),

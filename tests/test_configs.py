@@ -9,7 +9,7 @@ from bges.algorithms import ES_ALGOS, make_algorithm
 from bges.app.training import embedding_dim, load_expert
 from bges.behavior.embeddings import get_embedding
 from bges.common.tasks import iterate
-from bges.config import PACKAGE_DIR, build_config, shipped_configs
+from bges.config import PACKAGE_DIR, build_config, from_mapping, shipped_configs
 from bges.envs.make import run_env
 from bges.es.noise import NoiseTable, make_noise
 from bges.es.rollout import build_policy, rollout, rollout_ask
@@ -93,7 +93,7 @@ def test_point_config_uses_the_paper_hyper_parameters():
     )
     # the measured departures from B.2 (see the config's comments)
     assert (cfg.embedding, cfg.beta_schedule, cfg.optimizer) == ("states", "linear", "sgd")
-    assert dataclasses.replace(cfg, algo="es").effective_beta == 0.0
+    assert from_mapping({"algo": "es"}, cfg).effective_beta == 0.0
 
 
 def test_shipped_expert_reproduces_its_returns_above_360():
@@ -198,7 +198,7 @@ def test_swimmer_config_departures_and_baselines_share_them():
     for name in ("hellinger", "js", "kl", "tv"):  # a baseline changes only the regulariser
         other = build_config("swimmer", [f"regularizer={name}"])
         assert dataclasses.replace(other, regularizer="wd") == cfg
-    assert dataclasses.replace(cfg, algo="es").effective_beta == 0.0
+    assert from_mapping({"algo": "es"}, cfg).effective_beta == 0.0
 
 
 def test_swimmer_divergence_baselines_do_not_read_the_dual_steps():

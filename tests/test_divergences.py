@@ -202,7 +202,7 @@ def test_state_dict_round_trip_continues_identically(name):
 def test_registry_builds_every_regularizer_from_one_run_config():
     """regularizer_for reads the keys each regulariser uses from one config; the registry's
     names are the ones config validation accepts."""
-    from bges.config import Config
+    from bges.config import make_config
     from bges.validation import REGULARIZERS as CONFIG_NAMES
 
     expected = {
@@ -215,12 +215,12 @@ def test_registry_builds_every_regularizer_from_one_run_config():
     assert tuple(expected) == REGULARIZERS == CONFIG_NAMES
     x = np.random.default_rng(7).standard_normal((20, 2))
     for name, cls in expected.items():
-        cfg = Config(regularizer=name, gamma=0.5, num_features=64, dual_steps=5, seed=3)
+        cfg = make_config(regularizer=name, gamma=0.5, num_features=64, dual_steps=5, seed=3)
         reg = regularizer_for(cfg, 2)
         assert type(reg) is cls and isinstance(reg, Regularizer)
         assert reg.seed == 3
         assert np.isfinite(reg.update(x, x + 1.0))
-    wd = regularizer_for(Config(num_features=64, dual_steps=5), 2)
+    wd = regularizer_for(make_config(num_features=64, dual_steps=5), 2)
     assert (wd.num_features, wd.steps) == (64, 5)
     assert isinstance(make_regularizer("tv", 2), KDEDivergenceRegularizer)
 

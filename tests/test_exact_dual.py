@@ -16,7 +16,7 @@ from bges.behavior.jax_dual import gaussian_w2, semi_dual, sinkhorn_potential, s
 from bges.common.schedules import TargetBeta
 from bges.config import build_config
 from bges.pg.learner import to_jax
-from bges.pg.settings import BGPG_SETTINGS, TRPO_SETTINGS
+from bges.pg.settings import BGPGConfig, TRPOConfig
 from bges.pg.trpo import TRPO
 from bges.pg.trust_regions import Sample
 
@@ -26,13 +26,11 @@ pytestmark = [pytest.mark.unit, pytest.mark.filterwarnings("ignore:Sinkhorn did 
 GAMMA = 0.1  # the shipped γ of the TRPO and BGPG configs
 
 
-def _setting(settings, key):
-    from bges.common.config import Config
-
-    return settings.defaults.get(key, getattr(Config(), key))
+def _setting(config, key):
+    return getattr(config(), key)  # the algorithm's recipe
 
 
-SINKHORN_ITERS = _setting(TRPO_SETTINGS, "sinkhorn_iters")
+SINKHORN_ITERS = _setting(TRPOConfig, "sinkhorn_iters")
 
 
 def _exact(x: np.ndarray, y: np.ndarray, wx: np.ndarray, wy: np.ndarray, gamma: float):
@@ -78,7 +76,7 @@ def test_the_per_state_dual_is_the_exact_wd_and_its_policy_gradient(std):
     ``sinkhorn_iters`` from λ1 = 0: the value within 2 % of POT's, the gradient in the
     policy's (mean, log σ) within 5 %."""
     rng = np.random.default_rng(0)
-    states, m, a = 6, _setting(TRPO_SETTINGS, "wd_action_samples"), 3
+    states, m, a = 6, _setting(TRPOConfig, "wd_action_samples"), 3
     eps = rng.standard_normal((states, m, a))
     x = std * eps
     y = 1.1 * std * eps + np.array([0.3 * std, 0.0, 0.0])
@@ -100,7 +98,7 @@ def test_the_pair_dual_is_the_exact_wd_and_its_policy_gradient():
     (mean, log σ)) after BGPG's shipped ``sinkhorn_iters``; the exp-form random-feature fit
     of 0.2 reached 78 % and 79 % here."""
     rng = np.random.default_rng(1)
-    n, s_dim, a_dim = _setting(BGPG_SETTINGS, "wd_states"), 11, 3
+    n, s_dim, a_dim = _setting(BGPGConfig, "wd_states"), 11, 3
     obs = rng.standard_normal((n, s_dim))
     eps = rng.standard_normal((n, a_dim))
     mean = 0.5 * np.tanh(obs[:, :a_dim])
@@ -108,7 +106,7 @@ def test_the_pair_dual_is_the_exact_wd_and_its_policy_gradient():
     y = np.concatenate([obs, mean + eps + np.array([0.3, 0.0, 0.0])], 1)
     w = np.full(n, 1.0 / n)
     want_v, want_gy = _exact(x, y, w, w, GAMMA)
-    got_v, got_gy = _estimate(x, y, w, w, _setting(BGPG_SETTINGS, "sinkhorn_iters"))
+    got_v, got_gy = _estimate(x, y, w, w, _setting(BGPGConfig, "sinkhorn_iters"))
     want_g = _policy_gradient(want_gy[:, s_dim:], eps, 1.0)
     got_g = _policy_gradient(got_gy[:, s_dim:], eps, 1.0)
     # the state block: each y is coupled to the x of its own state (the states are far apart
@@ -259,7 +257,7 @@ def test_the_on_policy_term_is_smallest_at_the_old_policy_under_a_log_std_shift(
     emb = np.concatenate([acts.mean(1), (acts**2).mean(1)], 1) / std  # (M, 6)
     x = jnp.asarray(emb, jnp.float32)
     uniform = jnp.full(pieces, 1.0 / pieces)
-    iters = 4 * _setting(BGPG_SETTINGS, "sinkhorn_iters")
+    iters = 4 * _setting(BGPGConfig, "sinkhorn_iters")
 
     def s_gamma(shift: float) -> float:
         new_std = std * np.exp(shift)  # log N(a; 0, σ') − log N(a; 0, σ), summed per piece
@@ -297,7 +295,7 @@ def test_fresh_trajectories_see_a_wider_policy_that_reweighted_ones_do_not():
 
     acts = std * rng.standard_normal((pieces, steps, a))
     x, uniform = embed(acts), jnp.full(pieces, 1.0 / pieces)
-    iters = 4 * _setting(BGPG_SETTINGS, "sinkhorn_iters")
+    iters = 4 * _setting(BGPGConfig, "sinkhorn_iters")
 
     def wd(p, q, wp, wq):
         cost = sqeuclidean_cost(p, q)

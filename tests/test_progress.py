@@ -8,7 +8,7 @@ import time
 
 from rich.console import Console
 
-from bges.config import Config
+from bges.config import make_config
 from workers.progress import Progress, format_line
 
 ROW = {"iteration": 37, "eval_return": -612.345, "wd_estimate": 1234.5, "steps_per_s": 20512.3}
@@ -18,7 +18,7 @@ def test_the_bar_fits_80_columns_with_elapsed_time_and_eta():
     out = io.StringIO()
     console = Console(file=out, width=80, force_terminal=True, color_system=None)
     start = time.monotonic()
-    with Progress(Config(iterations=200), 0, console=console) as bar:
+    with Progress(make_config(iterations=200), 0, console=console) as bar:
         bar.update(ROW)
         bar.bar.refresh()
     took = time.monotonic() - start  # the elapsed time shown is at most this
@@ -33,7 +33,7 @@ def test_the_bar_fits_80_columns_with_elapsed_time_and_eta():
 
 def test_without_a_terminal_every_iteration_is_one_line(capsys):
     console = Console(file=io.StringIO(), force_terminal=False)
-    with Progress(Config(iterations=200), 0, console=console) as bar:
+    with Progress(make_config(iterations=200), 0, console=console) as bar:
         bar.update(ROW)
         bar.update({**ROW, "iteration": 38})
     err = capsys.readouterr().err.splitlines()

@@ -13,7 +13,7 @@ from processes import proc_state
 
 from bges.common.checkpoint import latest_checkpoint, load_checkpoint
 from bges.common.metrics import METRIC_COLUMNS
-from bges.config import Config
+from bges.config import make_config
 
 SWIMMER = dict(
     env="Swimmer-v5",
@@ -40,7 +40,7 @@ def _columns(path) -> dict[str, np.ndarray]:
 def _train(ray_session, run_dir, **kw):
     from workers.driver import train
 
-    return train(Config(**{**SWIMMER, **kw}), run_dir, progress=False)
+    return train(make_config(**{**SWIMMER, **kw}), run_dir, progress=False)
 
 
 def test_train_writes_metrics_embeddings_tensorboard_and_checkpoints(ray_session, tmp_path):
@@ -87,7 +87,7 @@ def test_resumed_run_reproduces_an_uninterrupted_run_bit_for_bit(ray_session, tm
     assert iteration == 2
     from workers.driver import train
 
-    cfg = Config(**{**SWIMMER, "iterations": 4, "algo": algo})
+    cfg = make_config(**{**SWIMMER, "iterations": 4, "algo": algo})
     train(cfg, part, state=state, start_iteration=iteration, progress=False)
     a = _columns(full / "metrics.parquet")
     b = _columns(part / "metrics.parquet")
@@ -112,7 +112,7 @@ def test_killed_worker_is_restarted_and_its_work_redispatched(ray_session):
 
     from workers.master import Master
 
-    cfg = Config(**{**SWIMMER, "horizon": 1000, "num_perturbations": 40, "chunk_pairs": 1})
+    cfg = make_config(**{**SWIMMER, "horizon": 1000, "num_perturbations": 40, "chunk_pairs": 1})
     reference = Master.remote(cfg)
     try:
         first = ray.get(reference.run_iteration.remote())
@@ -158,10 +158,12 @@ def test_the_pool_asks_for_fewer_larger_tasks_and_the_run_does_not_change(ray_se
 
     from workers.master import Master
 
-    cfg = Config(**{**SWIMMER, "num_perturbations": 40})
+    cfg = make_config(**{**SWIMMER, "num_perturbations": 40})
     thetas, tasks = [], []
     for chunk in (0, 1):
-        master = Master.remote(Config(**{**SWIMMER, "num_perturbations": 40, "chunk_pairs": chunk}))
+        master = Master.remote(
+            make_config(**{**SWIMMER, "num_perturbations": 40, "chunk_pairs": chunk})
+        )
         try:
             outs = [ray.get(master.run_iteration.remote()) for _ in range(cfg.iterations)]
             thetas.append(ray.get(master.theta.remote()))

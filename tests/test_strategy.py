@@ -1,18 +1,16 @@
 """The ask/tell strategy (Alg. 7) in one process, on toy problems without environments."""
 
-import dataclasses
-
 import numpy as np
 import pytest
 from toy import rollout_toy
 
 from bges.common.running_stat import RunningStat
-from bges.config import Config
+from bges.config import from_mapping, make_config
 from bges.es.noise import NoiseTable
 from bges.es.strategy import BGES
 
 
-def _cfg(**kw) -> Config:
+def _cfg(**kw):
     base = dict(
         sigma=0.1,
         lr=0.05,
@@ -27,7 +25,7 @@ def _cfg(**kw) -> Config:
         beta_schedule="constant",
     )
     base.update(kw)
-    return Config(**base)
+    return make_config(**base)
 
 
 def _run(strategy, noise, reward_fn, embed_fn, iterations):
@@ -188,7 +186,7 @@ def test_state_dict_round_trip_continues_bit_for_bit():
 
 def test_tell_rejects_results_of_another_iteration():
     noise = NoiseTable.from_seed(3, size=10_000, seed=0)
-    s = BGES(dataclasses.replace(_cfg(), algo="es"), 3, obs_dim=1, noise=noise)
+    s = BGES(from_mapping({"algo": "es"}, _cfg()), 3, obs_dim=1, noise=noise)
     ask = s.ask()
     s.tell(ask, rollout_toy(ask, noise, lambda t: 0.0, lambda t: t[:2]))
     with pytest.raises(ValueError, match="iteration 0"):
@@ -217,7 +215,7 @@ def test_linear_beta_schedule_anneals_to_plain_es():
     infos = _run(s, noise, lambda t: float(np.sum(t)), lambda t: t[:2], 6)
     assert [round(i.beta, 9) for i in infos] == [0.4, 0.3, 0.2, 0.1, 0.0, 0.0]
     # at β = 0 the update is exactly vanilla ES's for the same noise and returns
-    es = BGES(dataclasses.replace(cfg, algo="es"), 4, obs_dim=1, noise=noise)
+    es = BGES(from_mapping({"algo": "es"}, cfg), 4, obs_dim=1, noise=noise)
     es.load_state_dict(s.state_dict())
     a = _run(s, noise, lambda t: float(np.sum(t)), lambda t: t[:2], 1)[0]
     b = _run(es, noise, lambda t: float(np.sum(t)), lambda t: t[:2], 1)[0]

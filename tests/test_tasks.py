@@ -13,7 +13,7 @@ import pytest
 
 from bges.algorithms import make_algorithm, worker_kit
 from bges.common.tasks import EVAL, TaskResult, Work, WorkerKit, run_task, tasks_per_worker
-from bges.config import Config, build_config
+from bges.config import build_config, make_config
 from bges.envs import MULTIGOAL_ID
 from bges.es.rollout import CenterTask, EvalRollouts, PairRollouts, PairsTask, rollout_ask
 from bges.es.strategy import Ask, Results
@@ -190,7 +190,7 @@ SWIMMER = dict(
 
 
 def test_an_es_task_run_in_this_process_returns_its_typed_result():
-    cfg = Config(**SWIMMER)
+    cfg = make_config(**SWIMMER)
     strategy, noise = make_algorithm(cfg)
     kit = worker_kit(cfg, noise)
     ask = strategy.ask()
@@ -210,7 +210,7 @@ def test_an_es_task_run_in_this_process_returns_its_typed_result():
 
 
 def test_es_results_do_not_depend_on_the_task_split():
-    cfg = Config(**SWIMMER)
+    cfg = make_config(**SWIMMER)
     strategy, noise = make_algorithm(cfg)
     kit = worker_kit(cfg, noise)
     ask = strategy.ask()

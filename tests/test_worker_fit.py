@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from bges.config import Config
+from bges.config import make_config
 
 TESTS = Path(__file__).resolve().parent
 BGES_TRAIN = str(Path(sys.executable).parent / "bges-train")
@@ -21,19 +21,19 @@ BGES_TRAIN = str(Path(sys.executable).parent / "bges-train")
 def test_check_fit_refuses_only_workers_beyond_the_cpus():
     from workers.connect import ConnectError, check_fit
 
-    check_fit(Config(num_workers="auto"), 2.0)
-    check_fit(Config(num_workers="auto", cpus_per_worker=0.5), 2.0)
-    check_fit(Config(num_workers=4, cpus_per_worker=0.5), 2.0)
-    check_fit(Config(num_workers=16), 16.0)  # a cluster with enough CPUs
-    check_fit(Config(num_workers=2), 32.0)
+    check_fit(make_config(num_workers="auto"), 2.0)
+    check_fit(make_config(num_workers="auto", cpus_per_worker=0.5), 2.0)
+    check_fit(make_config(num_workers=4, cpus_per_worker=0.5), 2.0)
+    check_fit(make_config(num_workers=16), 16.0)  # a cluster with enough CPUs
+    check_fit(make_config(num_workers=2), 32.0)
     with pytest.raises(ConnectError) as err:
-        check_fit(Config(num_workers=1000), 2.0, "this machine")
+        check_fit(make_config(num_workers=1000), 2.0, "this machine")
     assert str(err.value) == (
         "num_workers = 1000 with cpus_per_worker = 1 needs 1000 CPUs and this machine has 2: "
         'set num_workers <= 2 (or "auto") or a smaller cpus_per_worker'
     )
     with pytest.raises(ConnectError, match="needs 4 CPUs and the Ray cluster has 2: set a small"):
-        check_fit(Config(num_workers="auto", cpus_per_worker=4), 2.0)  # auto: at least one
+        check_fit(make_config(num_workers="auto", cpus_per_worker=4), 2.0)  # auto: at least one
 
 
 @pytest.mark.service
@@ -44,7 +44,7 @@ def test_too_many_workers_for_the_session_are_refused_before_any_actor(ray_sessi
     free = ray_session.available_resources().get("CPU")
     start = time.monotonic()
     with pytest.raises(ConnectError, match="num_workers = 3 with cpus_per_worker = 1 needs 3"):
-        train(Config(num_workers=3, iterations=1), run, progress=False)
+        train(make_config(num_workers=3, iterations=1), run, progress=False)
     # refused before any actor: nothing placed, nothing written (what it promises); the time
     # is bounded by the refusal's own work, a generous bound a loaded machine cannot reach
     assert time.monotonic() - start < 60

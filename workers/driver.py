@@ -214,7 +214,7 @@ class _Run:
         self.runlog = RunLog(
             run_dir,
             resume_iteration=start_iteration if resumed else None,
-            save_embeddings=cfg.save_embeddings,
+            save_embeddings=getattr(cfg, "save_embeddings", False),  # an ES key
         )
         self.done = start_iteration
         self.prev_wall = self.runlog.rows[-1]["wall_s"] if self.runlog.rows else 0.0

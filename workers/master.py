@@ -109,7 +109,8 @@ class Master:
         update_s = sum(r.tell_s for r in rounds)
         ask, results, obs_stat, stats = rounds[0].ask, rounds[0].results, obs_stats[0], merged
         t2 = time.perf_counter()
-        embeddings = results.embeddings_to_save() if self.cfg.save_embeddings else None
+        save = getattr(self.cfg, "save_embeddings", False)  # an ES key
+        embeddings = results.embeddings_to_save() if save else None
         return IterationOutput(
             result=result,
             iteration_s=t2 - t0,

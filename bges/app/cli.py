@@ -221,7 +221,7 @@ def eval_main(argv: list[str] | None = None) -> int:
             check_renders(cfg.env)
     except (UsageError, ConfigError, CheckpointError, RenderError) as err:
         return _fail("bges-eval", str(err))
-    from bges.app.trained import member_state, run_episodes, save_expert
+    from bges.app.trained import member_state, run_embedding, run_episodes, save_expert
 
     if pair and not args.member:
         members = {}
@@ -234,7 +234,7 @@ def eval_main(argv: list[str] | None = None) -> int:
     state = member_state(state, args.member)
     returns, embeddings = run_episodes(cfg, state, args.episodes, args.seed, args.embedding)
     if args.save_expert:
-        embedding = args.embedding or cfg.embedding
+        embedding = args.embedding or run_embedding(cfg)
         save_expert(args.save_expert, cfg, state, returns, embeddings, embedding)
     doc = {
         "checkpoint": str(ckpt),

@@ -117,7 +117,8 @@ def load_run(run_dir: Path) -> tuple[dict, dict[str, np.ndarray]]:
     if not cfg_path.is_file() or not metrics_path.is_file():
         raise ConfigError(f"{run_dir} is not a run directory (no config.toml/metrics.parquet)")
     cfg = stored_config(load_toml(cfg_path)).to_dict()  # keys it does not store: defaults
-    cfg["expert"] = shipped_expert_name(cfg["expert"])
+    if "expert" in cfg:  # the ES family's
+        cfg["expert"] = shipped_expert_name(cfg["expert"])
     table = pq.read_table(metrics_path)
     return cfg, {name: table.column(name).to_numpy() for name in table.column_names}
 

@@ -1,9 +1,9 @@
 """The configuration and metrics reference (``docs/configuration.md``), made from the code.
 
-Every config key's meaning comes from the field metadata of :class:`bges.config.Config`,
-which keys each algorithm reads and its defaults from its
-:class:`~bges.common.config.AlgorithmSettings` (:data:`bges.config.ALGORITHMS`), every
-metrics column's from :mod:`bges.common.records`. :func:`algorithm_keys` groups the keys as
+Every config key's meaning, which keys each algorithm reads and its defaults come from the
+algorithm's config declaration (:data:`bges.config.ALGORITHMS`: the common keys of
+:class:`~bges.common.config.Config`, the algorithm's own), every metrics column's from
+:mod:`bges.common.records`. :func:`algorithm_keys` groups the keys as
 ``bges-train --list-keys`` prints them; ``python -m bges.app.reference >
 docs/configuration.md`` rewrites the page, and a test checks that the committed page is what
 the code says.
@@ -13,14 +13,7 @@ from __future__ import annotations
 
 from bges.common.config import toml_value
 from bges.common.records import metric_docs
-from bges.config import (
-    ALGORITHMS,
-    COMMON_KEYS,
-    FIELDS,
-    Config,
-    algorithm_defaults,
-    shipped_configs,
-)
+from bges.config import ALGORITHMS, COMMON_KEYS, Config, algorithm_defaults, shipped_configs
 
 __all__ = ["algorithm_keys", "common_keys", "configuration_markdown", "list_keys"]
 
@@ -28,17 +21,14 @@ Row = tuple[str, str, str]  # (key, default as TOML, meaning)
 
 
 def _row(cfg: Config, key: str) -> Row:
-    return key, toml_value(cfg.to_dict()[key]), FIELDS[key].metadata["doc"]
-
-
-def _ordered(keys) -> list[str]:
-    return [k for k in FIELDS if k in set(keys)]
+    doc = type(cfg).settings.fields[key].metadata["doc"]
+    return key, toml_value(cfg.to_dict()[key]), doc
 
 
 def common_keys(algo: str | None = None) -> list[Row]:
-    """The keys every algorithm reads, with ``algo``'s defaults (default: the field
-    defaults)."""
-    cfg = algorithm_defaults(algo) if algo else Config()
+    """The keys every algorithm reads, with ``algo``'s defaults (default: as declared, which
+    are BGES's)."""
+    cfg = algorithm_defaults(algo or "bges")
     return [_row(cfg, k) for k in COMMON_KEYS]
 
 
@@ -47,7 +37,7 @@ def algorithm_keys(algo: str, with_common: bool = False) -> list[Row]:
     ``with_common`` lists all of those, the common keys whose default it changes."""
     settings, cfg = ALGORITHMS[algo], algorithm_defaults(algo)
     changed = [] if with_common else [k for k in COMMON_KEYS if k in settings.defaults]
-    return [_row(cfg, k) for k in changed + _ordered(settings.keys)]
+    return [_row(cfg, k) for k in changed + list(settings.keys)]
 
 
 def _plain_lines(rows: list[Row]) -> list[str]:
@@ -58,7 +48,7 @@ def _plain_lines(rows: list[Row]) -> list[str]:
 def _tolerated_note(algo: str, quote: str = "") -> str | None:
     """The line naming the keys an algorithm tolerates (:attr:`AlgorithmSettings.tolerates`),
     or None."""
-    tolerated = _ordered(ALGORITHMS[algo].tolerates)
+    tolerated = ALGORITHMS[algo].tolerates
     if not tolerated:
         return None
     return "also accepted, without effect: " + ", ".join(f"{quote}{k}{quote}" for k in tolerated)

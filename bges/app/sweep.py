@@ -36,14 +36,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from bges.app.training import RESUMABLE_KEYS, RunPlan, prepare
+from bges.app.training import RunPlan, prepare
 from bges.common.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint
 from bges.common.config import load_toml, resolve_config_path, toml_value
 from bges.config import (
+    RESUMABLE_KEYS,
     ConfigError,
     parse_set,
     resolve,
-    settings_of,
+    resumable_keys,
     stored_config,
     stored_dict,
 )
@@ -325,9 +326,8 @@ def _plan_one(sweep: Sweep, run: SweepRun) -> PlannedRun:
         )
     if iteration >= wanted.iterations:
         return PlannedRun(run, run_dir, "done", None)
-    accepts = settings_of(wanted.algo).accepts
     overrides = [
-        f"{k}={toml_value(getattr(wanted, k))}" for k in sorted(RESUMABLE_KEYS) if k in accepts
+        f"{k}={toml_value(getattr(wanted, k))}" for k in sorted(resumable_keys(wanted.algo))
     ]
     plan = prepare(None, run_dir, overrides=overrides, resume=True)
     return PlannedRun(run, run_dir, "resume", plan)

@@ -29,7 +29,8 @@ from bges.policy import (  # re-exported: the library's names (docs/api.md)
 
 __all__ = [
     "MEMBERS", "MeanGaussianPolicy", "TrainedPolicy", "deterministic_policy", "load_policy",
-    "member_state", "policy_from_state", "policy_of", "run_episodes", "save_expert",
+    "member_state", "policy_from_state", "policy_of", "run_embedding", "run_episodes",
+    "save_expert",
 ]  # fmt: skip
 
 
@@ -46,6 +47,12 @@ def load_policy(
     return policy_of(member_state(state, member), cfg, iteration, ckpt)
 
 
+def run_embedding(cfg: Config) -> str:
+    """The embedding a run's episodes are described by: its own, or for an algorithm with
+    none (TRPO, PPO, repulsion) the states."""
+    return getattr(cfg, "embedding", "states")
+
+
 def run_episodes(
     cfg: Config, state: dict, episodes: int, seed: int, embedding: str | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -57,7 +64,7 @@ def run_episodes(
     env = run_env(cfg)
     policy = deterministic_policy(state, cfg)
     theta, mean, std = policy_from_state(state, cfg)
-    emb = get_embedding(embedding or cfg.embedding)
+    emb = get_embedding(embedding or run_embedding(cfg))
     try:
         runs = [
             rollout(env, policy, theta, mean, std, cfg.horizon, seed + i, emb)

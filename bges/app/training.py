@@ -29,24 +29,13 @@ from bges.config import (
     reject_unread,
     resolve,
     resolve_expert_path,
+    resumable_keys,
     settings_of,
     stored_config,
     validate,
 )
 
-__all__ = ["RESUMABLE_KEYS", "RunPlan", "load_expert", "prepare", "train"]
-
-# keys that may change when a run is resumed without changing its results
-RESUMABLE_KEYS = {
-    "iterations",
-    "video_every",
-    "checkpoint_every",
-    "save_embeddings",
-    "num_workers",
-    "cpus_per_worker",
-    "chunk_pairs",
-    "chunk_streams",
-}
+__all__ = ["RunPlan", "load_expert", "prepare", "train"]
 
 
 @dataclass
@@ -183,11 +172,11 @@ def _resume_plan(run_dir: Path, overrides: Sequence[str]) -> RunPlan:
     except (ConfigError, KeyError, TypeError) as err:
         raise ConfigError(f"checkpoint in {run_dir} has a bad config: {err}") from None
     changes = parse_set(list(overrides))
-    bad = sorted(set(changes) - RESUMABLE_KEYS)
+    resumable = resumable_keys(base.algo)
+    bad = sorted(set(changes) - resumable)
     if bad:
         raise ConfigError(
-            f"cannot change {', '.join(bad)} when resuming; only "
-            f"{', '.join(sorted(RESUMABLE_KEYS))}"
+            f"cannot change {', '.join(bad)} when resuming; only {', '.join(sorted(resumable))}"
         )
     reject_unread(base.algo, changes)
     cfg = validate(from_mapping(changes, base))

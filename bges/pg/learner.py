@@ -136,19 +136,13 @@ def restore_tree(template, leaves: list) -> object:
 
 # -- compiled functions shared by the learners of one setting -------------------------------
 
-#: config keys that no learner's compiled function reads: the service's, the Python side of
-#: the batch (GAE, observation normalisation, the WD line search), and the input shapes
-#: (``jax.jit`` keys on shapes itself). Every other key is part of :func:`compile_key`.
+#: config keys that no learner's compiled function reads (declared ``compiled=False``: the
+#: service's, the Python side of the batch — GAE, observation normalisation, the WD line
+#: search — and the input shapes, which ``jax.jit`` keys on itself). Every other key of an
+#: algorithm is part of :func:`compile_key`.
 NOT_COMPILED = frozenset(
-    {
-        "num_workers", "cpus_per_worker", "chunk_pairs", "chunk_streams", "learner_threads",
-        "jax_cache", "checkpoint_every", "save_embeddings", "eval_episodes", "eval_every",
-        "noise_size", "horizon", "discount", "gae_lambda", "obs_norm", "obs_clip", "max_wd",
-        "beta_measure", "policy_opt_carry", "video_every",
-        "reward_scaling", "steps_per_iteration", "num_streams", "wd_states",
-        "wd_action_samples", "vf_batch_size", "vf_epochs",
-    }
-)  # fmt: skip
+    k for s in PG_SETTINGS.values() for k, f in s.fields.items() if not f.metadata["compiled"]
+)
 
 _SHARED: OrderedDict = OrderedDict()  # (compile key, name, jit) -> jitted function, newest last
 _SHARED_MAX = 256
@@ -156,8 +150,9 @@ _SHARED_MAX = 256
 
 def compile_key(owner: type, cfg, obs_dim: int, act_dim: int) -> tuple:
     """What a learner's compiled functions depend on: its class, the env's sizes and every
-    key its algorithm reads but :data:`NOT_COMPILED` (their floats exactly, by ``repr``)."""
-    keys = sorted(PG_SETTINGS[cfg.algo].accepts - NOT_COMPILED)
+    key of its algorithm declared ``compiled`` (their floats exactly, by ``repr``)."""
+    fields = PG_SETTINGS[cfg.algo].fields
+    keys = sorted(k for k, f in fields.items() if f.metadata["compiled"])
     return owner, obs_dim, act_dim, tuple((k, repr(getattr(cfg, k))) for k in keys)
 
 

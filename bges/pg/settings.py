@@ -1,28 +1,32 @@
-"""The policy-gradient family's algorithms, ``trpo``, ``ppo``, ``bgpg`` and ``repulsion``:
-the keys they read, their defaults and their validation rules (no JAX: :mod:`bges.config`
-composes them without starting the learner).
+"""The policy-gradient family's configurations, ``trpo``, ``ppo``, ``bgpg`` and
+``repulsion``: their keys, defaults and rules (no JAX: :mod:`bges.config` registers them
+without starting the learner).
 
 All four roll out a Gaussian MLP in ``num_streams`` streams of ``steps_per_iteration``
-timesteps in all (:data:`PG_KEYS`). TRPO, PPO and BGPG share the learner skeleton of
-:mod:`bges.pg.learner` (GAE advantages, :data:`LEARNER_KEYS`); TRPO and BGPG fit the value
-network by its own Adam (:data:`VALUE_FIT_KEYS`), PPO in its joint loss. Each
-default set is the recipe of the shipped configs: TRPO the reference implementation's MuJoCo
-defaults with App. B.1's WD trust region (``hopper-trpo``), PPO the well-known single-file
-implementation's (``hopper-ppo``), BGPG App. B.1's behaviour term on the TRPO batch
-(``hopper-bgpg``), and the two-policy repulsion of Alg. 8 App. B.4's (``multigoal``).
+timesteps in all (:class:`PGKeys`). TRPO, PPO and BGPG share the learner skeleton of
+:mod:`bges.pg.learner` (GAE advantages, :class:`LearnerKeys`); TRPO and BGPG fit the value
+network by its own Adam (:class:`ValueFitKeys`), PPO in its joint loss, and compare sampled
+actions or behaviours by the WD of :class:`ActionWDKeys`. Each recipe is the one of its
+shipped config: TRPO the reference implementation's MuJoCo defaults with App. B.1's WD trust
+region (``hopper-trpo``), PPO the well-known single-file implementation's (``hopper-ppo``),
+BGPG App. B.1's behaviour term on the TRPO batch (``hopper-bgpg``), and the two-policy
+repulsion of Alg. 8 App. B.4's (``multigoal``).
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
-from bges.common.config import AlgorithmSettings, Config, ConfigError
+from bges.behavior.settings import BehaviourKeys, BetaScheduleKeys, DualKeys, WDKeys
+from bges.common.config import Config, algorithm
+from bges.common.keys import ConfigError, at_least, key, one_of, positive, within
 from bges.pg.gaussian import ACTIVATIONS
 
 __all__ = [
-    "BGPG_EMBEDDINGS", "BGPG_SETTINGS", "CONSTRAINED_REGIONS", "PENALTY_REGIONS", "PG_KEYS",
-    "PPO_SETTINGS", "REGION_KEYS", "REPULSION_SETTINGS", "SAMPLED_REGIONS", "TRPO_SETTINGS",
-    "TRUST_REGIONS", "check_pg",
+    "ActionWDKeys", "BGPGConfig", "BGPG_EMBEDDINGS", "CONSTRAINED_REGIONS", "LearnerKeys",
+    "PENALTY_REGIONS", "PGKeys", "PPOConfig", "REGION_KEYS", "RepulsionConfig",
+    "SAMPLED_REGIONS", "TRPOConfig", "TRUST_REGIONS", "ValueFitKeys",
 ]  # fmt: skip
 
 #: trust regions by their kind (:mod:`bges.pg.trust_regions`): a natural step under a
@@ -58,191 +62,182 @@ WD_DUALS = ("log_partition", "exp")
 BGPG_EMBEDDINGS = ("off_policy", "on_policy")
 POLICY_INITS = ("glorot", "orthogonal")
 
-#: what every policy-gradient algorithm reads: the Gaussian MLP's step, the batch in
-#: streams, the eval cadence, the learner's threads and compilation cache, the workers' tasks
-PG_KEYS = (
-    "policy", "policy_lr", "steps_per_iteration", "num_streams", "obs_clip", "learner_threads",
-    "jax_cache", "chunk_streams", "eval_every",
-)  # fmt: skip
-#: what the learner skeleton (TRPO, PPO, BGPG) adds: returns, GAE, the initial weights
-LEARNER_KEYS = ("discount", "gae_lambda", "policy_init")
-#: its own value-network fit (TRPO, BGPG; PPO fits the value in its joint loss)
-VALUE_FIT_KEYS = ("vf_epochs", "vf_lr", "vf_batch_size")
-#: the WD between action or behaviour embeddings by random-feature test functions (B.1)
-WD_KEYS = ("beta", "gamma", "num_features", "dual_steps", "dual_lr", "wd_states",
-           "wd_kernel_width")  # fmt: skip
+
+def _finite(name: str, value: float) -> None:
+    if not math.isfinite(value):
+        raise ConfigError(f"{name} must be finite, got {value}")
 
 
-def _check(cond: bool, message: str) -> None:
-    if not cond:
-        raise ConfigError(message)
-
-
-def _positive(cfg: Config, *names: str) -> None:
-    for name in names:
-        value = getattr(cfg, name)
-        _check(math.isfinite(value) and value > 0, f"{name} must be > 0, got {value}")
-
-
-def _at_least_one(cfg: Config, *names: str) -> None:
-    for name in names:
-        _check(getattr(cfg, name) >= 1, f"{name} must be >= 1, got {getattr(cfg, name)}")
-
-
-def check_pg(cfg: Config) -> None:
-    """The rules of :data:`PG_KEYS`, which every policy-gradient algorithm reads."""
-    _check(cfg.policy == "mlp", f"algo = {cfg.algo!r} needs policy = 'mlp' (a Gaussian MLP)")
-    _check(cfg.num_streams >= 1, f"num_streams must be >= 1, got {cfg.num_streams}")
-    _check(
-        cfg.steps_per_iteration >= cfg.num_streams
-        and cfg.steps_per_iteration % cfg.num_streams == 0,
-        f"steps_per_iteration ({cfg.steps_per_iteration}) must be a multiple of "
-        f"num_streams ({cfg.num_streams})",
-    )
-    _positive(cfg, "policy_lr")
-    _check(cfg.obs_clip >= 0, f"obs_clip must be >= 0, got {cfg.obs_clip}")
-    _check(cfg.learner_threads >= 0, f"learner_threads must be >= 0, got {cfg.learner_threads}")
-    _check(cfg.chunk_streams >= 0, f"chunk_streams must be >= 0, got {cfg.chunk_streams}")
-    _check(cfg.eval_every >= 1, f"eval_every must be >= 1, got {cfg.eval_every}")
-
-
-def _check_learner(cfg: Config) -> None:
-    check_pg(cfg)
-    _check(0 < cfg.discount <= 1, f"discount must be in (0, 1], got {cfg.discount}")
-    _check(0 <= cfg.gae_lambda <= 1, f"gae_lambda must be in [0, 1], got {cfg.gae_lambda}")
-    _check(
-        cfg.policy_init in POLICY_INITS,
-        f"policy_init must be 'glorot' or 'orthogonal', got {cfg.policy_init!r}",
-    )
-
-
-def _check_value_fit(cfg: Config) -> None:
-    _positive(cfg, "vf_lr")
-    _at_least_one(cfg, "vf_epochs")
-    _check(
-        1 <= cfg.vf_batch_size <= cfg.steps_per_iteration,
-        f"vf_batch_size must be in [1, steps_per_iteration], got {cfg.vf_batch_size}",
-    )
-
-
-def _check_wd(cfg: Config) -> None:
-    _positive(cfg, "dual_lr", "wd_kernel_width")
-    _check(cfg.wd_states >= 0, f"wd_states must be >= 0, got {cfg.wd_states}")
-    _check(cfg.wd_dual in WD_DUALS, f"wd_dual must be one of {WD_DUALS}, got {cfg.wd_dual!r}")
-    _check(
-        not cfg.wd_debias or cfg.wd_dual == "log_partition",
-        "wd_debias = true needs wd_dual = 'log_partition' (the self terms by the same estimator)",
-    )
-    _at_least_one(cfg, "ao_steps", "sinkhorn_iters")
+def _multiple(cfg: Config, total: str, part: str) -> None:
+    a, b = getattr(cfg, total), getattr(cfg, part)
+    if not (a >= b and a % b == 0):
+        raise ConfigError(f"{total} ({a}) must be a multiple of {part} ({b})")
 
 
 def _not_adaptive(cfg: Config) -> None:
-    _check(
-        cfg.beta_schedule != "adaptive",
-        f"algo = {cfg.algo!r} takes beta_schedule 'constant' or 'linear', not 'adaptive'",
-    )
-    _check(math.isfinite(cfg.beta), f"beta must be finite, got {cfg.beta}")
-
-
-def check_trpo(cfg: Config) -> None:
-    _check_learner(cfg)
-    _check_value_fit(cfg)
-    _check_wd(cfg)
-    _check(
-        cfg.trust_region in TRUST_REGIONS,
-        f"trust_region must be one of {TRUST_REGIONS}, got {cfg.trust_region!r}",
-    )
-    _check(
-        cfg.trust_region in (*CONSTRAINED_REGIONS, "none") or cfg.beta > 0,
-        f"trust_region = {cfg.trust_region!r} needs beta > 0 (B.1: 0.1, 1 or 10), got {cfg.beta}",
-    )
-    _positive(cfg, "wd_step")
-    _check(
-        cfg.beta_measure in BETA_MEASURES,
-        f"beta_measure must be one of {BETA_MEASURES}, got {cfg.beta_measure!r}",
-    )
-    _check(cfg.beta_target >= 0, f"beta_target must be >= 0, got {cfg.beta_target}")
-    _check(
-        cfg.beta_target_on in ("kl", "wd"),
-        f"beta_target_on must be 'kl' or 'wd', got {cfg.beta_target_on!r}",
-    )
-    _positive(cfg, "max_kl", "cg_damping")
-    _at_least_one(cfg, "cg_iters", "line_search_steps", "wd_action_samples", "ao_steps")
-    _at_least_one(cfg, "sinkhorn_iters")
-    _check(cfg.max_wd >= 0, f"max_wd must be >= 0, got {cfg.max_wd}")
-
-
-def check_ppo(cfg: Config) -> None:
-    _check_learner(cfg)
-    _check(
-        cfg.ppo_epochs >= 1 and cfg.ppo_minibatches >= 1,
-        "ppo_epochs and ppo_minibatches must be >= 1",
-    )
-    _check(
-        cfg.steps_per_iteration % cfg.ppo_minibatches == 0,
-        f"steps_per_iteration ({cfg.steps_per_iteration}) must be a multiple of "
-        f"ppo_minibatches ({cfg.ppo_minibatches})",
-    )
-    _check(cfg.clip_coef > 0, f"clip_coef must be > 0, got {cfg.clip_coef}")
-    _positive(cfg, "max_grad_norm")
-
-
-def check_bgpg(cfg: Config) -> None:
-    _check_learner(cfg)
-    _check_value_fit(cfg)
-    _check_wd(cfg)
-    _not_adaptive(cfg)
-    _check(
-        cfg.bgpg_embedding in BGPG_EMBEDDINGS,
-        f"bgpg_embedding must be one of {BGPG_EMBEDDINGS}, got {cfg.bgpg_embedding!r}",
-    )
-    _check(cfg.bgpg_fresh >= 0, f"bgpg_fresh must be >= 0, got {cfg.bgpg_fresh}")
-    _check(
-        cfg.bgpg_fresh < cfg.dual_steps,
-        f"bgpg_fresh ({cfg.bgpg_fresh}) must be below dual_steps ({cfg.dual_steps}): "
-        "every block needs a policy step",
-    )
-    if cfg.bgpg_embedding == "on_policy":
-        from bges.behavior.embeddings import fields_used, get_embedding
-
-        try:
-            used = fields_used(get_embedding(cfg.embedding))
-        except ValueError as err:
-            raise ConfigError(str(err)) from None
-        _check(
-            "positions" not in used,
-            f"bgpg_embedding = 'on_policy' embeds observations, actions or rewards; "
-            f"embedding {cfg.embedding!r} reads positions",
+    if cfg.beta_schedule == "adaptive":
+        raise ConfigError(
+            f"algo = {cfg.algo!r} takes beta_schedule 'constant' or 'linear', not 'adaptive'"
         )
 
 
-def check_repulsion(cfg: Config) -> None:
-    check_pg(cfg)
-    _not_adaptive(cfg)
-    _check(
-        cfg.activation in ACTIVATIONS,
-        f"activation must be one of {ACTIVATIONS}, got {cfg.activation!r}",
+@dataclass(frozen=True)
+class PGKeys(Config):
+    """What every policy-gradient algorithm reads: the Gaussian MLP's step, the batch in
+    streams, the eval cadence, the learner's threads and compilation cache, the workers'
+    tasks."""
+
+    policy: str = key("mlp", "`mlp`: a Gaussian MLP (tanh, or `activation`)")
+    policy_lr: float = key(
+        3e-4,
+        "Adam step of the policy (`trpo`: with a penalty or `none`; `ppo`: its start)",
+        check=positive,
     )
-    per_stream = cfg.steps_per_iteration // cfg.num_streams
-    _check(
-        per_stream % cfg.horizon == 0,
-        f"algo = 'repulsion' rolls out whole episodes: steps_per_iteration / "
-        f"num_streams ({per_stream}) must be a multiple of horizon ({cfg.horizon})",
+    steps_per_iteration: int = key(
+        1024, "timesteps per iteration (all streams)", check=at_least(1), compiled=False
     )
-    _check(
-        cfg.steps_per_iteration // cfg.horizon >= 2,
-        "algo = 'repulsion' needs at least 2 episodes per policy per iteration",
+    num_streams: int = key(
+        8,
+        "environment streams the batch is split into (each its own episode)",
+        check=at_least(1),
+        compiled=False,
     )
-    _check(
-        math.isfinite(cfg.action_noise) and cfg.action_noise > 0,
-        f"action_noise must be > 0, got {cfg.action_noise}",
+    obs_clip: float = key(
+        0.0, "clip normalised observations (0 = off)", check=at_least(0), compiled=False
     )
+    learner_threads: int = key(
+        1,
+        "CPU threads of the learner's XLA runtime (0: one per core); its small operations "
+        "lose more to hand-offs between threads than they gain",
+        check=at_least(0),
+        compiled=False,
+    )
+    jax_cache: bool = key(
+        True,
+        "keep the learner's compiled JAX programs in `$XDG_CACHE_HOME/bges/jax` (default "
+        "`~/.cache/bges/jax`): a later run skips compiling",
+        compiled=False,
+    )
+    chunk_streams: int = key(
+        0,
+        "streams per worker task; 0 = automatic (two tasks per worker, or one when the pool "
+        "measures that dispatch outweighs the imbalance)",
+        check=at_least(0),
+        compiled=False,
+        resumable=True,
+    )
+    eval_every: int = key(
+        1,
+        "iterations between eval episodes (and at the last)",
+        check=at_least(1),
+        compiled=False,
+    )
+
+    def check(self) -> None:
+        super().check()
+        if self.policy != "mlp":
+            raise ConfigError(f"algo = {self.algo!r} needs policy = 'mlp' (a Gaussian MLP)")
+        _multiple(self, "steps_per_iteration", "num_streams")
+
+
+@dataclass(frozen=True)
+class LearnerKeys(PGKeys):
+    """The learner skeleton's (TRPO, PPO, BGPG): returns, GAE, the initial weights."""
+
+    discount: float = key(
+        0.99, "γ of the returns", check=within(0.0, 1.0, open_low=True), compiled=False
+    )
+    gae_lambda: float = key(0.98, "λ of GAE", check=within(0.0, 1.0), compiled=False)
+    policy_init: str = key(
+        "glorot", "`glorot` or `orthogonal` (gain √2) initial weights", check=one_of(POLICY_INITS)
+    )
+
+
+@dataclass(frozen=True)
+class ValueFitKeys(LearnerKeys):
+    """The value network's own Adam fit (TRPO, BGPG; PPO fits it in its joint loss)."""
+
+    vf_epochs: int = key(
+        5, "epochs of the value-network fit per iteration", check=at_least(1), compiled=False
+    )
+    vf_lr: float = key(1e-3, "Adam step of the value network", check=positive)
+    vf_batch_size: int = key(
+        64, "minibatch of the value-network fit", check=at_least(1), compiled=False
+    )
+
+    def check(self) -> None:
+        super().check()
+        if not self.vf_batch_size <= self.steps_per_iteration:
+            raise ConfigError(
+                f"vf_batch_size must be in [1, steps_per_iteration], got {self.vf_batch_size}"
+            )
+
+
+@dataclass(frozen=True)
+class ActionWDKeys(WDKeys):
+    """The WD_γ between two policies' sampled actions (TRPO) or behaviours (BGPG), by
+    test functions: B.1's random features on the exp form, or the exact log-partition dual."""
+
+    dual_lr: float = key(0.01, "ascent step of the test functions (B.1: 0.01)", check=positive)
+    wd_states: int = key(
+        0,
+        "states per iteration the WD term compares (`bgpg`: with `off_policy`; 0 = every state)",
+        check=at_least(0),
+        compiled=False,
+    )
+    wd_kernel_width: float = key(
+        0.1, "σ of the RBF kernel exp(−‖x − y‖²/σ²) of the test functions", check=positive
+    )
+    wd_dual: str = key(
+        "exp",
+        "the WD_γ estimator: `log_partition` (λ1 on μ's samples by warm-started Sinkhorn, "
+        "`sinkhorn_iters` at each iteration's start and `ao_steps` per policy step, λ2 its "
+        "soft c-transform: the exact WD_γ of the samples) or `exp` (B.1's random-feature "
+        "test functions on the exp form, `ao_steps` Adam steps per policy step, from 0 every "
+        "iteration)",
+        check=one_of(WD_DUALS),
+        since="exp",
+    )
+    wd_debias: bool = key(
+        False,
+        "(`wd_dual = log_partition`) the Sinkhorn divergence S_γ = WD_γ(μ, ν) − ½ WD_γ(μ, μ) "
+        "− ½ WD_γ(ν, ν) instead of WD_γ (0 at π_new = π_old)",
+        since=False,
+    )
+    wd_whiten: bool = key(
+        False,
+        "measure actions in π_old's standard deviations (one β means the same at every "
+        "policy width; `bgpg`: with `off_policy`)",
+        since=False,
+    )
+    ao_steps: int = key(
+        1,
+        "test-function steps per policy step (Fig. 9's T ∈ {1, 5, 10}): Adam steps (`exp`) "
+        "or Sinkhorn iterations (`log_partition`)",
+        check=at_least(1),
+    )
+    sinkhorn_iters: int = key(
+        50,
+        "`wd_dual = log_partition`: Sinkhorn iterations at each iteration's start and in the "
+        "line search (`trpo` `wd_particles`: per policy step)",
+        check=at_least(1),
+    )
+
+    def check(self) -> None:
+        super().check()
+        if self.wd_debias and self.wd_dual != "log_partition":
+            raise ConfigError(
+                "wd_debias = true needs wd_dual = 'log_partition' (the self terms by the same "
+                "estimator)"
+            )
 
 
 # the learner and batch of the TRPO configs (trpo_mpi's MuJoCo defaults: tanh MLP 2 × 32,
-# 1024 timesteps per batch in 8 streams) and B.1's WD (γ = 0.1, D = 100, T = 100)
+# 1024 timesteps per batch in 8 streams, 977 iterations: 1 M timesteps on Hopper) and
+# B.1's WD (γ = 0.1, D = 100, T = 100)
 _TRPO_BATCH = {
-    "policy": "mlp",
+    "env": "Hopper-v5",
+    "iterations": 977,
     "hidden_sizes": (32, 32),
     "steps_per_iteration": 1024,
     "num_streams": 8,
@@ -252,35 +247,12 @@ _TRPO_BATCH = {
     "checkpoint_every": 50,
 }
 
-TRPO_SETTINGS = AlgorithmSettings(
-    name="trpo",
+
+@algorithm(
+    "trpo",
     family="pg",
     summary="TRPO with the KL trust region of the reference implementation, the appendix's "
     "Wasserstein trust region (trust_region = wd, wd_particles: Fig. 9) or none",
-    keys=(
-        *PG_KEYS,
-        *LEARNER_KEYS,
-        *VALUE_FIT_KEYS,
-        *(k for k in WD_KEYS if k != "dual_steps"),
-        "policy_steps",
-        "trust_region",
-        "max_kl",
-        "cg_iters",
-        "cg_damping",
-        "line_search_steps",
-        "wd_action_samples",
-        "ao_steps",
-        "sinkhorn_iters",
-        "max_wd",
-        "wd_dual",
-        "wd_debias",
-        "wd_whiten",
-        "beta_target",
-        "beta_target_on",
-        "beta_measure",
-        "wd_step",
-        "policy_opt_carry",
-    ),
     # wd_states = 64: the WD term compares the policies on 64 of the 1024 states (an
     # unbiased estimate of the all-state average, ≈ 10 × faster; results/performance.md)
     # the WD trust region (issue 30): the exact WD_γ of the samples (log-partition dual by
@@ -300,65 +272,151 @@ TRPO_SETTINGS = AlgorithmSettings(
         "beta_target": 0.02,
         "beta_target_on": "wd",
         "max_wd": 0.04,
-    },  # fmt: skip
-    check=check_trpo,
+    },
 )
+class TRPOConfig(ActionWDKeys, ValueFitKeys):
+    """TRPO's keys (App. B.1, Fig. 8, 9): the trust region, its bound or penalty."""
 
-PPO_SETTINGS = AlgorithmSettings(
-    name="ppo",
+    beta: float = key(
+        0.5,
+        "the penalties' weight of D (> 0; B.1: 0.1, 1 or 10), or its start with `beta_target`",
+        check=_finite,
+    )
+    policy_steps: int = key(
+        100,
+        "penalties: Adam steps of θ on L − β·D per update (App. B.1's T)",
+        check=at_least(0),
+        formerly=("dual_steps",),
+    )
+    trust_region: str = key(
+        "kl",
+        "constrained (the natural step: CG on the divergence's Hessian at θ_old, a line "
+        "search): `kl` (KL ≤ `max_kl`), `w2_natural` (the Gaussians' closed-form W2² ≤ "
+        "`wd_step`, Gauss–Newton metric), `wd_natural` (the sampled actions' S_γ or WD_γ ≤ "
+        "`wd_step`); penalties (surrogate − β·D by `policy_steps` Adam steps): `wd` (WD_γ of "
+        "the sampled actions, `ao_steps` test-function steps each), `w2_gaussian` "
+        "(closed-form W2²), `kl_penalty` (the KL, PPO's adaptive-KL form), `wd_particles` "
+        "(WD_γ by Sinkhorn on `wd_action_samples` particles per state, Fig. 9), `none` "
+        "(surrogate ascent). Of the Wasserstein ones `w2_natural` (whitened) matched or beat "
+        "`kl` on Hopper, HalfCheetah and Walker2d and the sampled-action ones did not "
+        "(results/trpo); `wd` is the sampled-action WD penalty at its best settings found",
+        check=one_of(TRUST_REGIONS),
+    )
+    max_kl: float = key(0.01, "`kl`: trust-region bound on the mean KL", check=positive)
+    cg_iters: int = key(10, "constrained: conjugate-gradient iterations", check=at_least(1))
+    cg_damping: float = key(
+        0.1, "constrained: damping added to the Fisher-vector products", check=positive
+    )
+    line_search_steps: int = key(
+        10, "constrained: halvings of the backtracking line search", check=at_least(1)
+    )
+    wd_action_samples: int = key(
+        10,
+        "actions sampled per state and policy (the embedding, B.1: 10)",
+        check=at_least(1),
+        compiled=False,
+    )
+    max_wd: float = key(
+        0.0,
+        "penalties: if > 0, a backtracking line search halves the update until "
+        "D(π_old, π_new) − D(π_old, π_old) ≤ `max_wd` and the surrogate improves (for "
+        "`kl_penalty` D is the KL)",
+        check=at_least(0),
+        compiled=False,
+    )
+    beta_target: float = key(
+        0.0,
+        "penalties: if > 0, β adapts as PPO's KL penalty: ×2 after an update whose "
+        "divergence (`beta_target_on`, read as `beta_measure` says) exceeds 1.5 · target, ÷2 "
+        "below target / 1.5",
+        check=at_least(0),
+        since=0.0,
+    )
+    beta_target_on: str = key(
+        "kl",
+        "what `beta_target` bounds: `kl` or `wd` (the penalty's D) of π_new from π_old "
+        "(`kl_penalty`: the KL either way)",
+        check=one_of(("kl", "wd")),
+        since="kl",
+    )
+    beta_measure: str = key(
+        "update",
+        "penalties: the update β's rule reads: `update` (the penalised update, before the "
+        "line search) or `line_searched` (after it, as 0.3 did: `max_wd` at or below 1.5 · "
+        "`beta_target` then lets β only fall)",
+        check=one_of(BETA_MEASURES),
+        compiled=False,
+        since="line_searched",
+    )
+    wd_step: float = key(
+        0.02,
+        "`w2_natural`, `wd_natural`: the natural step's size, ½ sᵀHs = `wd_step`; the line "
+        "search rejects D above 1.5 · `wd_step` (whitened, W2² 0.02 is a mean move of KL "
+        "0.01)",
+        check=positive,
+    )
+    policy_opt_carry: bool = key(
+        True,
+        "penalties: the policy's Adam state carries across iterations (true) or starts fresh "
+        "at every update (false)",
+        compiled=False,
+        since=True,
+    )
+
+    def check(self) -> None:
+        super().check()
+        if self.trust_region not in (*CONSTRAINED_REGIONS, "none") and not self.beta > 0:
+            raise ConfigError(
+                f"trust_region = {self.trust_region!r} needs beta > 0 (B.1: 0.1, 1 or 10), "
+                f"got {self.beta}"
+            )
+
+
+@algorithm(
+    "ppo",
     family="pg",
     summary="PPO-clip (Schulman et al. 2017) with the settings of the well-known single-file "
     "implementation",
-    keys=(
-        *PG_KEYS,
-        *LEARNER_KEYS,
-        "ppo_epochs",
-        "ppo_minibatches",
-        "clip_coef",
-        "vf_coef",
-        "ent_coef",
-        "max_grad_norm",
-        "anneal_lr",
-        "reward_scaling",
-    ),
     # tanh MLP 64 × 64 with orthogonal weights, 2048 steps per update, GAE 0.95,
-    # observation normalisation clipped at 10, reward scaling
+    # observation normalisation clipped at 10, reward scaling; 489 iterations: 1 M steps
     defaults={
-        "policy": "mlp",
+        "env": "Hopper-v5",
+        "iterations": 489,
         "policy_init": "orthogonal",
         "steps_per_iteration": 2048,
-        "num_streams": 8,
         "gae_lambda": 0.95,
         "obs_clip": 10.0,
         "reward_scaling": True,
         "eval_every": 10,
         "checkpoint_every": 50,
     },
-    check=check_ppo,
 )
+class PPOConfig(LearnerKeys):
+    """PPO's keys: the clipped surrogate's epochs, minibatches and joint loss."""
 
-BGPG_SETTINGS = AlgorithmSettings(
-    name="bgpg",
+    ppo_epochs: int = key(10, "epochs over the batch per iteration", check=at_least(1))
+    ppo_minibatches: int = key(32, "minibatches per epoch", check=at_least(1))
+    clip_coef: float = key(
+        0.2, "clip range of the probability ratio (and the value)", check=positive
+    )
+    vf_coef: float = key(0.5, "weight of the value loss in the joint loss")
+    ent_coef: float = key(0.0, "weight of the entropy bonus")
+    max_grad_norm: float = key(0.5, "global gradient-norm clip", check=positive)
+    anneal_lr: bool = key(True, "the step size falls linearly to 0 over the run")
+    reward_scaling: bool = key(
+        False, "divide rewards by the running std of the discounted return", compiled=False
+    )
+
+    def check(self) -> None:
+        super().check()
+        _multiple(self, "steps_per_iteration", "ppo_minibatches")
+
+
+@algorithm(
+    "bgpg",
     family="pg",
     summary="behaviour-guided policy gradients (Alg. 5, 6): the surrogate plus β times the WD "
     "to the previous policies' behaviour (β < 0 a trust region, β > 0 repulsion)",
-    keys=(
-        *PG_KEYS,
-        *LEARNER_KEYS,
-        *VALUE_FIT_KEYS,
-        *WD_KEYS,
-        "beta_schedule",
-        "beta_decay_iters",
-        "embedding",
-        "num_prev",
-        "bgpg_embedding",
-        "bgpg_fresh",
-        "wd_dual",
-        "wd_debias",
-        "wd_whiten",
-        "ao_steps",
-        "sinkhorn_iters",
-    ),
     # B.1's behaviour term on the TRPO batch: β = −1 (a trust region), the previous policy
     # alone as the reference set, off-policy embeddings at 128 states, RBF width 1 for
     # (normalised state, action) pairs
@@ -378,33 +436,62 @@ BGPG_SETTINGS = AlgorithmSettings(
         # Alg. 5 as printed: μ_θ from fresh trajectories of π_θ (once per iteration, halfway)
         "bgpg_fresh": 1,
     },
-    check=check_bgpg,
 )
+class BGPGConfig(BetaScheduleKeys, BehaviourKeys, ActionWDKeys, ValueFitKeys):
+    """BGPG's keys (Alg. 5, 6, App. B.1): the behaviour term's embedding and steps."""
 
-REPULSION_SETTINGS = AlgorithmSettings(
-    name="repulsion",
+    beta: float = key(
+        0.5,
+        "any sign: < 0 a trust region (the WD to the previous policies as a penalty), > 0 "
+        "repulsion from the previous `num_prev` policies",
+        check=_finite,
+    )
+    dual_steps: int = key(
+        1000, "the L alternating steps of the dual and the policy", check=at_least(0)
+    )
+    bgpg_embedding: str = key(
+        "off_policy",
+        "`off_policy` (Alg. 6: (state, action) pairs at the batch's states, reparameterised) "
+        "or `on_policy` (Alg. 5: `embedding` of the batch's trajectories, importance-weighted)",
+        check=one_of(BGPG_EMBEDDINGS),
+    )
+    bgpg_fresh: int = key(
+        0,
+        "`on_policy`: fresh rollouts of π_θ per iteration (Alg. 5 step a): the `dual_steps` "
+        "policy steps in `bgpg_fresh` + 1 blocks, each block's μ_θ the trajectories of the "
+        "policy it started from (the first block's: the batch), importance-weighted within "
+        "the block; each costs `steps_per_iteration` steps",
+        check=at_least(0),
+        since=0,
+    )
+
+    def check(self) -> None:
+        super().check()
+        _not_adaptive(self)
+        if not self.bgpg_fresh < self.dual_steps:
+            raise ConfigError(
+                f"bgpg_fresh ({self.bgpg_fresh}) must be below dual_steps ({self.dual_steps}): "
+                "every block needs a policy step"
+            )
+        if self.bgpg_embedding == "on_policy":
+            from bges.behavior.embeddings import fields_used, get_embedding
+
+            if "positions" in fields_used(get_embedding(self.embedding)):
+                raise ConfigError(
+                    f"bgpg_embedding = 'on_policy' embeds observations, actions or rewards; "
+                    f"embedding {self.embedding!r} reads positions"
+                )
+
+
+@algorithm(
+    "repulsion",
     family="pg",
     summary="two policies that repel (β > 0) or attract (β < 0) by REINFORCE on the return "
     "plus β times their share of the WD dual between their behaviours (Alg. 8)",
-    keys=(
-        *PG_KEYS,
-        "beta",
-        "beta_schedule",
-        "beta_decay_iters",
-        "gamma",
-        "relative_gamma",
-        "cost",
-        "num_features",
-        "dual_steps",
-        "dual_warm_start",
-        "dual_fit_points",
-        "action_noise",
-        "activation",
-    ),
     # App. B.4: MLPs of two hidden layers of 5 ReLU units, 100 trajectories of 30 steps per
     # policy per iteration; β, γ, the noise and the step size are ours (results/multigoal)
     defaults={
-        "policy": "mlp",
+        "env": "bges/Multigoal-v0",
         "hidden_sizes": (5, 5),
         "activation": "relu",
         "horizon": 30,
@@ -417,11 +504,39 @@ REPULSION_SETTINGS = AlgorithmSettings(
         "num_features": 200,
         "dual_steps": 200,
     },
-    check=check_repulsion,
 )
+class RepulsionConfig(BetaScheduleKeys, DualKeys, PGKeys):
+    """The two policies' keys (Alg. 8, App. B.4)."""
+
+    beta: float = key(
+        0.5, "any sign: > 0 repels the two policies, < 0 attracts them", check=_finite
+    )
+    action_noise: float = key(
+        0.3,
+        "fixed std of the Gaussian noise added to the mean velocity (App. B.4 gives none)",
+        check=positive,
+    )
+    activation: str = key(
+        "tanh", "hidden units of the policies' mean networks", check=one_of(ACTIVATIONS)
+    )
+
+    def check(self) -> None:
+        super().check()
+        _not_adaptive(self)
+        per_stream = self.steps_per_iteration // self.num_streams
+        if per_stream % self.horizon:
+            raise ConfigError(
+                f"algo = 'repulsion' rolls out whole episodes: steps_per_iteration / "
+                f"num_streams ({per_stream}) must be a multiple of horizon ({self.horizon})"
+            )
+        if self.steps_per_iteration // self.horizon < 2:
+            raise ConfigError(
+                "algo = 'repulsion' needs at least 2 episodes per policy per iteration"
+            )
+
 
 #: the policy-gradient algorithms by their ``algo`` name (:data:`bges.config.ALGORITHMS` holds
 #: every family's)
-PG_SETTINGS: dict[str, AlgorithmSettings] = {
-    s.name: s for s in (TRPO_SETTINGS, PPO_SETTINGS, BGPG_SETTINGS, REPULSION_SETTINGS)
+PG_SETTINGS = {
+    c.settings.name: c.settings for c in (TRPOConfig, PPOConfig, BGPGConfig, RepulsionConfig)
 }
