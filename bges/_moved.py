@@ -48,8 +48,8 @@ MOVED: dict[str, tuple[str, ...]] = {
     "bges.trained": ("bges.app.trained",),
     "bges.plot": ("bges.app.plot",),
     "bges.plot_multigoal": ("bges.app.plot_multigoal",),
-    "bges.bench_core": ("bges.app.bench_core",),
-    "bges.bench_wd": ("bges.app.bench_wd",),
+    "bges.bench_core": ("workers.bench.core",),
+    "bges.bench_wd": ("workers.bench.wd_trust",),
     "bges.reference": ("bges.app.reference",),
 }
 

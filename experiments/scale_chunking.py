@@ -13,7 +13,7 @@ import sys
 
 import ray
 
-from workers.bench_scale import _time_master, es_config
+from workers.bench.scale import _time_master, es_config
 from workers.connect import LOOPBACK_NODE_IP
 
 ray.init(

@@ -1,4 +1,4 @@
-"""``bges-bench scale`` (:mod:`workers.bench_scale`) on the session's local Ray."""
+"""``bges-bench scale`` (:mod:`workers.bench.scale`) on the session's local Ray."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 def test_the_scale_benchmark_times_both_families_on_the_live_session(ray_session):
     """bges-bench scale at its smallest: one ES and one PG setting over the sleeping env,
     each against its ideal, with the master's share, the bytes and the memory."""
-    from workers.bench_scale import bench_scale
+    from workers.bench.scale import bench_scale
 
     out = bench_scale((2,), (8,), (2,), (256,), iterations=1, overrides=["dual_fit_points=4"])
     assert out["cores"] == 2.0 and len(out["es"]) == 2 and len(out["pg"]) == 1
@@ -32,7 +32,7 @@ def test_the_scale_benchmark_times_both_families_on_the_live_session(ray_session
 @pytest.mark.unit
 def test_a_part_of_the_scale_grid_and_its_overrides_are_routed_by_family():
     from bges.config import ConfigError
-    from workers.bench_scale import ES_PERTURBATIONS, PG_STEPS, scale_grid, split_overrides
+    from workers.bench.scale import ES_PERTURBATIONS, PG_STEPS, scale_grid, split_overrides
 
     assert scale_grid(workers=[64], perturbations=[1000]) == {
         "es_workers": (64,), "es_perturbations": (1000,), "pg_workers": (), "pg_steps": PG_STEPS,
@@ -72,13 +72,13 @@ def test_a_benchmark_that_dies_inside_ray_is_one_line_and_exit_1(monkeypatch, ca
     naming the benchmark and the error, exit 1, no traceback."""
     from ray.exceptions import RaySystemError
 
-    import workers.bench_scale
+    import workers.bench.scale
     from bges.app.cli import bench_main
 
     def crash(**_):
         raise RaySystemError("the raylet died\nstack: logging.cc:…")
 
-    monkeypatch.setattr(workers.bench_scale, "bench_scale", crash)
+    monkeypatch.setattr(workers.bench.scale, "bench_scale", crash)
     assert bench_main(["scale", "--workers", "2", "--perturbations", "8"]) == 1
     err = capsys.readouterr().err
     assert err == "bges-bench: error: scale failed: RaySystemError: System error: the raylet died\n"

@@ -153,10 +153,10 @@ def test_bench_help_explains_each_benchmark(capsys):
 
 
 def test_bench_out_writes_a_new_file_only(tmp_path, capsys, monkeypatch):
-    import bges.app.bench_core
+    import workers.bench.core
     from bges.app.cli import bench_main
 
-    monkeypatch.setattr(bges.app.bench_core, "bench_core", lambda: {"iteration_ms": 1.0})
+    monkeypatch.setattr(workers.bench.core, "bench_core", lambda: {"iteration_ms": 1.0})
     out = tmp_path / "bench.json"
     assert bench_main(["core", "--out", str(out)]) == 0
     assert json.loads(out.read_text()) == {"core": {"iteration_ms": 1.0}}

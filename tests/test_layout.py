@@ -49,7 +49,7 @@ def _imports(path: Path) -> set[str]:
 
 
 def _paths() -> list[Path]:
-    return sorted([*ROOT.glob("bges/**/*.py"), *ROOT.glob("workers/*.py")])
+    return sorted([*ROOT.glob("bges/**/*.py"), *ROOT.glob("workers/**/*.py")])
 
 
 def _module(path: Path) -> str:

@@ -159,7 +159,7 @@ def test_act_into_is_act_bit_for_bit(policy):
 
 def test_the_raw_mujoco_rate_is_measured_for_mujoco_envs_only():
     from bges.config import build_config
-    from workers.bench import raw_mujoco_steps_per_s
+    from workers.bench.service import raw_mujoco_steps_per_s
 
     assert raw_mujoco_steps_per_s(build_config("swimmer", ["horizon=100"]), seconds=0.2) > 0
     nan = build_config("swimmer", ["env=nan_env/NaNPoint-v0", "horizon=20"])

@@ -208,7 +208,7 @@ def test_the_pg_benchmark_reports_each_trust_region_against_the_bare_loop_and_kl
     """bges-bench pg on the live session: steps/s, the learner's share and the ratio to two
     bare loops and the update against KL's for the regions asked, each from measured times
     (positive, shares below 1)."""
-    from workers.bench import bench_pg
+    from workers.bench.service import bench_pg
 
     cfg = build_config("hopper-trpo", [*TINY, "num_workers=2"])
     out = bench_pg(cfg, iterations=1, trust_regions=("kl", "wd", "w2_natural"))

@@ -296,7 +296,7 @@ def test_more_test_function_steps_per_policy_step_tighten_the_estimate():
 
 @pytest.mark.service
 def test_the_wd_trust_benchmark_reports_both_methods_at_each_size():
-    from bges.app.bench_wd import bench_wd_trust
+    from workers.bench.wd_trust import bench_wd_trust
 
     # each size and setting compiles anew: one size, one T
     out = bench_wd_trust(states=(64,), policy_steps=1, repeats=1, ao_steps=(5,))

@@ -1,2 +1,2 @@
 """The application shell: the command-line tools, training as a library call, trained
-policies, plots and benchmarks."""
+policies and plots (the benchmarks ``bges-bench`` runs are in :mod:`workers.bench`)."""

@@ -322,7 +322,7 @@ def bench_main(argv: list[str] | None = None) -> int:
                 raise UsageError(f"--out {out_path} exists; not overwriting it")
             if not out_path.parent.is_dir():
                 raise UsageError(f"--out {out_path}: no folder {out_path.parent}")
-        from workers.bench import SERVICE_SETTINGS
+        from workers.bench.service import SERVICE_SETTINGS
 
         service_cfg = pg_cfg = scale_args = None
         if args.what in ("service", "all"):
@@ -330,7 +330,7 @@ def bench_main(argv: list[str] | None = None) -> int:
         if args.what in ("pg", "all"):
             pg_cfg = build_config("hopper-trpo", args.set)
         if args.what == "scale":
-            from workers.bench_scale import scale_grid, split_overrides
+            from workers.bench.scale import scale_grid, split_overrides
 
             split_overrides(args.set)  # a key neither family reads: one line, before Ray
             scale_args = scale_grid(**grid)
@@ -355,37 +355,37 @@ def bench_main(argv: list[str] | None = None) -> int:
 def _run_benchmarks(args, service_cfg, pg_cfg, scale_args) -> dict:
     out = {}
     if args.what in ("core", "all"):
-        from bges.app.bench_core import bench_core
+        from workers.bench.core import bench_core
 
         out["core"] = bench_core()
     if service_cfg is not None:
-        from workers.bench import bench_service
+        from workers.bench.service import bench_service
 
         out["service"] = bench_service(service_cfg, args.iterations)
     if args.what in ("wd-trust", "all"):
         out["wd_trust"] = _bench_wd_trust_one_core()
     if pg_cfg is not None:
-        from workers.bench import bench_pg
+        from workers.bench.service import bench_pg
 
         out["pg"] = bench_pg(pg_cfg, args.iterations)
     if args.what == "scale":
-        from workers.bench_scale import bench_scale
+        from workers.bench.scale import bench_scale
 
         out["scale"] = bench_scale(iterations=args.iterations, overrides=args.set, **scale_args)
     return out
 
 
 def _bench_wd_trust_one_core() -> dict:
-    """``bges.app.bench_wd.bench_wd_trust`` in a fresh process pinned to one CPU, with JAX's
+    """``workers.bench.wd_trust.bench_wd_trust`` in a fresh process pinned to one CPU, with JAX's
     thread pools at one thread (they are fixed when JAX is imported)."""
     import os
     import subprocess
 
-    from bges.app.bench_wd import ONE_CORE_XLA_FLAGS
+    from workers.bench.wd_trust import ONE_CORE_XLA_FLAGS
 
     code = (
         "import json, os; os.sched_setaffinity(0, {min(os.sched_getaffinity(0))}); "
-        "from bges.app.bench_wd import bench_wd_trust; print(json.dumps(bench_wd_trust()))"
+        "from workers.bench.wd_trust import bench_wd_trust; print(json.dumps(bench_wd_trust()))"
     )
     env = {**os.environ, "XLA_FLAGS": ONE_CORE_XLA_FLAGS}
     done = subprocess.run(
