@@ -146,7 +146,7 @@ def test_bench_help_explains_each_benchmark(capsys):
     from bges.app.cli import BENCHMARKS, bench_main
 
     text = _help(bench_main, capsys)
-    assert list(BENCHMARKS) == ["core", "service", "pg", "wd-trust", "scale", "all"]
+    assert list(BENCHMARKS) == ["core", "service", "pg", "wd-trust", "fit", "scale", "all"]
     for name, doc in BENCHMARKS.items():
         assert f"{name} {' '.join(doc.split())}" in text, name
     assert "--set KEY=VALUE override a key of the benchmarked run's config" in text

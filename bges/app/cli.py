@@ -263,6 +263,8 @@ BENCHMARKS = {
     "it): steps/s against the bare loop, the learner's share, its update against KL's",
     "wd-trust": "seconds per policy step of the WD trust region by alternating optimisation "
     "(T = 1, 5, 10) and by particles (Fig. 9), on one core",
+    "fit": "BGES's dual update (100 Alg. 1 steps at 1 000 × 1 000 points) on one core: NumPy "
+    "against one XLA-compiled loop in float64 and in float32 logits, and how close they are",
     "scale": "the service by simulation (bges/Sleep-v0: steps that sleep) at 2–64 workers: "
     "ES at 80–10 000 perturbations, TRPO at 1 024–65 536 steps, iteration time against the "
     "ideal, the master's share, dispatch, bytes, memory (minutes; not in `all`)",
@@ -363,7 +365,9 @@ def _run_benchmarks(args, service_cfg, pg_cfg, scale_args) -> dict:
 
         out["service"] = bench_service(service_cfg, args.iterations)
     if args.what in ("wd-trust", "all"):
-        out["wd_trust"] = _bench_wd_trust_one_core()
+        out["wd_trust"] = _one_core("wd_trust", "bench_wd_trust")
+    if args.what in ("fit", "all"):
+        out["fit"] = _one_core("fit", "bench_fit")
     if pg_cfg is not None:
         from workers.bench.service import bench_pg
 
@@ -375,8 +379,8 @@ def _run_benchmarks(args, service_cfg, pg_cfg, scale_args) -> dict:
     return out
 
 
-def _bench_wd_trust_one_core() -> dict:
-    """``workers.bench.wd_trust.bench_wd_trust`` in a fresh process pinned to one CPU, with JAX's
+def _one_core(module: str, function: str) -> dict:
+    """``workers.bench.<module>.<function>()`` in a fresh process pinned to one CPU, with JAX's
     thread pools at one thread (they are fixed when JAX is imported)."""
     import os
     import subprocess
@@ -385,7 +389,7 @@ def _bench_wd_trust_one_core() -> dict:
 
     code = (
         "import json, os; os.sched_setaffinity(0, {min(os.sched_getaffinity(0))}); "
-        "from workers.bench.wd_trust import bench_wd_trust; print(json.dumps(bench_wd_trust()))"
+        f"from workers.bench.{module} import {function}; print(json.dumps({function}()))"
     )
     env = {**os.environ, "XLA_FLAGS": ONE_CORE_XLA_FLAGS}
     done = subprocess.run(

@@ -1,0 +1,18 @@
+"""``bges-bench fit`` (:mod:`workers.bench.fit`): its compiled loops follow the NumPy ascent's
+step rule, so its timings compare the same computation."""
+
+from __future__ import annotations
+
+import pytest
+
+pytestmark = pytest.mark.unit
+
+
+def test_the_compiled_ascents_follow_the_numpy_one():
+    from workers.bench.fit import bench_fit
+
+    out = bench_fit(repeats=1, steps=4)
+    assert out["xla_f64_param_rel"] < 1e-5  # float32 products in both: not bit for bit
+    assert out["xla_f32_param_rel"] < 1e-3
+    assert out["xla_f64_score_spearman"] > 0.999 and out["xla_f32_score_spearman"] > 0.99
+    assert all(out[k] > 0 for k in ("numpy_ms", "xla_f64_ms", "xla_f32_ms"))
