@@ -373,3 +373,23 @@ def test_every_committed_run_directory_config_still_resolves():
             assert cfg.policy_steps == values["dual_steps"], path
             renamed += 1
     assert renamed > 50
+
+
+def test_every_committed_run_directory_loads_for_plotting_and_each_experiment_plots(tmp_path):
+    """What bges-plot reads of a run directory (its config resolved, its metrics) for every
+    committed run, and one curve per results page drawn from them. (Their checkpoints are
+    not committed, so eval and resume are tested on fresh runs of every algorithm.)"""
+    from bges.app.cli import plot_main
+    from bges.app.plot import ignored_keys, load_run
+
+    runs = sorted(p.parent for p in (TESTS.parent / "results").glob("*/runs/*/config.toml"))
+    first: dict[str, Path] = {}
+    for run in runs:
+        cfg, columns = load_run(run)
+        assert cfg["algo"] in ALGORITHMS and "iteration" in columns, run
+        assert "seed" in ignored_keys(cfg)
+        first.setdefault(run.parent.parent.name, run)
+    assert len(first) >= 4
+    out = tmp_path / "curves.png"
+    assert plot_main([*map(str, first.values()), "-o", str(out)]) == 0
+    assert out.stat().st_size > 10_000
