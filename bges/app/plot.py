@@ -10,6 +10,7 @@ of different seeds are put on a common timestep grid by linear interpolation.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import re
 from collections import Counter
@@ -24,8 +25,10 @@ import pyarrow.parquet as pq  # noqa: E402
 from matplotlib.backend_bases import FigureCanvasBase  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
+from bges.behavior.settings import DualKeys  # noqa: E402
 from bges.common.checkpoint import latest_checkpoint, load_checkpoint  # noqa: E402
 from bges.config import (  # noqa: E402
+    COMMON_KEYS,
     PACKAGE_DIR,
     ConfigError,
     from_mapping,
@@ -47,8 +50,9 @@ NOT_GROUPED = {
     "checkpoint_every",
     "save_embeddings",
 }
-# settings only the WD regulariser reads: runs with a KDE divergence (Fig. 6) ignore them
-WD_ONLY = {"gamma", "relative_gamma", "cost", "num_features", "dual_steps", "dual_warm_start"}
+# settings only the WD regulariser reads (Alg. 1's dual, bges.behavior.settings.DualKeys):
+# runs with a KDE divergence (Fig. 6) ignore them
+WD_ONLY = {f.name for f in dataclasses.fields(DualKeys)} - set(COMMON_KEYS)
 
 
 def ignored_keys(cfg: dict) -> set[str]:
