@@ -199,9 +199,6 @@ class AlgorithmSettings:
         """The keys a config of this algorithm may set: those it reads and tolerates."""
         return frozenset(self.fields)
 
-    def metadata(self, name: str) -> Mapping[str, Any]:
-        return self.fields[name].metadata
-
     def recipe(self) -> Config:
         """The config before any TOML file or ``--set``."""
         return self.config()

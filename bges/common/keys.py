@@ -21,8 +21,7 @@ from collections.abc import Callable, Collection
 from typing import Any
 
 __all__ = [
-    "Check", "ConfigError", "NOT_SINCE", "at_least", "key", "meta", "one_of", "positive",
-    "within",
+    "Check", "ConfigError", "NOT_SINCE", "at_least", "key", "one_of", "positive", "within",
 ]  # fmt: skip
 
 
@@ -69,11 +68,6 @@ def key(
     if factory:
         return dataclasses.field(default_factory=default, metadata=metadata)
     return dataclasses.field(default=default, metadata=metadata)
-
-
-def meta(field: dataclasses.Field) -> dict[str, Any]:
-    """A field's metadata as :func:`key` wrote it."""
-    return dict(field.metadata)
 
 
 def _fail(message: str) -> None:
