@@ -1,6 +1,6 @@
 """A policy-gradient learner resumed from its checkpoint, written to disk and read back, goes
 on bit for bit as the one that wrote it: the TRPO trust regions the service tests do not
-resume (tests/test_pg_service.py resumes `wd`, `wd_natural` and `kl`), and BGPG off-policy
+resume through `bges-train --resume` (tests/test_pg_service.py: `kl`), and BGPG off-policy
 (tests/test_bgpg.py resumes on-policy through the service). In one process."""
 
 from __future__ import annotations
@@ -25,6 +25,8 @@ CASES = {
     "trpo-wd_particles": ("hopper-trpo", ["trust_region=wd_particles", "policy_steps=3",
                                           "sinkhorn_iters=5", "wd_action_samples=4"]),
     "trpo-kl_penalty": ("hopper-trpo", ["trust_region=kl_penalty", "policy_steps=4"]),
+    "trpo-wd": ("hopper-trpo", ["trust_region=wd", "policy_steps=4", "max_wd=1.0"]),
+    "trpo-wd_natural": ("hopper-trpo", ["trust_region=wd_natural"]),
     "bgpg-off_policy": ("hopper-bgpg", ["bgpg_embedding=off_policy", "dual_steps=4",
                                         "num_prev=2"]),
 }  # fmt: skip
@@ -53,6 +55,7 @@ def test_a_resumed_learner_is_the_uninterrupted_one_bit_for_bit(case, tmp_path):
     resumed = _rows(b, gym.make(cfg.env), cfg, 2)
     assert iteration == 2 and [r["iteration"] for r in resumed] == [3, 4]
     assert resumed == after  # every column, floats exactly
+    np.testing.assert_equal(a.state_dict()["policy"], b.state_dict()["policy"])
     assert first != after  # the learner moved: the comparison is not of two constants
     for key in ("policy_loss", "kl"):
         values = [r[key] for r in after]

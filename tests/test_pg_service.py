@@ -49,33 +49,21 @@ def test_a_trpo_run_writes_its_metrics_and_checkpoints(ray_session, tmp_path, tr
         assert all(0 < k <= 0.015 for k in m["kl"])
 
 
-@pytest.mark.parametrize("trust_region", ["wd", "wd_natural", "kl"])
-def test_a_resumed_trpo_run_is_the_uninterrupted_run_bit_for_bit(
-    ray_session, tmp_path, capsys, trust_region
-):
-    """Iterations 3-4 resumed from the uninterrupted run's ckpt-2 repeat its own 3-4 (the
-    adaptive β, Adam's state and the sampled regions' stream included); for ``kl`` the
-    resume is ``bges-train --resume`` of a 2-iteration run."""
-    from workers.driver import train
-
+def test_a_resumed_trpo_run_is_the_uninterrupted_run_bit_for_bit(ray_session, tmp_path, capsys):
+    """``bges-train --resume`` of a 2-iteration KL run to 4 repeats the uninterrupted run's
+    iterations 3-4 (every trust region's learner state, the adaptive β, Adam's and the
+    sampled regions' streams included, resumes through a checkpoint on disk in
+    tests/test_pg_resume.py)."""
     full, part = tmp_path / "full", tmp_path / "part"
-    _train(full, 4, f"trust_region={trust_region}")
-    if trust_region == "kl":
-        _train(part, 2, "trust_region=kl")
-        assert train_main(["--resume", str(part), "--set", "iterations=4", "--no-progress"]) == 0
-        capsys.readouterr()
-        iteration, b = 2, _metrics(part)
-        b = {k: v[2:] for k, v in b.items()}
-    else:
-        iteration, state, _ = load_checkpoint(full / "checkpoints" / "ckpt-000002")
-        cfg = build_config("hopper-trpo", [*TINY, "iterations=4", f"trust_region={trust_region}"])
-        train(cfg, part, state=state, start_iteration=iteration, progress=False)
-        b = _metrics(part)
-    a = _metrics(full)
-    assert iteration == 2 and b["iteration"] == [3, 4]
+    _train(full, 4, "trust_region=kl")
+    _train(part, 2, "trust_region=kl")
+    assert train_main(["--resume", str(part), "--set", "iterations=4", "--no-progress"]) == 0
+    capsys.readouterr()
+    a, b = _metrics(full), _metrics(part)
+    assert b["iteration"] == [1, 2, 3, 4]
     for key in ("eval_return", "reward_mean", "kl", "wd", "beta", "update_divergence",
                 "value_loss", "timesteps_total"):  # fmt: skip
-        assert a[key][2:] == b[key], key
+        assert a[key] == b[key], key
     _, sa, _ = load_checkpoint(latest_checkpoint(full))
     _, sb, _ = load_checkpoint(latest_checkpoint(part))
     for key in sa["policy"]:
