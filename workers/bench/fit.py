@@ -121,10 +121,16 @@ def _median_ms(fn, repeats: int) -> float:
 
 def bench_fit(repeats: int = 3, steps: int = STEPS) -> dict:
     """Median milliseconds of ``steps`` ascent steps at 1 000 × 1 000 points, NumPy against
-    two compiled loops, and how close the compiled loops' results are (module docstring)."""
+    two compiled loops, and how close the compiled loops' results are (module docstring).
+    JAX's 64-bit types are on only inside (the caller's JAX keeps its defaults)."""
     import jax
 
-    jax.config.update("jax_enable_x64", True)
+    with jax.enable_x64(True):
+        return _bench_fit(repeats, steps)
+
+
+def _bench_fit(repeats: int, steps: int) -> dict:
+    import jax
     from scipy.stats import spearmanr
 
     from bges.behavior.ascent import LR
