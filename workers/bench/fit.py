@@ -131,9 +131,9 @@ def bench_fit(repeats: int = 3, steps: int = STEPS) -> dict:
 
 def _bench_fit(repeats: int, steps: int) -> dict:
     import jax
-    from scipy.stats import spearmanr
 
     from bges.behavior.ascent import LR
+    from bges.behavior.jobs import spearman
 
     prob = _problem()
     out: dict = {"points": POINTS, "num_features": NUM_FEATURES, "steps": steps}
@@ -149,7 +149,7 @@ def _bench_fit(repeats: int, steps: int) -> dict:
         out[f"{name}_ms"] = _median_ms(lambda run=run: run(p0).block_until_ready(), repeats)
         out[f"{name}_param_rel"] = float(np.linalg.norm(p - p_np) / np.linalg.norm(p_np))
         scores = prob.phi_x.astype(np.float64) @ p[:NUM_FEATURES]
-        out[f"{name}_score_spearman"] = float(spearmanr(scores, scores_np).statistic)
+        out[f"{name}_score_spearman"] = spearman(scores, scores_np)
         out[f"{name}_speedup"] = round(out["numpy_ms"] / out[f"{name}_ms"], 2)
     out["jax"] = jax.__version__
     return out
