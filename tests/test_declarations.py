@@ -88,6 +88,12 @@ def test_the_metadata_the_package_reads_is_the_declarations():
     assert "chunk_pairs" not in resumable_keys("trpo") and "chunk_streams" in resumable_keys("trpo")
     assert {k for k, f in trpo.items() if not f.metadata["compiled"]} <= NOT_COMPILED
     assert "max_kl" not in NOT_COMPILED and "wd_states" in NOT_COMPILED
+    from bges.app.plot import NOT_GROUPED
+
+    assert NOT_GROUPED == {"seed"} | {
+        k for s in ALGORITHMS.values() for k, f in s.fields.items() if not f.metadata["results"]
+    }
+    assert {"num_workers", "video_every", "jax_cache"} <= NOT_GROUPED and "sigma" not in NOT_GROUPED
 
 
 def test_beta_has_its_meaning_and_range_per_algorithm():

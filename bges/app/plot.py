@@ -28,6 +28,7 @@ from matplotlib.patches import Rectangle  # noqa: E402
 from bges.behavior.settings import DualKeys  # noqa: E402
 from bges.common.checkpoint import latest_checkpoint, load_checkpoint  # noqa: E402
 from bges.config import (  # noqa: E402
+    ALGORITHMS,
     COMMON_KEYS,
     PACKAGE_DIR,
     ConfigError,
@@ -40,15 +41,10 @@ from bges.config import (  # noqa: E402
 from bges.envs import POINT_ID, QUADRUPED_ID, wall_boxes  # noqa: E402
 from bges.pg.settings import REGION_KEYS  # noqa: E402
 
-NOT_GROUPED = {
-    "seed",
-    "num_workers",
-    "cpus_per_worker",
-    "chunk_pairs",
-    "chunk_streams",
-    "learner_threads",
-    "checkpoint_every",
-    "save_embeddings",
+#: keys by which runs are not told apart: the seed (runs of one config over seeds are one
+#: group) and those the results do not depend on (declared ``results=False``)
+NOT_GROUPED = {"seed"} | {
+    k for s in ALGORITHMS.values() for k, f in s.fields.items() if not f.metadata["results"]
 }
 # settings only the WD regulariser reads (Alg. 1's dual, bges.behavior.settings.DualKeys):
 # runs with a KDE divergence (Fig. 6) ignore them

@@ -96,9 +96,15 @@ class Config:
         check=_workers,
         compiled=False,
         resumable=True,
+        results=False,
     )
     cpus_per_worker: float = key(
-        1.0, "CPUs each rollout worker reserves", check=positive, compiled=False, resumable=True
+        1.0,
+        "CPUs each rollout worker reserves",
+        check=positive,
+        compiled=False,
+        resumable=True,
+        results=False,
     )
     seed: int = key(0, "seed of every random draw of the run", check=at_least(0))
     checkpoint_every: int = key(
@@ -107,6 +113,7 @@ class Config:
         check=at_least(1),
         compiled=False,
         resumable=True,
+        results=False,
     )
     eval_episodes: int = key(
         1,
@@ -122,6 +129,7 @@ class Config:
         check=at_least(0),
         compiled=False,
         resumable=True,
+        results=False,
     )
 
     def __post_init__(self) -> None:

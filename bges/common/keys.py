@@ -5,8 +5,9 @@ common keys, :mod:`bges.es.settings` and :mod:`bges.pg.settings` the algorithms'
 field is made by :func:`key`, which keeps on the field what the rest of the package reads
 from it: ``bges-train --list-keys`` and docs/configuration.md (``doc``), validation
 (``check``), the JIT cache key of the policy-gradient learners (``compiled``), what a resumed
-run may change (``resumable``), the value that reproduces a run directory written before the
-key existed (``since``) and the names it had before (``formerly``).
+run may change (``resumable``), whether the results depend on it (``results``: ``bges-plot``
+groups runs by the rest), the value that reproduces a run directory written before the key
+existed (``since``) and the names it had before (``formerly``).
 
 A check is ``check(name, value)`` that raises :class:`ConfigError` naming the key; the
 helpers here make the common ones (:func:`at_least`, :func:`positive`, :func:`one_of`,
@@ -40,6 +41,7 @@ def key(
     check: Check | None = None,
     compiled: bool = True,
     resumable: bool = False,
+    results: bool = True,
     since: Any = NOT_SINCE,
     formerly: Collection[str] = (),
     factory: bool = False,
@@ -54,6 +56,8 @@ def key(
         compiled: the policy-gradient learners' compiled JAX programs depend on it (part of
             their cache key; :func:`bges.pg.learner.compile_key`).
         resumable: ``--resume`` may change it without changing the run's results.
+        results: the run's results depend on it (false: where and how it runs, what it
+            writes; ``bges-plot`` does not tell runs apart by it).
         since: the value that reproduces a run directory stored before the key was added.
         formerly: the key's older names, which a stored run directory may hold.
     """
@@ -62,6 +66,7 @@ def key(
         "check": check,
         "compiled": compiled,
         "resumable": resumable,
+        "results": results,
         "since": since,
         "formerly": tuple(formerly),
     }

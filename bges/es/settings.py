@@ -71,6 +71,7 @@ class ESKeys(Config):
         check=at_least(0),
         compiled=False,
         resumable=True,
+        results=False,
     )
     noise_size: int = key(
         25_000_000,
@@ -83,6 +84,7 @@ class ESKeys(Config):
         "write `embeddings.parquet/` (n·k floats per iteration; ≈ 3 MB on Swimmer states)",
         compiled=False,
         resumable=True,
+        results=False,
     )
 
     @property

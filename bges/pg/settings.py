@@ -111,12 +111,14 @@ class PGKeys(Config):
         "lose more to hand-offs between threads than they gain",
         check=at_least(0),
         compiled=False,
+        results=False,
     )
     jax_cache: bool = key(
         True,
         "keep the learner's compiled JAX programs in `$XDG_CACHE_HOME/bges/jax` (default "
         "`~/.cache/bges/jax`): a later run skips compiling",
         compiled=False,
+        results=False,
     )
     chunk_streams: int = key(
         0,
@@ -125,6 +127,7 @@ class PGKeys(Config):
         check=at_least(0),
         compiled=False,
         resumable=True,
+        results=False,
     )
     eval_every: int = key(
         1,
