@@ -93,21 +93,21 @@ RENAMED: dict[str, dict[str, str]] = {
 }
 
 
-def resumable_keys(algo: str) -> frozenset[str]:
-    """The keys of ``algo`` that ``--resume`` may change without changing its results."""
-    fields = ALGORITHMS[algo].fields if algo in ALGORITHMS else settings_of(algo).fields
-    return frozenset(k for k, f in fields.items() if f.metadata["resumable"])
-
-
-#: the keys that may change on resume, of any algorithm
-RESUMABLE_KEYS = frozenset().union(*(resumable_keys(a) for a in ALGORITHMS))
-
-
 def settings_of(algo: str) -> AlgorithmSettings:
     """The settings of ``algo``; ConfigError for an unknown one."""
     if algo not in ALGORITHMS:
         raise ConfigError(f"algo must be one of {ALGOS}, got {algo!r}")
     return ALGORITHMS[algo]
+
+
+def resumable_keys(algo: str) -> frozenset[str]:
+    """The keys of ``algo`` that ``--resume`` may change without changing its results."""
+    fields = settings_of(algo).fields
+    return frozenset(k for k, f in fields.items() if f.metadata["resumable"])
+
+
+#: the keys that may change on resume, of any algorithm
+RESUMABLE_KEYS = frozenset().union(*(resumable_keys(a) for a in ALGORITHMS))
 
 
 @functools.cache

@@ -24,11 +24,10 @@ its NumPy twin bit for bit.
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 
-from workers.bench.core import _reward_to_go, _single_blas_thread
+from workers.bench.core import _median_ms, _reward_to_go, _single_blas_thread
 
 __all__ = ["bench_fit"]
 
@@ -110,15 +109,6 @@ def _compiled_ascent(prob, steps: int, lr: float, logits_dtype):
     return run
 
 
-def _median_ms(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return round(float(np.median(times)) * 1e3, 2)
-
-
 def bench_fit(repeats: int = 3, steps: int = STEPS) -> dict:
     """Median milliseconds of ``steps`` ascent steps at 1 000 × 1 000 points, NumPy against
     two compiled loops, and how close the compiled loops' results are (module docstring).
@@ -139,14 +129,16 @@ def _bench_fit(repeats: int, steps: int) -> dict:
     out: dict = {"points": POINTS, "num_features": NUM_FEATURES, "steps": steps}
     with _single_blas_thread() as threads:
         p_np = _numpy_ascent(prob, steps, LR)
-        out["numpy_ms"] = _median_ms(lambda: _numpy_ascent(prob, steps, LR), repeats)
+        ms = _median_ms(lambda: _numpy_ascent(prob, steps, LR), repeats)
+        out["numpy_ms"] = round(ms, 2)
     out["blas_threads"] = threads
     scores_np = prob.phi_x.astype(np.float64) @ p_np[:NUM_FEATURES]
     p0 = jax.numpy.zeros(2 * NUM_FEATURES, jax.numpy.float64)
     for name, dtype in (("xla_f64", jax.numpy.float64), ("xla_f32", jax.numpy.float32)):
         run = _compiled_ascent(prob, steps, LR, dtype)
         p = np.asarray(run(p0).block_until_ready())  # compiles
-        out[f"{name}_ms"] = _median_ms(lambda run=run: run(p0).block_until_ready(), repeats)
+        ms = _median_ms(lambda run=run: run(p0).block_until_ready(), repeats)
+        out[f"{name}_ms"] = round(ms, 2)
         out[f"{name}_param_rel"] = float(np.linalg.norm(p - p_np) / np.linalg.norm(p_np))
         scores = prob.phi_x.astype(np.float64) @ p[:NUM_FEATURES]
         out[f"{name}_score_spearman"] = spearman(scores, scores_np)
